@@ -1,0 +1,436 @@
+"""CoopAgent: the backbone + a gate, acting for every agent of an environment.
+
+One object serves both environment forms:
+
+* the vectorized core (``BatchedPolicy`` of docs/architecture.md): ``reset(env_mask)`` when
+  episodes start, ``act(obs)`` with (E, N, ...) arrays -> ``{"move", "send", "message"}`` (E, N);
+* the PettingZoo ParallelEnv: ``act({agent_id: obs})`` -> ``{agent_id: action}``, the state kept
+  per agent id (agents that left the dict keep their last state); call ``reset()`` after
+  ``env.reset()``.
+
+Per step and agent: encode the instruction (once, at the episode's first step), run the
+backbone, choose a move (argmax of the masked logits by default, or a sample), let the gate
+decide whether to send, and broadcast the context c(t). Agents that have finished (only STOP
+legal, or they chose STOP) keep their state frozen, so a finished agent's hidden state is its
+last real one.
+
+Training uses the same object through :meth:`CoopAgent.forward` (gradients enabled, moves
+chosen by the caller: the teacher's, a sample, or the argmax) and :meth:`CoopAgent.advance`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from agents.gating.base import Gate, GateInputs
+from agents.gating.heuristics import NoneGate
+from agents.models.backbone import (
+    InstructionMemory,
+    NavBackbone,
+    RecurrentState,
+    StepInputs,
+    StepOutput,
+    masked_entropy,
+    merge_state,
+)
+
+
+def agent_index(agent_id: str) -> int:
+    """``"agent_3"`` -> 3."""
+    try:
+        return int(str(agent_id).rsplit("_", 1)[1])
+    except (IndexError, ValueError):
+        raise ValueError(f"agent ids must look like 'agent_<k>', got {agent_id!r}") from None
+
+
+@dataclass
+class StepResult:
+    """What :meth:`CoopAgent.forward` computed for the flat batch B = E*N of one step."""
+
+    inputs: StepInputs
+    output: StepOutput
+    active: Tensor  # (B,) bool: agents that act on this observation
+    step: Tensor  # (B,) int64: step index t of each agent
+    budget_left: Tensor  # (B,) float
+    send_mask: Tensor  # (B, 2) bool
+
+
+@dataclass
+class StepRecord:
+    """One step of what the analyses need, as numpy arrays with shape (E, N) unless noted.
+
+    ``slot`` (E,) counts the episodes each env has started (0 for the first), so that
+    ``(env, slot)`` names an episode within one run; ``episode_index`` (E,) is the split's
+    episode index when the caller told the agent (:meth:`CoopAgent.set_episode_indices`), else -1.
+    """
+
+    slot: np.ndarray
+    episode_index: np.ndarray
+    step: np.ndarray
+    active: np.ndarray
+    move: np.ndarray
+    send: np.ndarray
+    confidence: np.ndarray
+    entropy: np.ndarray
+    cosine: np.ndarray  # (E,) cos(h_agent0, h_agent1) after this step (nan for N = 1)
+    hidden: np.ndarray | None = None  # (E, N, H) with record="full"
+
+
+@dataclass
+class _Book:
+    """Per-env bookkeeping of the recorder."""
+
+    slot: np.ndarray
+    episode_index: np.ndarray
+    records: list[StepRecord] = field(default_factory=list)
+
+
+class CoopAgent:
+    """Acts for all N agents of E environments with one shared backbone and one gate.
+
+    Args:
+        backbone: the navigation backbone (shared by every agent; the role embedding tells
+            agents apart when enabled).
+        gate: the communication gate (default: never send).
+        greedy: argmax moves (default) or sample from the softmax.
+        seed: seed of the sampling generator.
+        record: ``None`` (nothing), ``"summary"`` (send, confidence, entropy, cosine of the
+            agents' hidden states per step) or ``"full"`` (also every hidden state).
+        message_field: include ``"message"`` in the actions (False for an env with
+            ``message_source="observation"``).
+        feature_table: the core's ``feature_table`` (R*36+1, D), needed only for observations in
+            ``obs_mode="indices"``; kept on the backbone's device.
+    """
+
+    def __init__(
+        self,
+        backbone: NavBackbone,
+        gate: Gate | None = None,
+        *,
+        greedy: bool = True,
+        seed: int = 0,
+        record: str | None = None,
+        message_field: bool = True,
+        feature_table: np.ndarray | None = None,
+    ):
+        if record not in (None, "summary", "full"):
+            raise ValueError(f"record must be None, 'summary' or 'full', got {record!r}")
+        self.backbone = backbone
+        self.gate = gate if gate is not None else NoneGate()
+        self.greedy = greedy
+        self.seed = seed
+        self.record = record
+        self.message_field = message_field
+        self.device = backbone.device
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+        self.feature_table = (
+            None if feature_table is None else torch.as_tensor(np.asarray(feature_table, dtype=np.float32)).to(self.device)
+        )
+        self._shape: tuple[int, int] | None = None
+        self._state: RecurrentState | None = None
+        self._memory: InstructionMemory | None = None
+        self._needs_start = np.zeros(0, dtype=bool)
+        self._done = np.zeros((0, 0), dtype=bool)
+        self._step = np.zeros((0, 0), dtype=np.int64)
+        self._book: _Book | None = None
+        self._agent_ids: list[str] | None = None
+        self.input_seconds = 0.0
+        """Wall time spent turning observations into tensors (the "data" share of a step)."""
+
+    # ------------------------------------------------------------ lifecycle
+    def reset(self, env_mask: np.ndarray | None = None) -> None:
+        """Start new episodes: the envs of ``env_mask`` (E,) bool, or all (None).
+
+        The recurrent state of those envs' agents goes back to h(0) at their next ``act``, their
+        instruction is encoded again and their step counters restart; the gate is told too.
+        """
+        if self._shape is None:
+            self.gate.reset(env_mask)
+            return
+        e = self._shape[0]
+        mask = np.ones(e, dtype=bool) if env_mask is None else np.asarray(env_mask, dtype=bool).reshape(e)
+        self._needs_start |= mask
+        if self._book is not None:
+            self._book.slot[mask & self._started] += 1
+            self._book.episode_index[mask] = -1
+        self.gate.reset(mask)
+
+    def set_episode_indices(self, episode_index: np.ndarray) -> None:
+        """Tell the recorder which split episode each env is running (e.g. from ``infos``)."""
+        if self._book is not None:
+            self._book.episode_index[:] = np.asarray(episode_index).reshape(-1)
+
+    @property
+    def records(self) -> list[StepRecord]:
+        """Recorded steps (empty unless ``record`` was set)."""
+        return [] if self._book is None else self._book.records
+
+    def detach(self) -> None:
+        """Cut the carried state and instruction memory from the autograd graph."""
+        if self._state is not None:
+            self._state = detach_state(self._state)
+        if self._memory is not None:
+            m = self._memory
+            self._memory = InstructionMemory(m.keys.detach(), m.values.detach(), m.mask)
+
+    def clear_records(self) -> None:
+        if self._book is not None:
+            self._book.records.clear()
+
+    def _allocate(self, e: int, n: int) -> None:
+        self._shape = (e, n)
+        self._needs_start = np.ones(e, dtype=bool)
+        self._started = np.zeros(e, dtype=bool)
+        self._done = np.zeros((e, n), dtype=bool)
+        self._step = np.zeros((e, n), dtype=np.int64)
+        b = e * n
+        idx = torch.arange(n, device=self.device).repeat(e)
+        self._state = self.backbone.initial_state(b, idx)
+        self._memory = None
+        if self.record is not None:
+            self._book = _Book(slot=np.zeros(e, dtype=np.int64), episode_index=np.full(e, -1, dtype=np.int64))
+
+    # ------------------------------------------------------------- inputs
+    def _to_inputs(self, obs: Mapping[str, np.ndarray], b: int) -> StepInputs:
+        dev = self.device
+
+        def t(name: str, dtype: torch.dtype = torch.float32) -> Tensor:
+            return _as_tensor(obs[name]).to(device=dev, dtype=dtype)
+
+        if "view" in obs:
+            view = t("view").reshape(b, -1)
+            cand = t("candidates").reshape(b, -1, view.shape[-1])
+        else:
+            if self.feature_table is None:
+                raise ValueError("observations in obs_mode='indices' need CoopAgent(feature_table=core.feature_table)")
+            view = self.feature_table[t("view_row", torch.long).reshape(b)]
+            cand = self.feature_table[t("candidate_rows", torch.long).reshape(b, -1)]
+        k = cand.shape[1]
+        message_from = np.asarray(obs["message_from"])
+        arrived = torch.as_tensor(message_from.reshape(b, -1).any(axis=1)).to(dev)
+        return StepInputs(
+            view=view,
+            candidates=cand,
+            candidate_angles=t("candidate_angles").reshape(b, k, -1),
+            move_mask=t("move_mask", torch.bool).reshape(b, k + 1),
+            message=t("message").reshape(b, -1),
+            message_arrived=arrived,
+        )
+
+    def _start_episodes(self, obs: Mapping[str, np.ndarray]) -> None:
+        """h(0) and a fresh instruction encoding for the agents of envs that start now."""
+        e, n = self._shape
+        envs = np.flatnonzero(self._needs_start)
+        if envs.size == 0:
+            return
+        rows_np = (envs[:, None] * n + np.arange(n)).ravel()
+        rows = torch.as_tensor(rows_np, device=self.device)
+        tokens = torch.as_tensor(np.asarray(obs["instruction"]).reshape(e * n, -1)[rows_np]).to(self.device, torch.long)
+        tmask = torch.as_tensor(np.asarray(obs["instruction_mask"]).reshape(e * n, -1)[rows_np]).to(self.device, torch.bool)
+        new_mem = self.backbone.encode_instruction(tokens, tmask)
+        init = self.backbone.initial_state(rows.numel(), torch.as_tensor(np.tile(np.arange(n), envs.size), device=self.device))
+        if envs.size == e:  # everything restarts: no link to the previous episodes' graph
+            self._state, self._memory = init, new_mem
+        else:
+            self._state = _scatter_state(self._state, init, rows)
+            self._memory = _scatter_memory(self._memory, new_mem, rows, e * n)
+        self._needs_start[envs] = False
+        self._started[envs] = True
+        self._done[envs] = False
+        self._step[envs] = 0
+
+    # ------------------------------------------------------------ one step
+    def forward(self, obs: Mapping[str, np.ndarray]) -> StepResult:
+        """Run the backbone on a batched observation (E, N, ...); gradients follow torch's mode."""
+        mm = np.asarray(obs["move_mask"])
+        e, n = mm.shape[:2]
+        if self._shape != (e, n):
+            self._allocate(e, n)
+        self._start_episodes(obs)
+        b = e * n
+        t0 = time.perf_counter()
+        inputs = self._to_inputs(obs, b)
+        self.input_seconds += time.perf_counter() - t0
+        out = self.backbone.step(inputs, self._state, self._memory)
+        can_move = mm[..., :-1].any(axis=-1)
+        active = torch.as_tensor((can_move & ~self._done).reshape(b), device=self.device)
+        return StepResult(
+            inputs=inputs,
+            output=out,
+            active=active,
+            step=torch.as_tensor(self._step.reshape(b), device=self.device),
+            budget_left=torch.as_tensor(np.asarray(obs["budget_left"]).reshape(b), device=self.device, dtype=torch.float32),
+            send_mask=torch.as_tensor(np.asarray(obs["send_mask"]).reshape(b, 2), device=self.device).bool(),
+        )
+
+    def choose_moves(self, result: StepResult, greedy: bool | None = None) -> Tensor:
+        """(B,) moves: argmax, or a sample from the masked softmax (own generator)."""
+        logits = result.output.logits.detach()
+        if self.greedy if greedy is None else greedy:
+            return logits.argmax(dim=-1)
+        return torch.multinomial(torch.softmax(logits, dim=-1), 1, generator=self.generator).squeeze(-1)
+
+    def decide_send(self, result: StepResult, moves: Tensor) -> Tensor:
+        """(B,) sends from the gate, within budget and send mask."""
+        return self.gate(
+            GateInputs(
+                send_mask=result.send_mask,
+                budget_left=result.budget_left,
+                step=result.step,
+                hidden=result.output.hidden.detach(),
+                logits=result.output.logits.detach(),
+                moves=moves,
+                active=result.active,
+            )
+        )
+
+    def advance(self, result: StepResult, moves: Tensor, sends: Tensor | None = None) -> None:
+        """Carry the state to the next step after ``moves`` (B,); finished agents stay frozen."""
+        e, n = self._shape
+        new = self.backbone.next_state(result.inputs, result.output, moves)
+        self._state = merge_state(result.active, new, self._state)
+        active = result.active.cpu().numpy().reshape(e, n)
+        stop = (moves.cpu().numpy().reshape(e, n) >= result.inputs.move_mask.shape[1] - 1) & active
+        if self._book is not None:
+            self._record(result, moves, sends, active)
+        self._step += active
+        self._done |= stop
+
+    def _record(self, result: StepResult, moves: Tensor, sends: Tensor | None, active: np.ndarray) -> None:
+        e, n = self._shape
+        logits = result.output.logits.detach()
+        probs = torch.softmax(logits, dim=-1)
+        h = self._state.hidden.detach()
+        if n >= 2:
+            hh = h.reshape(e, n, -1)
+            cos = torch.nn.functional.cosine_similarity(hh[:, 0], hh[:, 1], dim=-1).cpu().numpy()
+        else:
+            cos = np.full(e, np.nan, dtype=np.float32)
+        send = np.zeros((e, n), dtype=np.int64) if sends is None else sends.cpu().numpy().reshape(e, n)
+        self._book.records.append(
+            StepRecord(
+                slot=self._book.slot.copy(),
+                episode_index=self._book.episode_index.copy(),
+                step=self._step.copy(),
+                active=active.copy(),
+                move=moves.cpu().numpy().reshape(e, n),
+                send=send,
+                confidence=probs.max(dim=-1).values.cpu().numpy().reshape(e, n),
+                entropy=masked_entropy(logits).cpu().numpy().reshape(e, n),
+                cosine=cos.astype(np.float32),
+                hidden=h.cpu().numpy().reshape(e, n, -1).astype(np.float32) if self.record == "full" else None,
+            )
+        )
+
+    # ----------------------------------------------------------- act (API)
+    def act(self, observations: Mapping[str, Any]) -> dict[str, Any]:
+        """Actions for every agent: batched arrays for the core, per-agent dicts for a ParallelEnv."""
+        if observations and all(str(k).startswith("agent_") for k in observations):
+            return self._act_parallel(observations)
+        with torch.no_grad():
+            result = self.forward(observations)
+            moves = self.choose_moves(result)
+            sends = self.decide_send(result, moves)
+            self.advance(result, moves, sends)
+        e, n = self._shape
+        actions: dict[str, Any] = {
+            "move": moves.cpu().numpy().reshape(e, n).astype(np.int64),
+            "send": sends.cpu().numpy().reshape(e, n).astype(np.int64),
+        }
+        if self.message_field:
+            actions["message"] = result.output.context.detach().cpu().numpy().reshape(e, n, -1).astype(np.float32)
+        return actions
+
+    __call__ = act
+
+    def _act_parallel(self, observations: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
+        """PettingZoo form: stack the present agents into (1, N) and unstack the actions."""
+        present = {agent_index(a): a for a in observations}
+        if self._agent_ids is None or max(present) >= len(self._agent_ids):
+            n = max(present) + 1 if self._shape is None else max(max(present) + 1, self._shape[1])
+            self._agent_ids = [f"agent_{i}" for i in range(n)]
+        n = len(self._agent_ids)
+        template = next(iter(observations.values()))
+        batch: dict[str, np.ndarray] = {}
+        for key, value in template.items():
+            value = np.asarray(value)
+            arr = np.zeros((1, n) + value.shape, dtype=value.dtype)
+            for i, aid in present.items():
+                arr[0, i] = np.asarray(observations[aid][key])
+            batch[key] = arr
+        absent = [i for i in range(n) if i not in present]
+        if absent:  # an agent that left the env: only STOP legal, no budget, state frozen
+            batch["move_mask"][0, absent] = 0
+            batch["move_mask"][0, absent, -1] = 1
+            batch["send_mask"][0, absent, 1] = 0
+        actions = self.act(batch)
+        out = {}
+        for i, aid in present.items():
+            a = {"move": int(actions["move"][0, i]), "send": int(actions["send"][0, i])}
+            if "message" in actions:
+                a["message"] = actions["message"][0, i]
+            out[aid] = a
+        return out
+
+
+def _as_tensor(x: Any) -> Tensor:
+    """A tensor view of an array (copied only when read-only, which torch cannot share)."""
+    a = np.asarray(x)
+    return torch.from_numpy(a if a.flags.writeable else a.copy())
+
+
+def detach_state(state: RecurrentState) -> RecurrentState:
+    """The same state cut from the autograd graph (truncated backpropagation)."""
+    return RecurrentState(state.hidden.detach(), state.prev_action.detach(), state.prev_kind.detach())
+
+
+def _scatter_state(old: RecurrentState, new: RecurrentState, rows: Tensor) -> RecurrentState:
+    """``old`` with ``rows`` replaced by ``new`` (``index_copy`` is out of place: autograd stays intact)."""
+
+    def put(o: Tensor, nv: Tensor) -> Tensor:
+        return o.index_copy(0, rows, nv.to(o.dtype))
+
+    return RecurrentState(
+        hidden=put(old.hidden, new.hidden),
+        prev_action=put(old.prev_action, new.prev_action),
+        prev_kind=put(old.prev_kind, new.prev_kind),
+    )
+
+
+def _scatter_memory(old: InstructionMemory | None, new: InstructionMemory, rows: Tensor, total: int) -> InstructionMemory:
+    """``old`` with ``rows`` replaced by ``new``; both are padded to a common token width."""
+    if old is None:
+        b, h, length, dh = new.keys.shape
+        keys = new.keys.new_zeros(total, h, length, dh)
+        values = new.values.new_zeros(total, h, length, dh)
+        mask = torch.zeros(total, length, dtype=torch.bool, device=new.mask.device)
+        mask[:, 0] = True
+        return InstructionMemory(
+            keys.index_copy(0, rows, new.keys), values.index_copy(0, rows, new.values), mask.index_copy(0, rows, new.mask)
+        )
+    width = max(old.keys.shape[2], new.keys.shape[2])
+    old, new = _pad_memory(old, width), _pad_memory(new, width)
+    return InstructionMemory(
+        old.keys.index_copy(0, rows, new.keys),
+        old.values.index_copy(0, rows, new.values),
+        old.mask.index_copy(0, rows, new.mask),
+    )
+
+
+def _pad_memory(mem: InstructionMemory, width: int) -> InstructionMemory:
+    extra = width - mem.keys.shape[2]
+    if extra == 0:
+        return mem
+    pad = (0, 0, 0, extra)
+    return InstructionMemory(
+        torch.nn.functional.pad(mem.keys, pad),
+        torch.nn.functional.pad(mem.values, pad),
+        torch.nn.functional.pad(mem.mask, (0, extra), value=False),
+    )

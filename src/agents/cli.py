@@ -1,0 +1,227 @@
+"""The ``coopvln`` command.
+
+    coopvln data stats   [world flags] [--json]
+    coopvln eval         [world flags] --policy NAME [--run RUN_DIR] [--split S] [--budget B] [--json]
+    coopvln train        [world flags] [--budget B] [--seed S] [--out RUN_DIR] [--phases 1,2,3] [--quick]
+    coopvln score        [world flags] --submission FILE [--split S] [--agent agent_k]
+    coopvln bench env    [--json] [--quick]
+
+World flags, shared by every command: ``--world procedural|r2r``, ``--world-seed N``,
+``--connectivity DIR``, ``--r2r DIR``, ``--features geometric|FILE``, ``--feature-dtype``.
+torch is imported only by the commands that need a model (``train``, ``eval --run``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from coopvln_env.errors import CoopVLNError
+
+MODEL_FREE = ("stop", "random")
+
+
+def _add_world_flags(p: argparse.ArgumentParser, features: bool = True) -> None:
+    g = p.add_argument_group("world")
+    g.add_argument("--world", choices=("procedural", "r2r"), default=None, help="embedded procedural houses (default) or real R2R data")
+    g.add_argument("--world-seed", type=int, default=0, help="seed of the procedural world (default 0)")
+    g.add_argument("--connectivity", default=None, metavar="DIR", help="directory of {scan}_connectivity.json (real data)")
+    g.add_argument("--r2r", default=None, metavar="DIR", help="directory of R2R_{split}.json (real data)")
+    if features:
+        g.add_argument("--features", default=None, metavar="geometric|FILE", help="per-view features: 'geometric' or a .tsv/.h5/.npz file")
+        g.add_argument("--feature-dtype", choices=("float32", "float16"), default="float32")
+
+
+def _load_world(args, splits=None):
+    from coopvln_env.worlds import load_world
+
+    world = args.world
+    if world == "procedural" and (args.connectivity or args.r2r):
+        raise CoopVLNError("--world procedural cannot be combined with --connectivity/--r2r")
+    return load_world(
+        world,
+        world_seed=args.world_seed,
+        connectivity_dir=args.connectivity,
+        r2r_dir=args.r2r,
+        features=getattr(args, "features", None),
+        feature_dtype=getattr(args, "feature_dtype", "float32"),
+        splits=splits,
+    )
+
+
+def _budget(value: str) -> int | None:
+    if value.lower() in ("none", "inf", "unlimited"):
+        return None
+    b = int(value)
+    if b < 0:
+        raise argparse.ArgumentTypeError("budget must be >= 0 or 'none'")
+    return b
+
+
+def _emit(obj, as_json: bool, text: str) -> None:
+    print(json.dumps(obj) if as_json else text)
+
+
+# ------------------------------------------------------------------ data stats
+def cmd_data_stats(args) -> int:
+    from coopvln_env.stats import format_stats, world_stats
+
+    if args.world == "procedural" and (args.connectivity or args.r2r):
+        raise CoopVLNError("--world procedural cannot be combined with --connectivity/--r2r")
+    if args.connectivity or args.r2r or args.world == "r2r":
+        if args.world == "r2r" and not (args.connectivity or args.r2r):
+            raise CoopVLNError("--world r2r needs --connectivity DIR and/or --r2r DIR")
+        stats = world_stats(args.connectivity, args.r2r, name="r2r")
+    else:
+        from coopvln_env.procedural import ProceduralConfig, ensure_procedural_world
+
+        root = ensure_procedural_world(ProceduralConfig(seed=args.world_seed))
+        stats = world_stats(root / "connectivity", root / "r2r", name=f"procedural(seed={args.world_seed})")
+    _emit(stats, args.json, format_stats(stats))
+    return 0
+
+
+# ------------------------------------------------------------------------ eval
+def _format_eval(result: dict) -> str:
+    lines = [f"split {result['split']}  episodes {result['episodes']}  budget {result['budget']}"]
+    keys = ("TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS")
+    lines.append(f"{'agent':<9}" + "".join(f"{k:>8}" for k in keys) + f"{'msg/ep':>8}")
+    for agent, m in result["metrics"].items():
+        row = "".join(f"{m[k]:>8.3f}" for k in keys)
+        lines.append(f"{agent:<9}{row}{result['messages']['per_episode'][agent]:>8.2f}")
+    if "gate" in result:
+        lines.append("gate: " + json.dumps(result["gate"])[:400])
+    return "\n".join(lines)
+
+
+def cmd_eval(args) -> int:
+    if args.run is None:
+        if args.policy not in MODEL_FREE:
+            raise CoopVLNError(f"--policy {args.policy} needs a trained model: pass --run RUN_DIR (model-free policies: {MODEL_FREE})")
+        from coopvln_env.evaluation import MODEL_FREE_POLICIES, evaluate_policy, write_trajectories
+
+        world = _load_world(args, splits=None)
+        policy = MODEL_FREE_POLICIES[args.policy]() if args.policy == "stop" else MODEL_FREE_POLICIES[args.policy](args.seed)
+        res = evaluate_policy(world, policy, split=args.split, budget=args.budget, num_envs=args.num_envs, seed=args.seed, num_agents=args.num_agents)
+        if args.out:
+            write_trajectories(res, world, args.out)
+        out = {**res.to_json(), "policy": args.policy}
+    else:
+        from agents.evaluation import evaluate_run
+
+        world = _load_world(args, splits=None)
+        out = evaluate_run(world, args.run, policy=args.policy, budget=args.budget, split=args.split, num_envs=args.num_envs, seed=args.seed, out_dir=args.out)
+    _emit(out, args.json, _format_eval(out))
+    return 0
+
+
+# ----------------------------------------------------------------------- train
+def cmd_train(args) -> int:
+    import dataclasses
+
+    from agents.training import TrainConfig, train
+
+    world = _load_world(args, splits=None)
+    cfg = TrainConfig.quick() if args.quick else TrainConfig()
+    cfg = dataclasses.replace(cfg, budget=args.budget, seed=args.seed)
+    phases = tuple(int(p) for p in args.phases.split(",") if p.strip())
+    bad = [p for p in phases if p not in (1, 2, 3)]
+    if bad:
+        raise CoopVLNError(f"--phases takes a comma list of 1, 2, 3; got {args.phases!r}")
+    run_dir = train(world, cfg, args.out, phases=phases)
+    print(f"run directory: {run_dir}")
+    return 0
+
+
+# ----------------------------------------------------------------------- score
+def cmd_score(args) -> int:
+    from coopvln_env.evaluation import agent_episodes
+    from coopvln_env.metrics import score_submission
+
+    world = _load_world(args, splits=[args.split])
+    k = int(args.agent.rsplit("_", 1)[-1]) if args.agent.startswith("agent_") else None
+    if k is None or not 0 <= k < args.num_agents:
+        raise CoopVLNError(f"--agent must be one of agent_0..agent_{args.num_agents - 1}, got {args.agent!r}")
+    scores = score_submission(args.submission, agent_episodes(world, args.split, k, args.num_agents), world.graphs)
+    _emit(scores, args.json, "  ".join(f"{key} {v:.3f}" for key, v in scores.items()))
+    return 0
+
+
+# ----------------------------------------------------------------------- bench
+def cmd_bench_env(args) -> int:
+    from coopvln_env.bench.env_bench import format_rows, run_env_bench
+
+    rows = run_env_bench(quick=args.quick, connectivity_dir=args.connectivity, r2r_dir=args.r2r)
+    _emit(rows, args.json, format_rows(rows))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="coopvln", description="Bandwidth-constrained cooperative VLN")
+    p.add_argument("-v", "--verbose", action="store_true", help="log progress (INFO) to stderr")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    data = sub.add_parser("data", help="inspect worlds").add_subparsers(dest="data_command", required=True)
+    st = data.add_parser("stats", help="graph and split statistics of a world")
+    _add_world_flags(st, features=False)
+    st.add_argument("--json", action="store_true", help="print one JSON object")
+    st.set_defaults(func=cmd_data_stats)
+
+    ev = sub.add_parser("eval", help="closed-loop evaluation of a policy")
+    _add_world_flags(ev)
+    ev.add_argument("--policy", default="stop", help="stop | random (model-free), or with --run: learned | random | entropy | always | none | late | reinforce")
+    ev.add_argument("--run", default=None, metavar="RUN_DIR", help="a training run directory (for the model-based policies)")
+    ev.add_argument("--split", default="val_unseen")
+    ev.add_argument("--budget", type=_budget, default=3, help="transmissions per agent per episode; 'none' for unlimited")
+    ev.add_argument("--num-agents", type=int, default=2)
+    ev.add_argument("--num-envs", type=int, default=64, help="episodes stepped together")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--out", default=None, metavar="DIR", help="write per-agent trajectories in the R2R submission format")
+    ev.add_argument("--json", action="store_true", help="print one JSON object")
+    ev.set_defaults(func=cmd_eval)
+
+    tr = sub.add_parser("train", help="the three-phase hindsight-gating pipeline")
+    _add_world_flags(tr)
+    tr.add_argument("--budget", type=_budget, default=3)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--out", default="runs/default", metavar="RUN_DIR")
+    tr.add_argument("--phases", default="1,2,3", help="comma list of phases to run (1 imitation, 2 gate, 3 joint fine-tuning)")
+    tr.add_argument("--quick", action="store_true", help="a small, fast configuration (about a minute on 2 CPU cores)")
+    tr.set_defaults(func=cmd_train)
+
+    sc = sub.add_parser("score", help="score an R2R submission file offline")
+    _add_world_flags(sc)
+    sc.add_argument("--submission", required=True, metavar="FILE")
+    sc.add_argument("--split", default="val_unseen")
+    sc.add_argument("--agent", default="agent_0", help="whose sub-path to score against")
+    sc.add_argument("--num-agents", type=int, default=2)
+    sc.add_argument("--json", action="store_true")
+    sc.set_defaults(func=cmd_score)
+
+    bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command", required=True)
+    be = bench.add_parser("env", help="environment throughput against a naive reference and memcpy")
+    be.add_argument("--json", action="store_true", help="print a JSON list of rows")
+    be.add_argument("--quick", action="store_true", help="fewer steps per row (smoke test)")
+    be.add_argument("--connectivity", default=None, metavar="DIR", help="real graphs (default: ../shared/data if present)")
+    be.add_argument("--r2r", default=None, metavar="DIR", help="real R2R splits (default: ../shared/data if present)")
+    be.set_defaults(func=cmd_bench_env)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except CoopVLNError as e:
+        print(f"coopvln: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("coopvln: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

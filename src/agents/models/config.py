@@ -1,0 +1,115 @@
+"""Sizes and switches of the navigation backbone, in one frozen dataclass.
+
+Every width of every layer is a field here, so that a checkpoint's ``config.json`` is enough
+to rebuild the exact module (and a mismatch is detected field by field, not as a shape
+error deep inside ``load_state_dict``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+ENCODER_KINDS = ("gru", "transformer", "minilm")
+QUERY_KINDS = ("view", "view+hidden")
+
+
+@dataclass(frozen=True)
+class BackboneConfig:
+    """Configuration of :class:`agents.models.NavBackbone`.
+
+    Attributes:
+        feature_dim: width D of a view feature (the environment's ``view``/``candidates``).
+        angle_dim: width A of the angle features (``candidate_angles``; 4 in this project).
+        max_candidates: K, the number of candidate slots; STOP is move index K.
+        vocab_size: size of the instruction vocabulary (token id 0 is ``<PAD>``).
+        msg_dim: width M of a message on the channel. The message an agent broadcasts is its
+            context c(t), so this must equal ``context_dim`` (checked).
+        hidden_dim: width of the GRU hidden state h(t) and of the candidate projections.
+        context_dim: width of the cross-modal context c(t) (= the broadcast message).
+        word_dim: width of the learned word embeddings (gru/transformer encoders).
+        text_dim: width of the encoded instruction tokens after the encoder's projection
+            (the keys/values of CrossModalAttention).
+        msg_hidden_dim: width of the projected partner message m(t) fed to the GRU.
+        action_dim: width of the previous-action embedding.
+        encoder: instruction encoder: ``"gru"`` (learned embeddings + bidirectional GRU),
+            ``"transformer"`` (learned embeddings + a small transformer) or ``"minilm"``
+            (the frozen pretrained all-MiniLM-L6-v2 token embeddings, optional package).
+        encoder_layers: GRU or transformer layers of the instruction encoder.
+        encoder_heads: attention heads of the transformer encoder.
+        attention_heads: heads of CrossModalAttention (must divide ``text_dim``).
+        query: what queries the instruction: ``"view"`` (the projected current view feature,
+            as in the paper) or ``"view+hidden"`` (view and h(t-1); lets the agent track its
+            progress through the instruction, which a view alone cannot).
+        max_instruction_len: positions of the transformer encoder's learned position table.
+        dropout: dropout on word embeddings, view features and the context (training only).
+        role_embedding: learn one initial hidden state per agent index (agent_0 walks the whole
+            path, agent_1 starts at its midpoint: the roles differ). False: h(0) = 0 for all.
+        max_agents: rows of the role table (only with ``role_embedding``).
+        minilm_mode: ``"tokens"`` (wordpiece-level embeddings, the attention has something to
+            attend over) or ``"sentence"`` (the pooled sentence embedding as a 1-token sequence).
+    """
+
+    feature_dim: int = 512
+    angle_dim: int = 4
+    max_candidates: int = 15
+    vocab_size: int = 1000
+    msg_dim: int = 512
+    hidden_dim: int = 512
+    context_dim: int = 512
+    word_dim: int = 256
+    text_dim: int = 512
+    msg_hidden_dim: int = 512
+    action_dim: int = 128
+    encoder: str = "gru"
+    encoder_layers: int = 1
+    encoder_heads: int = 4
+    attention_heads: int = 1
+    query: str = "view+hidden"
+    max_instruction_len: int = 80
+    dropout: float = 0.1
+    role_embedding: bool = True
+    max_agents: int = 8
+    minilm_mode: str = "tokens"
+
+    def __post_init__(self) -> None:
+        positive = [f.name for f in dataclasses.fields(self) if f.type in ("int", int)]
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"BackboneConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.encoder not in ENCODER_KINDS:
+            raise ValueError(f"BackboneConfig.encoder must be one of {ENCODER_KINDS}, got {self.encoder!r}")
+        if self.query not in QUERY_KINDS:
+            raise ValueError(f"BackboneConfig.query must be one of {QUERY_KINDS}, got {self.query!r}")
+        if self.msg_dim != self.context_dim:
+            raise ValueError(
+                f"BackboneConfig.msg_dim ({self.msg_dim}) must equal context_dim ({self.context_dim}): "
+                "the message an agent broadcasts is its context c(t); set the env's msg_dim to context_dim"
+            )
+        if self.text_dim % self.attention_heads:
+            raise ValueError(f"attention_heads ({self.attention_heads}) must divide text_dim ({self.text_dim})")
+        if self.encoder == "transformer" and self.text_dim % self.encoder_heads:
+            raise ValueError(f"encoder_heads ({self.encoder_heads}) must divide text_dim ({self.text_dim})")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"BackboneConfig.dropout must be in [0, 1), got {self.dropout}")
+        if self.minilm_mode not in ("tokens", "sentence"):
+            raise ValueError(f"BackboneConfig.minilm_mode must be 'tokens' or 'sentence', got {self.minilm_mode!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready copy (for ``config.json`` and checkpoints)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> BackboneConfig:
+        """Inverse of :meth:`to_dict`; an unknown key is an error naming it."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown BackboneConfig fields {unknown}")
+        return cls(**data)
+
+    def replace(self, **changes: Any) -> BackboneConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+

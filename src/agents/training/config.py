@@ -1,0 +1,230 @@
+"""TrainConfig: every option of the three-phase training, one frozen dataclass.
+
+The whole config is saved into the run directory as ``config.json`` and into every
+checkpoint; resuming a run with a different config is an error that names the fields that
+differ (:class:`ConfigMismatchError`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents.models.config import BackboneConfig
+
+PHASE1_MODES = ("teacher", "student", "mixed")
+STUDENT_ACTIONS = ("sample", "argmax")
+GATE_KINDS = ("learned", "reinforce")
+FINISHED_PARTNER_RULES = ("exclude", "zero")
+
+
+class ConfigMismatchError(ValueError):
+    """A run directory or checkpoint was made with another config; names the differing fields."""
+
+    def __init__(self, where: str, differences: dict[str, tuple[Any, Any]]):
+        self.differences = differences
+        lines = ", ".join(f"{k}: saved {a!r} != requested {b!r}" for k, a, b in ((k, *v) for k, v in differences.items()))
+        super().__init__(
+            f"{where} was made with a different config ({len(differences)} field(s) differ: {lines}); "
+            "use another output directory, or the saved config"
+        )
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Options of ``agents.training.train`` (the paper's Algorithm 1).
+
+    Attributes:
+        seed: seed of everything: model initialisation, episode order, sampling, dropout
+            (through a forked torch RNG), and the environment.
+        budget: B, transmissions per agent and episode in phases 2-3 (None = unlimited).
+        num_agents: N agents per episode (agent k starts at floor(k*T/N) of the path).
+        max_steps: moves per agent before truncation (the environment's ``max_steps``).
+        num_envs: episodes stepped together, i.e. the batch of one update.
+        device: torch device (``"cpu"``, ``"cuda"``).
+        threads: torch CPU threads (the project's machines have 2 cores).
+        obs_mode: ``"indices"`` (features gathered from the table on the model's device; less
+            copying) or ``"features"`` (feature vectors in observations).
+        model: backbone sizes; ``feature_dim``, ``angle_dim``, ``max_candidates``,
+            ``vocab_size``, ``msg_dim`` are filled in from the world and environment.
+        phase1_mode: ``"teacher"`` (step with the teacher's move, CE against it),
+            ``"student"`` (step with the model's own move, CE against the oracle's move at the
+            state reached; the oracle is valid off the reference path) or ``"mixed"`` (each
+            update alternates teacher and student, as EnvDrop's ML mix).
+        student_action: how a student-forcing rollout picks its move (``"sample"``, EnvDrop's
+            choice, or ``"argmax"``).
+        phase1_updates: optimizer updates of phase 1.
+        phase1_lr: Adam learning rate of phase 1.
+        phase2_episodes: training episodes rolled out (no messages) to collect hindsight labels.
+        finished_partner: a step of agent i is labelled when i is active and so is at least
+            one partner; a finished partner never counts as "right" (it can no longer send).
+            ``"exclude"`` drops steps where every partner has finished; ``"zero"`` keeps them
+            with label 0.
+        gate_epochs: epochs of gate training over the label set.
+        gate_lr: Adam learning rate of the gate.
+        gate_batch: minibatch size of gate training.
+        gate_width: width of the gate MLP's hidden layers.
+        gate_val_fraction: share of label episodes held out to measure the gate.
+        tau: the gate's decision threshold (p_send > tau).
+        gate_kind: ``"learned"`` (hindsight BCE, the paper) or ``"reinforce"`` (IC3Net-style
+            REINFORCE gate trained in phase 2 instead, with the navigation policy frozen).
+        reinforce_updates: phase-2 updates of the REINFORCE gate.
+        reinforce_lr: its learning rate (RMSprop, as IC3Net).
+        message_cost: per-message cost subtracted from the sender's reward (REINFORCE only).
+        phase3_updates: optimizer updates of phase 3 (0 skips the fine-tuning).
+        phase3_lr: Adam learning rate of phase 3.
+        grad_clip: gradient norm clip of every optimizer.
+        checkpoint_every: write a resumable checkpoint every this many updates within a phase.
+        eval_split: split of the end-of-phase validation (SR of agent_0), e.g. ``"val_unseen"``.
+        eval_episodes: episodes of that validation (0 = the whole split, None = skip).
+        calibration_episodes: training episodes rolled out after phase 3 to measure the
+            learned gate's firing rate and calibrate the entropy gate to it.
+        log_every: updates between two metrics lines.
+    """
+
+    seed: int = 0
+    budget: int | None = 3
+    num_agents: int = 2
+    max_steps: int = 20
+    num_envs: int = 64
+    device: str = "cpu"
+    threads: int = 2
+    obs_mode: str = "indices"
+    model: BackboneConfig = field(default_factory=BackboneConfig)
+    phase1_mode: str = "teacher"
+    student_action: str = "sample"
+    phase1_updates: int = 300
+    phase1_lr: float = 1e-3
+    phase2_episodes: int = 2048
+    finished_partner: str = "exclude"
+    gate_epochs: int = 30
+    gate_lr: float = 1e-3
+    gate_batch: int = 512
+    gate_width: int = 128
+    gate_val_fraction: float = 0.2
+    tau: float = 0.4
+    gate_kind: str = "learned"
+    reinforce_updates: int = 100
+    reinforce_lr: float = 1e-3
+    message_cost: float = 0.0
+    phase3_updates: int = 100
+    phase3_lr: float = 2e-4
+    grad_clip: float = 5.0
+    checkpoint_every: int = 50
+    eval_split: str = "val_unseen"
+    eval_episodes: int | None = 0
+    calibration_episodes: int = 512
+    log_every: int = 10
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> ValueError:
+            return ValueError(f"TrainConfig.{name}={getattr(self, name)!r}: {why}")
+
+        if self.budget is not None and (isinstance(self.budget, bool) or self.budget < 0):
+            raise bad("budget", "must be an int >= 0 or None (unlimited)")
+        for name in ("num_agents", "max_steps", "num_envs", "threads", "gate_epochs", "gate_batch", "gate_width"):
+            if getattr(self, name) < 1:
+                raise bad(name, "must be >= 1")
+        for name in ("phase1_updates", "phase2_episodes", "phase3_updates", "reinforce_updates", "calibration_episodes"):
+            if getattr(self, name) < 0:
+                raise bad(name, "must be >= 0")
+        if self.checkpoint_every < 1 or self.log_every < 1:
+            raise bad("checkpoint_every", "checkpoint_every and log_every must be >= 1")
+        for name, options in (
+            ("phase1_mode", PHASE1_MODES),
+            ("student_action", STUDENT_ACTIONS),
+            ("gate_kind", GATE_KINDS),
+            ("finished_partner", FINISHED_PARTNER_RULES),
+            ("obs_mode", ("indices", "features")),
+        ):
+            if getattr(self, name) not in options:
+                raise bad(name, f"must be one of {options}")
+        if not 0.0 < self.gate_val_fraction < 1.0:
+            raise bad("gate_val_fraction", "must be in (0, 1)")
+        if not 0.0 < self.tau < 1.0:
+            raise bad("tau", "must be in (0, 1)")
+        if not isinstance(self.model, BackboneConfig):
+            raise bad("model", "must be a BackboneConfig")
+
+    # ------------------------------------------------------------ presets
+    @classmethod
+    def quick(cls, **overrides: Any) -> TrainConfig:
+        """A run that finishes in about a minute on 2 CPU cores (smoke tests, CI, demos).
+
+        Smaller model (hidden 128), fewer updates; still well above the random and stop
+        baselines on the default world.
+        """
+        model = BackboneConfig(
+            hidden_dim=128, context_dim=128, msg_dim=128, text_dim=128, msg_hidden_dim=64, word_dim=64, action_dim=32
+        )
+        base: dict[str, Any] = dict(
+            model=model,
+            num_envs=64,
+            phase1_updates=80,
+            phase2_episodes=512,
+            gate_epochs=20,
+            gate_batch=256,
+            gate_width=64,
+            phase3_updates=20,
+            checkpoint_every=20,
+            calibration_episodes=256,
+            log_every=10,
+        )
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> TrainConfig:
+        """``"default"`` or ``"quick"``."""
+        if name == "quick":
+            return cls.quick(**overrides)
+        if name == "default":
+            return cls(**overrides)
+        raise ValueError(f"unknown TrainConfig preset {name!r}; choose 'default' or 'quick'")
+
+    # ------------------------------------------------------------ (de)serialise
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig fields {unknown}")
+        data = dict(data)
+        if isinstance(data.get("model"), dict):
+            data["model"] = BackboneConfig.from_dict(data["model"])
+        return cls(**data)
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        return dataclasses.replace(self, **changes)
+
+    def save(self, path: str | Path) -> None:
+        from agents.training.checkpoint import atomic_write_text
+
+        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrainConfig:
+        return cls.from_dict(json.loads(Path(path).read_text(encoding="utf-8")))
+
+    def differences(self, other: TrainConfig) -> dict[str, tuple[Any, Any]]:
+        """Fields (dotted for the model) whose values differ: name -> (self's, other's)."""
+        a, b = _flatten(self.to_dict()), _flatten(other.to_dict())
+        return {k: (a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)}
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out

@@ -1,0 +1,85 @@
+"""Hindsight labels (the paper's Eq. 2) and the simulated remaining budget of phase 2.
+
+``y_i(t) = [a_hat_i(t) != a*_i(t)] and [a_hat_j(t) == a*_j(t)]``: agent i was wrong while its
+partner was right, so a message from the partner could have helped. For N > 2 the partner
+clause is "any partner right" (the paper's Limitations paragraph).
+
+Which steps carry a label:
+
+* agent i must be active at t (a finished agent takes no decision);
+* a partner counts as "right" only if it is active at t: a finished partner can no longer
+  send (the environment ignores a finished agent's actions), so it cannot be the one who
+  helps. With ``finished_partner="exclude"`` (default) steps where every partner has
+  finished are dropped from the label set, as the paper labels "steps where both are
+  active"; with ``"zero"`` they are kept with label 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def hindsight_labels(
+    predicted: np.ndarray, teacher: np.ndarray, active: np.ndarray, finished_partner: str = "exclude"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Labels of every (step, env, agent) of a no-message rollout.
+
+    Args:
+        predicted: (T, E, N) int, the policy's predicted move a_hat_i(t) (its argmax).
+        teacher: (T, E, N) int, the oracle's move a*_i(t) at the state reached.
+        active: (T, E, N) bool, whether agent i acted at step t.
+        finished_partner: ``"exclude"`` or ``"zero"`` (see the module docstring).
+
+    Returns:
+        ``(labels, valid)``: (T, E, N) int8 in {0, 1} (0 where not valid) and (T, E, N) bool,
+        the steps that belong to the label set.
+    """
+    predicted = np.asarray(predicted)
+    teacher = np.asarray(teacher)
+    active = np.asarray(active, dtype=bool)
+    if predicted.shape != teacher.shape or predicted.shape != active.shape or predicted.ndim != 3:
+        raise ValueError(
+            f"predicted, teacher and active must share one (T, E, N) shape; got {predicted.shape}, {teacher.shape}, {active.shape}"
+        )
+    if finished_partner not in ("exclude", "zero"):
+        raise ValueError(f"finished_partner must be 'exclude' or 'zero', got {finished_partner!r}")
+    right = (predicted == teacher) & active
+    wrong = (predicted != teacher) & active
+    n = active.shape[-1]
+    # Count over partners: totals minus self.
+    partners_right = right.sum(axis=-1, keepdims=True) - right
+    partners_active = active.sum(axis=-1, keepdims=True) - active
+    labels = wrong & (partners_right > 0)
+    if finished_partner == "exclude":
+        valid = active & (partners_active > 0)
+    else:
+        valid = active.copy()
+    if n == 1:
+        valid = np.zeros_like(active)
+    labels &= valid
+    return labels.astype(np.int8), valid
+
+
+def simulated_budget_left(labels: np.ndarray, valid: np.ndarray, budget: int | None) -> np.ndarray:
+    """b_rem(t) as if the gate had sent at every label-1 step (phase 2 has no messages).
+
+    Without this the gate would only ever see a full budget in training (no message is sent
+    while labels are collected), and its budget input would carry no information. Counting
+    the sends an ideal gate would have made gives it the budget trajectory it will meet.
+
+    Args:
+        labels: (T, E, N) {0, 1}.
+        valid: (T, E, N) bool.
+        budget: B (None = unlimited: always 1.0; 0: always 0.0).
+
+    Returns:
+        (T, E, N) float32 in [0, 1], the remaining share before each step's send.
+    """
+    labels = np.asarray(labels)
+    if budget is None:
+        return np.ones(labels.shape, dtype=np.float32)
+    if budget == 0:
+        return np.zeros(labels.shape, dtype=np.float32)
+    sent = np.cumsum((labels > 0) & np.asarray(valid, dtype=bool), axis=0)
+    sent_before = sent - ((labels > 0) & valid)
+    return (np.maximum(budget - sent_before, 0) / budget).astype(np.float32)

@@ -1,0 +1,181 @@
+"""Flat lookup tables over every node of a world, so that a step is a handful of gathers.
+
+Global node ids run over all scans (``World.node_offset``). Per-scan square tables (geodesic
+distances, teacher moves) are stored flat, one block per scan, and addressed as
+``block_offset[node] + local[node] * scan_size[node] + local[goal]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from coopvln_env.data.episodes import Episode, agent_start_indices
+from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.world.geometry import NUM_HEADINGS, NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS, angle_features, start_view_index
+
+
+@dataclass(eq=False)
+class GraphTables:
+    """Static per-node arrays of a world, padded to K candidates."""
+
+    num_nodes: int
+    max_candidates: int
+    neighbors: np.ndarray  # (G, K) int64 global ids; padded slots point at the node itself
+    degree: np.ndarray  # (G,) int64
+    point_ids: np.ndarray  # (G, K) int64 view index of each candidate; 0 when padded
+    move_mask: np.ndarray  # (G, K+1) int8: real candidates and STOP
+    cand_angles: np.ndarray  # (G*12, K, 4) float32 angle features per (node, agent heading); 0 when padded
+    pano_angles: np.ndarray  # (12, 36, 4) float32 angle features of the 36 views per agent heading
+    feature_row: np.ndarray  # (G,) int64 first row of the node's 36 views in the flat feature table; -1 when none
+    local: np.ndarray  # (G,) int64 node index inside its scan
+    block_offset: np.ndarray  # (G,) int64 start of the node's scan block in the flat square tables
+    scan_size: np.ndarray  # (G,) int64
+    distances: np.ndarray  # flat float64 geodesic distances, one n*n block per scan
+    teacher_move: np.ndarray  # flat int8: move index of the next hop toward the goal; K at the goal
+    positions: np.ndarray  # (G, 3) float64
+
+    def pair_index(self, node: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Flat index of (node, goal) pairs of the same scan in the square tables."""
+        return self.block_offset[node] + self.local[node] * self.scan_size[node] + self.local[goal]
+
+
+def build_graph_tables(world, max_candidates: int) -> GraphTables:
+    """Build the flat tables of ``world`` (a :class:`coopvln_env.worlds.World`)."""
+    g_total = world.num_nodes
+    k = max_candidates
+    neighbors = np.repeat(np.arange(g_total, dtype=np.int64)[:, None], k, axis=1)
+    degree = np.zeros(g_total, dtype=np.int64)
+    point_ids = np.zeros((g_total, k), dtype=np.int64)
+    headings = np.zeros((g_total, k))
+    elevations = np.zeros((g_total, k))
+    local = np.zeros(g_total, dtype=np.int64)
+    block_offset = np.zeros(g_total, dtype=np.int64)
+    scan_size = np.zeros(g_total, dtype=np.int64)
+    positions = np.zeros((g_total, 3))
+    dist_blocks, move_blocks = [], []
+    block = 0
+    for scan in world.scans:
+        g = world.graphs[scan]
+        off, n = world.node_offset[scan], g.num_nodes
+        if g.max_degree > k:
+            worst = int(np.argmax(g.degree))
+            raise ConfigError(
+                f"max_candidates={k} is smaller than the degree {g.max_degree} of viewpoint "
+                f"{g.viewpoints[worst]} in scan {scan}; raise max_candidates"
+            )
+        sl = slice(off, off + n)
+        d = g.degree.astype(np.int64)
+        degree[sl] = d
+        w = g.neighbors.shape[1]
+        valid = g.neighbors >= 0
+        nb = np.where(valid, g.neighbors + off, np.arange(off, off + n)[:, None])
+        neighbors[sl, :w] = nb
+        point_ids[sl, :w] = np.where(valid, g.point_ids, 0)
+        headings[sl, :w] = g.headings
+        elevations[sl, :w] = g.elevations
+        local[sl] = np.arange(n)
+        block_offset[sl] = block
+        scan_size[sl] = n
+        positions[sl] = g.positions
+        dist_blocks.append(g.distances.ravel())
+        # Teacher move: the candidate slot of next_hop[u, goal] in u's list; STOP (K) at the goal.
+        slot = np.full((n, n), k, dtype=np.int8)
+        nxt = g.next_hop
+        for u in range(n):
+            where = np.full(n, -1, dtype=np.int64)
+            where[g.neighbors[u, : g.degree[u]]] = np.arange(g.degree[u])
+            s = where[nxt[u]]
+            s[u] = k
+            slot[u] = s
+        move_blocks.append(slot.ravel())
+        block += n * n
+
+    cand_valid = np.arange(k)[None, :] < degree[:, None]
+    move_mask = np.zeros((g_total, k + 1), dtype=np.int8)
+    move_mask[:, :k] = cand_valid
+    move_mask[:, k] = 1
+    # Candidate angle features relative to each of the 12 snapped agent headings (EnvDrop form:
+    # heading relative to the agent, elevation absolute).
+    theta = np.arange(NUM_HEADINGS) * (np.pi / 6)
+    rel = headings[:, None, :] - theta[None, :, None]  # (G, 12, K)
+    ang = angle_features(rel, np.broadcast_to(elevations[:, None, :], rel.shape), 4)
+    ang[~np.broadcast_to(cand_valid[:, None, :], rel.shape)] = 0.0
+    pano = angle_features(VIEW_HEADINGS[None, :] - theta[:, None], np.broadcast_to(VIEW_ELEVATIONS, (NUM_HEADINGS, NUM_VIEWS)), 4)
+
+    feature_row = np.full(g_total, -1, dtype=np.int64)
+    if world.features is not None:
+        for scan in world.scans:
+            g = world.graphs[scan]
+            off = world.node_offset[scan]
+            for i, vp in enumerate(g.viewpoints):
+                r = world.features.index.get((scan, vp))
+                if r is not None:
+                    feature_row[off + i] = r * NUM_VIEWS
+    return GraphTables(
+        num_nodes=g_total,
+        max_candidates=k,
+        neighbors=neighbors,
+        degree=degree,
+        point_ids=point_ids,
+        move_mask=move_mask,
+        cand_angles=np.ascontiguousarray(ang.reshape(g_total * NUM_HEADINGS, k, 4)),
+        pano_angles=np.ascontiguousarray(pano),
+        feature_row=feature_row,
+        local=local,
+        block_offset=block_offset,
+        scan_size=scan_size,
+        distances=np.concatenate(dist_blocks),
+        teacher_move=np.concatenate(move_blocks),
+        positions=positions,
+    )
+
+
+@dataclass(eq=False)
+class EpisodeTables:
+    """Per-episode arrays of one split for N agents."""
+
+    episodes: list[Episode]
+    start_node: np.ndarray  # (P, N) int64 global ids
+    start_view: np.ndarray  # (P, N) int64
+    goal: np.ndarray  # (P,) int64
+    path_nodes: list[np.ndarray]  # reference path as global ids, per episode
+    tokens: np.ndarray  # (P, L) int64
+    token_mask: np.ndarray  # (P, L) int8
+
+
+def build_episode_tables(world, tables: GraphTables, episodes: list[Episode], num_agents: int, instruction_len: int) -> EpisodeTables:
+    """Starts (asymmetric pairing), goals and encoded instructions of every episode."""
+    if not episodes:
+        raise DataError("the split holds no episodes")
+    if world.vocab is None:
+        raise DataError(f"world {world.name} has no vocabulary (it needs a train split)")
+    p = len(episodes)
+    start_node = np.zeros((p, num_agents), dtype=np.int64)
+    start_view = np.zeros((p, num_agents), dtype=np.int64)
+    goal = np.zeros(p, dtype=np.int64)
+    paths = []
+    for e, ep in enumerate(episodes):
+        nodes = np.array([world.global_node(ep.scan, vp) for vp in ep.path], dtype=np.int64)
+        paths.append(nodes)
+        goal[e] = nodes[-1]
+        for a, s in enumerate(agent_start_indices(len(nodes), num_agents)):
+            start_node[e, a] = nodes[s]
+            if s == 0:
+                start_view[e, a] = start_view_index(ep.heading)
+            else:
+                # A later agent faces the way the reference path arrives at its start, as if it had walked there.
+                prev = nodes[s - 1]
+                slot = int(np.flatnonzero(tables.neighbors[prev, : tables.degree[prev]] == nodes[s])[0])
+                start_view[e, a] = tables.point_ids[prev, slot]
+    tokens, mask = world.vocab.encode_batch([ep.instruction for ep in episodes], max_len=instruction_len)
+    return EpisodeTables(
+        episodes=episodes,
+        start_node=start_node,
+        start_view=start_view,
+        goal=goal,
+        path_nodes=paths,
+        tokens=np.ascontiguousarray(tokens, dtype=np.int64),
+        token_mask=np.ascontiguousarray(mask, dtype=np.int8),
+    )

@@ -1,0 +1,428 @@
+"""The vectorized core: E episodes x N agents stepped at once in arrays.
+
+This is the single implementation of the dynamics; the PettingZoo ParallelEnv is a view of it
+at E = 1. Observation and info semantics are documented in docs/architecture.md.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+
+from coopvln_env.core.config import EnvConfig
+from coopvln_env.core.tables import build_episode_tables, build_graph_tables
+from coopvln_env.errors import ActionError, ConfigError, DataError
+from coopvln_env.metrics import SUCCESS_RADIUS_M
+from coopvln_env.world.geometry import NUM_HEADINGS, NUM_VIEWS
+
+_TABLE_CACHE_ATTR = "_coopvln_graph_tables"
+
+
+def graph_tables_for(world, max_candidates: int):
+    """Build the flat graph tables once per (world, K) and keep them on the world object."""
+    cache = world.__dict__.setdefault(_TABLE_CACHE_ATTR, {})
+    if max_candidates not in cache:
+        cache[max_candidates] = build_graph_tables(world, max_candidates)
+    return cache[max_candidates]
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """Mark an array that observations share as read-only, so no caller can corrupt the env."""
+    a.flags.writeable = False
+    return a
+
+
+def agent_ids(num_agents: int) -> list[str]:
+    return [f"agent_{i}" for i in range(num_agents)]
+
+
+class VectorCoopVLN:
+    """Batched cooperative VLN: ``num_envs`` episodes of ``config.num_agents`` agents each.
+
+    Args:
+        world: a :class:`coopvln_env.worlds.World` with features.
+        num_envs: E, the number of episodes stepped together.
+        config: the environment options (:class:`EnvConfig`).
+        seed: seed of the core's generator (episode draws); ``reset(seed=...)`` re-seeds it.
+    """
+
+    def __init__(self, world, num_envs: int = 1, config: EnvConfig | None = None, seed: int | None = None):
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ConfigError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        cfg = config or EnvConfig()
+        if world.features is None:
+            raise DataError(f"world {world.name} was loaded without features")
+        self.world = world
+        self.config = cfg
+        self.num_envs = num_envs
+        self.num_agents = n = cfg.num_agents
+        self.agents = agent_ids(n)
+        self.tables = t = graph_tables_for(world, cfg.max_candidates)
+        self.episodes = world.episodes(cfg.split)
+        self.ep = build_episode_tables(world, t, self.episodes, n, cfg.instruction_len)
+        self.K = k = cfg.max_candidates
+        self.STOP = k
+        feats = world.features.data
+        self.feature_dim = d = feats.shape[-1]
+        dtype = np.dtype(cfg.feature_dtype)
+        # Flat feature table (R*36 + 1, D); the last row is zeros and is what padded slots gather.
+        flat = np.zeros((feats.shape[0] * NUM_VIEWS + 1, d), dtype=dtype)
+        flat[:-1] = feats.reshape(-1, d)
+        self.feature_table = flat
+        self.pad_row = flat.shape[0] - 1
+        missing = np.flatnonzero(t.feature_row < 0)
+        used = np.unique(np.concatenate([self.ep.start_node.ravel(), self.ep.goal]))
+        if np.isin(used, missing).any():
+            raise DataError(f"features lack viewpoints used by split {cfg.split!r}")
+        self._feature_row = np.where(t.feature_row < 0, 0, t.feature_row)
+        self.msg_dim = d if cfg.message_source == "observation" else cfg.msg_dim
+        self.A = cfg.angle_feat_size
+        self._budget = -1 if cfg.budget is None else cfg.budget
+        self._partner_mask = ~np.eye(n, dtype=bool)
+        self._partner_index = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
+        self.single_observation_space = self._make_observation_space()
+        self.single_action_space = self._make_action_space()
+        self.np_random, self._seed = seeding.np_random(seed)
+        self._next_sequential = 0
+        self._alloc_state()
+        from coopvln_env.oracle import Oracle
+
+        self.oracle = Oracle(self)
+
+    # ----------------------------------------------------------------- spaces
+    def _make_observation_space(self) -> spaces.Dict:
+        cfg, k, d, n, a = self.config, self.K, self.feature_dim, self.num_agents, self.A
+        fdt = np.dtype(cfg.feature_dtype)
+        rows = self.feature_table.shape[0]
+        s: dict[str, spaces.Space] = {}
+        if cfg.obs_mode == "features":
+            s["view"] = spaces.Box(-np.inf, np.inf, (d,), fdt)
+            s["candidates"] = spaces.Box(-np.inf, np.inf, (k, d), fdt)
+        else:
+            s["view_row"] = spaces.Box(0, rows - 1, (1,), np.int64)
+            s["candidate_rows"] = spaces.Box(0, rows - 1, (k,), np.int64)
+        s["candidate_angles"] = spaces.Box(-1.0, 1.0, (k, a), np.float32)
+        s["move_mask"] = spaces.Box(0, 1, (k + 1,), np.int8)
+        s["send_mask"] = spaces.Box(0, 1, (2,), np.int8)
+        s["instruction"] = spaces.Box(0, len(self.world.vocab) - 1, (cfg.instruction_len,), np.int64)
+        s["instruction_mask"] = spaces.Box(0, 1, (cfg.instruction_len,), np.int8)
+        s["message"] = spaces.Box(-np.inf, np.inf, (self.msg_dim,), np.float32)
+        s["message_from"] = spaces.Box(0, 1, (n - 1,), np.int8)
+        s["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        s["step_fraction"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        if cfg.include_panorama:
+            if cfg.obs_mode == "features":
+                s["panorama"] = spaces.Box(-np.inf, np.inf, (NUM_VIEWS, d), fdt)
+            else:
+                s["panorama_rows"] = spaces.Box(0, rows - 1, (NUM_VIEWS,), np.int64)
+            s["panorama_angles"] = spaces.Box(-1.0, 1.0, (NUM_VIEWS, a), np.float32)
+        return spaces.Dict(s)
+
+    def _make_action_space(self) -> spaces.Dict:
+        s: dict[str, spaces.Space] = {"move": spaces.Discrete(self.K + 1), "send": spaces.Discrete(2)}
+        if self.config.message_source == "action":
+            s["message"] = spaces.Box(-np.inf, np.inf, (self.msg_dim,), np.float32)
+        return spaces.Dict(s)
+
+    # ------------------------------------------------------------------ state
+    # Per-agent state is kept flat, shape (B,) with B = E*N (agent n of env e at e*N + n), so that a
+    # step is a short, fixed list of gathers whatever E is. Arrays handed out in infos are never
+    # mutated afterwards: the step builds new ones, and _start copies before writing.
+    def _alloc_state(self) -> None:
+        e, n = self.num_envs, self.num_agents
+        b = e * n
+        t = self.tables
+        self.node = np.zeros(b, dtype=np.int64)
+        self.view = np.zeros(b, dtype=np.int64)
+        self.active = np.zeros(b, dtype=bool)
+        self.success = np.zeros(b, dtype=bool)
+        self.used = np.zeros(b, dtype=np.int64)
+        self.steps = np.zeros(b, dtype=np.int64)
+        self.goal = np.zeros(b, dtype=np.int64)
+        self.goal_local = np.zeros(b, dtype=np.int64)
+        self.dist = np.zeros(b)
+        self.episode_index = np.zeros(e, dtype=np.int64)
+        self.inbox = np.zeros((e, n, self.msg_dim), dtype=np.float32)
+        self.inbox_from = np.zeros((e, n, max(n - 1, 0)), dtype=np.int8)
+        self.instruction = np.zeros((e, n, self.config.instruction_len), dtype=np.int64)
+        self.instruction_mask = np.zeros((e, n, self.config.instruction_len), dtype=np.int8)
+        self.needs_reset = np.zeros(e, dtype=bool)
+        self._any_reset = False
+        self._false = np.zeros(b, dtype=bool)
+        # Static gathers: flat neighbour/point tables, and each node's row base in the square tables.
+        k = self.K
+        self._nbr_flat = t.neighbors.reshape(-1)
+        self._pid_flat = t.point_ids.reshape(-1)
+        self._row_base = t.block_offset + t.local * t.scan_size
+        self._cand_rows = np.where(t.move_mask[:, :k] == 1, self._feature_row[:, None] + t.point_ids, self.pad_row)
+        self._inactive_mask = np.zeros(k + 1, dtype=np.int8)
+        self._inactive_mask[k] = 1
+        self._send_rows = np.array([[1, 0], [1, 1]], dtype=np.int8)  # indexed by "may send now"
+        # Lookup tables for the scalar observations (cheaper than arithmetic on tiny arrays).
+        budget = max(self._budget, 0)
+        if self._budget > 0:
+            self._budget_left = ((budget - np.arange(budget + 1)) / budget).astype(np.float32)[:, None]
+        else:
+            self._budget_left = np.full((1, 1), 1.0 if self._budget < 0 else 0.0, dtype=np.float32)
+        self._step_fraction = (np.arange(self.config.max_steps + 1) / self.config.max_steps).astype(np.float32)[:, None]
+        self._silent_inbox = _frozen(np.zeros((e, n, self.msg_dim), dtype=np.float32))
+        self._silent_from = _frozen(np.zeros((e, n, max(n - 1, 0)), dtype=np.int8))
+
+    def _draw_episodes(self, count: int) -> np.ndarray:
+        p = len(self.episodes)
+        if self.config.episode_order == "sequential":
+            idx = (self._next_sequential + np.arange(count)) % p
+            self._next_sequential = int((self._next_sequential + count) % p)
+            return idx
+        return self.np_random.integers(0, p, size=count)
+
+    def _start(self, envs: np.ndarray, episode_idx: np.ndarray) -> None:
+        """Place the agents of ``envs`` at the starts of ``episode_idx``."""
+        n, t = self.num_agents, self.tables
+        ag = (envs[:, None] * n + np.arange(n)).ravel()
+        self.episode_index = self.episode_index.copy()
+        self.episode_index[envs] = episode_idx
+        for name, value in (
+            ("node", self.ep.start_node[episode_idx].ravel()),
+            ("view", self.ep.start_view[episode_idx].ravel()),
+            ("goal", np.repeat(self.ep.goal[episode_idx], n)),
+            ("active", True),
+            ("success", False),
+            ("used", 0),
+            ("steps", 0),
+        ):
+            arr = getattr(self, name).copy()
+            arr[ag] = value
+            setattr(self, name, arr)
+        self.goal_local = t.local[self.goal]
+        self.dist = self.dist.copy()
+        self.dist[ag] = t.distances[self._row_base[self.node[ag]] + self.goal_local[ag]]
+        self.inbox = self.inbox.copy()
+        self.inbox[envs] = 0.0
+        self.inbox_from = self.inbox_from.copy()
+        self.inbox_from[envs] = 0
+        # Instruction arrays change only here; observations share them read-only between resets.
+        self.instruction = self.instruction.copy()
+        self.instruction[envs] = self.ep.tokens[episode_idx][:, None]
+        _frozen(self.instruction)
+        self.instruction_mask = self.instruction_mask.copy()
+        self.instruction_mask[envs] = self.ep.token_mask[episode_idx][:, None]
+        _frozen(self.instruction_mask)
+        self.needs_reset = self.needs_reset.copy()
+        self.needs_reset[envs] = False
+        self._any_reset = bool(self.needs_reset.any())
+
+    def reset(self, seed: int | None = None, options: Mapping | None = None):
+        """Start every env on a new episode; returns ``(observations, infos)``."""
+        if seed is not None:
+            self.np_random, self._seed = seeding.np_random(seed)
+            self._next_sequential = 0
+        options = dict(options or {})
+        idx = options.pop("episode_indices", None)
+        if options:
+            # Gymnasium callers pass free-form options (PettingZoo's own tests do); say which we ignore.
+            warnings.warn(f"ignoring unknown reset option(s) {sorted(options)}; known: ['episode_indices']", stacklevel=2)
+        if idx is None:
+            idx = self._draw_episodes(self.num_envs)
+        else:
+            idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+            if idx.shape != (self.num_envs,):
+                raise ConfigError(f"episode_indices must hold {self.num_envs} indices, got shape {idx.shape}")
+            if idx.min() < 0 or idx.max() >= len(self.episodes):
+                raise ConfigError(f"episode_indices must lie in [0, {len(self.episodes)}) for split {self.config.split!r}")
+        self._start(np.arange(self.num_envs), idx)
+        f = self._false
+        return self._observe(), self._infos(f, f, f, np.ones(self.num_envs, dtype=bool))
+
+    # ------------------------------------------------------------------- step
+    def _bad_action(self, name: str, bad: np.ndarray, why: str) -> ActionError:
+        env_i, agent_i = divmod(int(np.flatnonzero(bad.reshape(-1))[0]), self.num_agents)
+        return ActionError(f"{self.agents[agent_i]} (env {env_i}): action field {name!r} {why}")
+
+    def _check_actions(self, actions: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        shape = (self.num_envs, self.num_agents)
+        try:
+            move, send = actions["move"], actions["send"]
+        except (KeyError, TypeError):
+            raise ActionError(f"actions must be a mapping with fields {sorted(self.single_action_space.spaces)}") from None
+        if len(actions) != len(self.single_action_space.spaces):
+            extra = sorted(set(actions) - set(self.single_action_space.spaces))
+            missing = sorted(set(self.single_action_space.spaces) - set(actions))
+            raise ActionError(f"actions need fields {sorted(self.single_action_space.spaces)}; missing {missing}, unexpected {extra}")
+        out = []
+        for name, a, hi in (("move", move, self.K), ("send", send, 1)):
+            a = np.asarray(a)
+            if a.shape != shape:
+                raise ActionError(f"action field {name!r} must have shape {shape}, got {a.shape}")
+            if a.dtype.kind not in "iub":
+                if a.dtype.kind == "f" and np.isfinite(a).all() and (a == np.round(a)).all():
+                    a = a.astype(np.int64)
+                else:
+                    raise ActionError(f"action field {name!r} must hold integers, got dtype {a.dtype}")
+            a = a.reshape(-1)
+            if a.min() < 0 or a.max() > hi:
+                raise self._bad_action(name, (a < 0) | (a > hi), f"is outside [0, {hi}]")
+            out.append(a)
+        msg = None
+        if self.config.message_source == "action":
+            msg = np.asarray(actions["message"])
+            if msg.shape != shape + (self.msg_dim,):
+                raise ActionError(f"action field 'message' must have shape {shape + (self.msg_dim,)}, got {msg.shape}")
+            if msg.dtype.kind != "f":
+                raise ActionError(f"action field 'message' must be floating point, got dtype {msg.dtype}")
+            if not np.isfinite(msg).all():
+                raise self._bad_action("message", ~np.isfinite(msg).all(axis=-1), "holds NaN or inf")
+        return out[0], out[1], msg
+
+    def step(self, actions: Mapping):
+        """Advance every env one step; returns ``(obs, rewards, terminated, truncated, infos)``.
+
+        Every returned array is batch-first with shape (E, N, ...).
+        """
+        return self._step_validated(*self._check_actions(actions))
+
+    def _step_validated(self, move: np.ndarray, send: np.ndarray, msg: np.ndarray | None):
+        """``step`` after validation: flat (B,) int64 move and send, (E, N, M) float32 message or None."""
+        cfg, t, k, n = self.config, self.tables, self.K, self.num_agents
+        resetting = self.needs_reset
+        active = self.active
+        if self._any_reset:
+            active = active & ~np.repeat(resetting, n)
+        node = self.node
+        is_stop = (move == k) & active
+        going = active & ~is_stop
+        is_move = (move < t.degree[node]) & going
+        illegal = going ^ is_move
+        if cfg.illegal_move == "raise" and np.count_nonzero(illegal):
+            raise self._bad_action("move", illegal, "is masked (a padded candidate slot)")
+        # Communication: what an agent sends describes its state before it moves.
+        wants = (send == 1) & active
+        transmitted = wants if self._budget < 0 else wants & (self.used < self._budget)
+        self.used = self.used + transmitted
+        if cfg.message_source == "observation":
+            msg = self.feature_table[self._feature_row[node] + self.view].astype(np.float32).reshape(self.num_envs, n, -1)
+        if n > 1:
+            self._deliver(transmitted.reshape(self.num_envs, n), msg)
+        # Moves.
+        flat = node * k + np.minimum(move, k - 1)
+        self.node = new_node = np.where(is_move, self._nbr_flat[flat], node)
+        self.view = np.where(is_move, self._pid_flat[flat], self.view)
+        self.steps = steps = self.steps + active
+        new_dist = t.distances[self._row_base[new_node] + self.goal_local]
+        success = is_stop & (new_dist < SUCCESS_RADIUS_M)
+        r = cfg.rewards
+        rewards = (self.dist - new_dist) * (r.progress * active)
+        if np.count_nonzero(is_stop):
+            rewards += np.where(success, r.success, r.failure) * is_stop
+            self.success = self.success | success
+        if r.message_cost:
+            rewards -= r.message_cost * transmitted
+        self.dist = new_dist
+        timed_out = (steps >= cfg.max_steps) & going
+        self.active = going ^ timed_out
+        if self._any_reset:
+            self._start(np.flatnonzero(resetting), self._draw_episodes(int(resetting.sum())))
+        if cfg.autoreset:
+            self.needs_reset = ~self.active.reshape(self.num_envs, n).any(axis=1)
+            self._any_reset = bool(self.needs_reset.any())
+        shape = (self.num_envs, n)
+        obs = self._observe()
+        infos = self._infos(transmitted, wants & ~transmitted, illegal, resetting)
+        return obs, rewards.astype(np.float32).reshape(shape), is_stop.reshape(shape), timed_out.reshape(shape), infos
+
+    def _deliver(self, transmitted: np.ndarray, msg: np.ndarray) -> None:
+        """Put this step's transmissions in every receiver's inbox for its next observation."""
+        n = self.num_agents
+        if not np.count_nonzero(transmitted):
+            self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
+            return
+        if n == 2:
+            self.inbox_from = transmitted[:, ::-1, None].astype(np.int8)
+            self.inbox = msg[:, ::-1] * transmitted[:, ::-1, None]
+            if self.inbox.dtype != np.float32:
+                self.inbox = self.inbox.astype(np.float32)
+            return
+        # Receivers average the messages that reached them (self excluded).
+        w = (transmitted[:, None, :] & self._partner_mask[None]).astype(np.float32)  # (E, recv, send)
+        self.inbox_from = np.take_along_axis(w, np.broadcast_to(self._partner_index, w.shape[:2] + (n - 1,)), 2).astype(np.int8)
+        count = w.sum(axis=2, keepdims=True)
+        self.inbox = np.matmul(w / np.maximum(count, 1.0), msg.astype(np.float32, copy=False))
+
+    # ------------------------------------------------------------ observation
+    def _observe(self) -> dict[str, np.ndarray]:
+        cfg, t, k = self.config, self.tables, self.K
+        e, n = self.num_envs, self.num_agents
+        node, view, active = self.node, self.view, self.active
+        base = self._feature_row[node]
+        heading_bin = view % NUM_HEADINGS
+        obs: dict[str, np.ndarray] = {}
+        if cfg.obs_mode == "features":
+            obs["view"] = self.feature_table[base + view].reshape(e, n, -1)
+            obs["candidates"] = self.feature_table[self._cand_rows[node]].reshape(e, n, k, -1)
+        else:
+            obs["view_row"] = (base + view).reshape(e, n, 1)
+            obs["candidate_rows"] = self._cand_rows[node].reshape(e, n, k)
+        ang = t.cand_angles[node * NUM_HEADINGS + heading_bin]
+        if self.A > 4:
+            ang = np.tile(ang, self.A // 4)
+        obs["candidate_angles"] = ang.reshape(e, n, k, self.A)
+        mm = t.move_mask[node]
+        if np.count_nonzero(active) != active.size:
+            mm[~active] = self._inactive_mask  # a finished agent can only STOP (a no-op)
+        obs["move_mask"] = mm.reshape(e, n, k + 1)
+        can_send = active if self._budget < 0 else active & (self.used < self._budget)
+        obs["send_mask"] = self._send_rows[can_send.view(np.int8)].reshape(e, n, 2)
+        obs["instruction"] = self.instruction
+        obs["instruction_mask"] = self.instruction_mask
+        obs["message"] = self.inbox
+        obs["message_from"] = self.inbox_from
+        left = self._budget_left[self.used] if self._budget > 0 else np.repeat(self._budget_left, e * n, axis=0)
+        obs["budget_left"] = left.reshape(e, n, 1)
+        obs["step_fraction"] = self._step_fraction[self.steps].reshape(e, n, 1)
+        if cfg.include_panorama:
+            pano_rows = base[:, None] + np.arange(NUM_VIEWS)
+            if cfg.obs_mode == "features":
+                obs["panorama"] = self.feature_table[pano_rows].reshape(e, n, NUM_VIEWS, -1)
+            else:
+                obs["panorama_rows"] = pano_rows.reshape(e, n, NUM_VIEWS)
+            pa = t.pano_angles[heading_bin]
+            if self.A > 4:
+                pa = np.tile(pa, self.A // 4)
+            obs["panorama_angles"] = pa.reshape(e, n, NUM_VIEWS, self.A)
+        return obs
+
+    def _infos(self, transmitted, blocked, illegal, reset) -> dict[str, np.ndarray]:
+        shape = (self.num_envs, self.num_agents)
+        return {
+            "active": self.active.reshape(shape),
+            "episode_index": self.episode_index,
+            "step": self.steps.reshape(shape),
+            "viewpoint": self.node.reshape(shape),
+            "view_index": self.view.reshape(shape),
+            "transmitted": transmitted.reshape(shape),
+            "send_blocked": blocked.reshape(shape),
+            "transmissions_used": self.used.reshape(shape),
+            "illegal_move": illegal.reshape(shape),
+            "success": self.success.reshape(shape),
+            "distance_to_goal": self.dist.reshape(shape),  # privileged: for evaluation only
+            "reset": reset,
+        }
+
+    # ---------------------------------------------------------------- helpers
+    def episode(self, env: int = 0):
+        """The Episode env ``env`` is running."""
+        return self.episodes[int(self.episode_index[env])]
+
+    def viewpoint_ids(self, env: int = 0) -> list[str]:
+        """Current viewpoint id of each agent of env ``env``."""
+        n = self.num_agents
+        return [self.world.viewpoint_names[int(g)] for g in self.node[env * n : (env + 1) * n]]
+
+    def heading_of(self, view_index: int) -> tuple[float, float]:
+        """(heading, elevation) in radians of a view index, for trajectory records."""
+        return (view_index % NUM_HEADINGS) * math.pi / 6, (view_index // NUM_HEADINGS - 1) * math.pi / 6

@@ -1,0 +1,1 @@
+"""R2R data: tokenizer and vocabulary, episodes."""

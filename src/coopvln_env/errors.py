@@ -1,0 +1,33 @@
+"""Errors raised for bad input.
+
+Every message names what is wrong and where (the file, the scan, the viewpoint, the agent or
+the field), so that a user can fix the input without reading our code.
+"""
+
+from __future__ import annotations
+
+
+class CoopVLNError(Exception):
+    """Base class of every error this package raises on purpose."""
+
+
+class DataError(CoopVLNError, ValueError):
+    """A data file (graph, episodes, features, world) is missing or malformed."""
+
+    def __init__(self, message: str, *, path: object | None = None, item: object | None = None):
+        where = []
+        if path is not None:
+            where.append(f"file {path}")
+        if item is not None:
+            where.append(f"item {item}")
+        super().__init__(f"{message} ({', '.join(where)})" if where else message)
+        self.path = path
+        self.item = item
+
+
+class ConfigError(CoopVLNError, ValueError):
+    """An environment or run configuration is invalid (unknown key, bad value)."""
+
+
+class ActionError(CoopVLNError, ValueError):
+    """An action lies outside the action space; the message names the agent and the field."""

@@ -1,0 +1,418 @@
+"""Geometric per-view features computed from the Matterport connectivity files alone.
+
+The Matterport3D images need a licence, so a checkout may have the real graphs and the real R2R
+instructions but no visual features. These features stand in for them: for every viewpoint and
+each of its 36 views they describe what lies in that direction, using only the camera positions
+and the ``unobstructed`` / ``visible`` matrices of the connectivity JSON. That is enough to ground
+much of R2R's language ("go up the stairs", "walk down the long hallway", "turn into the open
+room on your left") without a single pixel.
+
+Geometry (VLN-CONVENTIONS section 2): view ``ix`` has heading ``(ix % 12) * 30`` deg, clockwise
+from +y (direction ``(sin h, cos h)``), and elevation ``(ix // 12 - 1) * 30`` deg. A viewpoint at
+displacement ``(dx, dy, dz)`` has heading ``atan2(dx, dy)`` and elevation
+``atan2(dz, hypot(dx, dy))``. It is *in* view ``ix`` when its horizontal angle to the view centre
+is at most 40 deg (the simulator's navigable-location rule, ``vfov * W / H / 2``) and its
+elevation snaps to the view's row (-30 deg if below -15 deg, +30 deg if above +15 deg, else 0), as
+the candidate rule assigns elevation. With a 40 deg half-width and 30 deg spacing each viewpoint
+falls in two or three adjacent headings of its row, so the features vary smoothly with heading.
+
+Three sets of other viewpoints are described (never the viewpoint itself):
+
+* *navigable*: ``unobstructed`` and both ends included (the graph's neighbours);
+* *visible*: ``visible`` but not navigable, any viewpoint of the file, included or not (line of
+  sight to a camera position means free floor in that direction: an open area, a corridor);
+* *seen*: navigable or visible (line of sight, used for the free-space extent).
+
+Feature layout (``GEOMETRIC_DIM`` = 24). Values are scaled to roughly [0, 1] ([-1, 1] for signed
+ones). Counts of the (sometimes many) visible viewpoints use ``lg(c, s) = log1p(c) / log1p(s)``,
+and long distances use the saturating ``sat(d, s) = d / (d + s)`` (in [0, 1), 0.5 at d = s),
+because a few halls and atria see viewpoints 50-80 m away and would otherwise dominate. "0 if
+none" means the set is empty in that view.
+
+====  ====================  =====================================================================
+dim   name                  meaning
+====  ====================  =====================================================================
+0     nav_count             navigable neighbours in the view / 2
+1     nav_aligned           sum over them of the triangular weight 1 - |rel heading| / 40 deg
+2     nav_near              exp(-d / 2.5 m) for the nearest one (3-D distance d); 0 if none
+3     nav_offset            signed rel heading of the best-aligned one / 40 deg (+ = right); 0 if none
+4     nav_dist              sat(mean 3-D distance to them, 3 m); 0 if none
+5     nav_up                largest rise dz > 0 towards one of them / 1 m (stairs up), <= 3
+6     nav_down              largest drop -dz > 0 / 1 m (stairs down), <= 3
+7     vis_count             lg(visible-not-navigable viewpoints in the view, 8)
+8     vis_aligned           lg(sum of their triangular weights, 4)
+9     vis_near              exp(-d / 2.5 m) for the nearest one; 0 if none
+10    vis_dist              sat(mean 3-D distance to them, 5 m); 0 if none
+11    vis_dz                mean height change towards them / 1 m, clipped to [-3, 3]; 0 if none
+12    free_space            sat(largest distance to a seen viewpoint in the view, 5 m): open extent
+13    seen_fraction         seen / all other viewpoints in the view (1 = open, 0 = walled); 0 if none
+14    extent                sat(largest distance to any viewpoint in the view, seen or not, 5 m)
+15    col_nav_count         navigable neighbours within 40 deg of the heading, any elevation / 2
+16    col_vis_count         lg(visible-not-navigable viewpoints within 40 deg, any elevation, 8)
+17    col_free_space        sat(largest distance to a seen viewpoint within 40 deg, any elevation, 5 m)
+18    row_down              1 for views 0-11 (elevation -30 deg)
+19    row_horizon           1 for views 12-23
+20    row_up                1 for views 24-35
+21    degree                node degree / 5 (same in all 36 views)
+22    seen_total            lg(seen viewpoints of the node, 32) (same in all views)
+23    mean_edge             mean navigable edge length / 3 m (same in all views); 0 if isolated
+====  ====================  =====================================================================
+
+The features depend only on the connectivity files, so they are identical on every machine and
+cost about a second for all 72 local scans; they are not cached.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.features.table import (
+    NUM_VIEWS,
+    FeatureTable,
+    Key,
+    log_skipped,
+    normalize_keys,
+    raise_if_missing,
+    storage_dtype,
+)
+
+logger = logging.getLogger(__name__)
+
+GEOMETRIC_VERSION = 1
+"""Bump when the layout or any constant below changes (so stored results can say which)."""
+
+GEOMETRIC_FEATURE_NAMES: tuple[str, ...] = (
+    "nav_count",
+    "nav_aligned",
+    "nav_near",
+    "nav_offset",
+    "nav_dist",
+    "nav_up",
+    "nav_down",
+    "vis_count",
+    "vis_aligned",
+    "vis_near",
+    "vis_dist",
+    "vis_dz",
+    "free_space",
+    "seen_fraction",
+    "extent",
+    "col_nav_count",
+    "col_vis_count",
+    "col_free_space",
+    "row_down",
+    "row_horizon",
+    "row_up",
+    "degree",
+    "seen_total",
+    "mean_edge",
+)
+GEOMETRIC_DIM = len(GEOMETRIC_FEATURE_NAMES)
+"""Width D of the geometric features (24)."""
+
+GEOMETRIC_SPEC = "geometric"
+"""The `load_features` spec that selects these features."""
+
+VIEW_HALF_WIDTH_RAD = math.radians(40.0)
+"""Horizontal half field of view: vfov * W / H / 2 = 60 * 640 / 480 / 2 deg."""
+ELEVATION_SNAP_RAD = math.radians(15.0)
+"""Elevations beyond +-15 deg snap to the up / down row (candidate rule)."""
+HEADING_STEP_RAD = math.radians(30.0)
+
+NAV_COUNT_SCALE = 2.0
+VIS_COUNT_SCALE = 8.0
+VIS_ALIGNED_SCALE = 4.0
+NEAR_DECAY_M = 2.5
+NAV_DIST_SCALE_M = 3.0
+FAR_DIST_SCALE_M = 5.0
+DZ_SCALE_M = 1.0
+DZ_CLIP = 3.0
+DEGREE_SCALE = 5.0
+SEEN_TOTAL_SCALE = 32.0
+EDGE_SCALE_M = 3.0
+
+_ANGLE_EPS = 1e-9  # so a viewpoint exactly 40 deg off-centre counts, as in the simulator (<=)
+
+
+@dataclass(frozen=True)
+class ScanConnectivity:
+    """Everything in one ``{scan}_connectivity.json``, including excluded viewpoints.
+
+    Unlike `NavGraph`, which keeps only graph nodes, this keeps every panorama of the file:
+    the geometric features need the positions and ``visible`` rows of viewpoints that are not
+    in the graph.
+
+    Attributes:
+        scan: scan id.
+        path: the JSON file.
+        viewpoints: ``image_id`` of each entry, in file order.
+        index: viewpoint id -> file index.
+        positions: ``(N, 3)`` float64 camera centres (pose[3], pose[7], pose[11]), metres, z up.
+        included: ``(N,)`` bool.
+        unobstructed: ``(N, N)`` bool, navigable transitions as stored.
+        visible: ``(N, N)`` bool, line of sight as stored.
+    """
+
+    scan: str
+    path: Path
+    viewpoints: tuple[str, ...]
+    positions: np.ndarray
+    included: np.ndarray
+    unobstructed: np.ndarray
+    visible: np.ndarray
+    index: dict[str, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "index", {vp: i for i, vp in enumerate(self.viewpoints)})
+
+    @property
+    def navigable(self) -> np.ndarray:
+        """``(N, N)`` bool: the graph's edges (unobstructed, both ends included, no self loop)."""
+        nav: np.ndarray = self.unobstructed & self.included[:, None] & self.included[None, :]
+        np.fill_diagonal(nav, False)
+        return nav
+
+    def graph_nodes(self) -> np.ndarray:
+        """File indices of the graph nodes: included viewpoints with an included neighbour."""
+        return np.flatnonzero(self.included & self.navigable.any(axis=1))
+
+
+def connectivity_path(connectivity_dir: str | Path, scan: str) -> Path:
+    """Path of one scan's connectivity JSON inside ``connectivity_dir``."""
+    return Path(connectivity_dir) / f"{scan}_connectivity.json"
+
+
+def load_scan_connectivity(connectivity_dir: str | Path, scan: str) -> ScanConnectivity:
+    """Parse one ``{scan}_connectivity.json`` into arrays.
+
+    Raises:
+        DataError: naming the file (and the entry) for a missing file, invalid JSON or a
+            malformed entry (missing field, pose not 16 numbers, matrix rows of the wrong length).
+    """
+    path = connectivity_path(connectivity_dir, scan)
+    if not path.is_file():
+        raise DataError(f"connectivity file for scan {scan!r} not found", path=path)
+    try:
+        with path.open("r", encoding="utf-8") as handle:
+            entries = json.load(handle)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"cannot parse connectivity JSON: {exc}", path=path) from exc
+    if not isinstance(entries, list) or not entries:
+        raise DataError("connectivity JSON must be a non-empty list of viewpoints", path=path)
+    n = len(entries)
+    viewpoints: list[str] = []
+    poses = np.empty((n, 16), dtype=np.float64)
+    included = np.empty(n, dtype=bool)
+    unobstructed = np.empty((n, n), dtype=bool)
+    visible = np.empty((n, n), dtype=bool)
+    for i, entry in enumerate(entries):
+        try:
+            viewpoint = entry["image_id"]
+            if not isinstance(viewpoint, str) or not viewpoint:
+                raise TypeError("image_id must be a non-empty string")
+            poses[i] = entry["pose"]
+            included[i] = bool(entry["included"])
+            unobstructed[i] = entry["unobstructed"]
+            visible[i] = entry["visible"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DataError(
+                f"malformed connectivity entry {i}: {exc!r}",
+                path=path,
+                item=entry.get("image_id", i) if isinstance(entry, dict) else i,
+            ) from exc
+        viewpoints.append(viewpoint)
+    if len(set(viewpoints)) != n:
+        raise DataError("connectivity JSON lists a viewpoint twice", path=path)
+    positions = poses[:, [3, 7, 11]]
+    if not np.isfinite(positions).all():
+        bad = int(np.flatnonzero(~np.isfinite(positions).all(axis=1))[0])
+        raise DataError("viewpoint position is not finite", path=path, item=viewpoints[bad])
+    return ScanConnectivity(
+        scan=scan,
+        path=path,
+        viewpoints=tuple(viewpoints),
+        positions=positions,
+        included=included,
+        unobstructed=unobstructed,
+        visible=visible,
+    )
+
+
+def load_raw_connectivity(connectivity_dir: str | Path, scans: Iterable[str]) -> dict[str, ScanConnectivity]:
+    """Parse the connectivity JSON of each scan (see `load_scan_connectivity`), in the given order."""
+    return {scan: load_scan_connectivity(connectivity_dir, scan) for scan in dict.fromkeys(scans)}
+
+
+def _lg(count: np.ndarray, scale: float) -> np.ndarray:
+    """Log-compressed count: 1 at ``scale``, slowly growing beyond it."""
+    compressed: np.ndarray = np.log1p(count) / math.log1p(scale)
+    return compressed
+
+
+def _sat(distance: np.ndarray, scale: float) -> np.ndarray:
+    """Saturating distance in [0, 1): 0.5 at ``scale``."""
+    saturated: np.ndarray = distance / (distance + scale)
+    return saturated
+
+
+def _masked_max(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Max of ``values`` over the last axis where ``mask``; 0 where the mask is empty."""
+    maxima: np.ndarray = np.where(mask, values, 0.0).max(axis=-1, initial=0.0)
+    return maxima
+
+
+def scan_geometric_features(conn: ScanConnectivity, rows: np.ndarray) -> np.ndarray:
+    """Geometric features of some viewpoints of one scan.
+
+    Args:
+        conn: the parsed connectivity file.
+        rows: ``(E,)`` file indices of the viewpoints to describe.
+
+    Returns:
+        ``(E, 36, GEOMETRIC_DIM)`` float32, layout in the module docstring.
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    e, n = rows.size, len(conn.viewpoints)
+    out = np.zeros((e, NUM_VIEWS, GEOMETRIC_DIM), dtype=np.float32)
+    if e == 0:
+        return out
+
+    delta = conn.positions[None, :, :] - conn.positions[rows][:, None, :]  # (E, N, 3)
+    dx, dy, dz = delta[..., 0], delta[..., 1], delta[..., 2]
+    horizontal = np.hypot(dx, dy)
+    dist = np.sqrt(horizontal**2 + dz**2).astype(np.float32)
+    heading = np.arctan2(dx, dy)
+    elevation = np.arctan2(dz, horizontal)
+    dz32 = dz.astype(np.float32)
+
+    others = np.arange(n)[None, :] != rows[:, None]  # (E, N)
+    nav = conn.navigable[rows]
+    seen = (conn.visible[rows] | nav) & others
+    vis = seen & ~nav
+
+    # Heading windows: (E, 12, N) relative heading of every viewpoint to each view centre.
+    centres = np.arange(12) * HEADING_STEP_RAD
+    rel = heading[:, None, :] - centres[None, :, None]
+    rel = (rel + np.pi) % (2.0 * np.pi) - np.pi
+    abs_rel = np.abs(rel)
+    in_window = abs_rel <= VIEW_HALF_WIDTH_RAD + _ANGLE_EPS  # (E, 12, N)
+    weight = np.where(in_window, 1.0 - abs_rel / VIEW_HALF_WIDTH_RAD, 0.0).astype(np.float32)
+    weight = np.clip(weight, 0.0, 1.0)
+
+    row_bin = np.where(elevation < -ELEVATION_SNAP_RAD, 0, np.where(elevation > ELEVATION_SNAP_RAD, 2, 1))
+    in_row = row_bin[:, None, :] == np.arange(3)[None, :, None]  # (E, 3, N)
+    # View ix = 12 * l + k: broadcast (E, 3, 1, N) x (E, 1, 12, N) -> (E, 3, 12, N) -> (E, 36, N).
+    in_view = (in_row[:, :, None, :] & in_window[:, None, :, :]).reshape(e, NUM_VIEWS, n)
+    weight_view = np.broadcast_to(weight[:, None, :, :], (e, 3, 12, n)).reshape(e, NUM_VIEWS, n)
+    rel_view = np.broadcast_to(rel[:, None, :, :], (e, 3, 12, n)).reshape(e, NUM_VIEWS, n)
+
+    dist_v = dist[:, None, :]
+    dz_v = dz32[:, None, :]
+
+    # Navigable neighbours in each view.
+    m = in_view & nav[:, None, :]
+    count = m.sum(axis=-1)
+    has = count > 0
+    out[..., 0] = count / NAV_COUNT_SCALE
+    out[..., 1] = np.where(m, weight_view, 0.0).sum(axis=-1)
+    nearest = np.where(m, dist_v, np.inf).min(axis=-1, initial=np.inf)
+    out[..., 2] = np.exp(-nearest / NEAR_DECAY_M)  # exp(-inf) = 0 where none
+    best = np.where(m, weight_view, -1.0).argmax(axis=-1)
+    offset = np.take_along_axis(rel_view, best[..., None], axis=-1)[..., 0] / VIEW_HALF_WIDTH_RAD
+    out[..., 3] = np.where(has, offset, 0.0)
+    out[..., 4] = _sat(np.where(m, dist_v, 0.0).sum(axis=-1) / np.maximum(count, 1), NAV_DIST_SCALE_M)
+    out[..., 5] = np.minimum(_masked_max(dz_v, m) / DZ_SCALE_M, DZ_CLIP)
+    out[..., 6] = np.minimum(_masked_max(-dz_v, m) / DZ_SCALE_M, DZ_CLIP)
+
+    # Visible-but-not-navigable viewpoints in each view.
+    m = in_view & vis[:, None, :]
+    count = m.sum(axis=-1)
+    out[..., 7] = _lg(count, VIS_COUNT_SCALE)
+    out[..., 8] = _lg(np.where(m, weight_view, 0.0).sum(axis=-1), VIS_ALIGNED_SCALE)
+    nearest = np.where(m, dist_v, np.inf).min(axis=-1, initial=np.inf)
+    out[..., 9] = np.exp(-nearest / NEAR_DECAY_M)
+    out[..., 10] = _sat(np.where(m, dist_v, 0.0).sum(axis=-1) / np.maximum(count, 1), FAR_DIST_SCALE_M)
+    mean_dz = np.where(m, dz_v, 0.0).sum(axis=-1) / np.maximum(count, 1)
+    out[..., 11] = np.clip(mean_dz / DZ_SCALE_M, -DZ_CLIP, DZ_CLIP)
+
+    # Free space and occlusion in each view.
+    m_seen = in_view & seen[:, None, :]
+    m_all = in_view & others[:, None, :]
+    out[..., 12] = _sat(_masked_max(dist_v, m_seen), FAR_DIST_SCALE_M)
+    n_all = m_all.sum(axis=-1)
+    out[..., 13] = m_seen.sum(axis=-1) / np.maximum(n_all, 1)
+    out[..., 14] = _sat(_masked_max(dist_v, m_all), FAR_DIST_SCALE_M)
+
+    # Heading columns (any elevation), repeated over the three rows.
+    col_nav = (in_window & nav[:, None, :]).sum(axis=-1) / NAV_COUNT_SCALE  # (E, 12)
+    col_vis = _lg((in_window & vis[:, None, :]).sum(axis=-1), VIS_COUNT_SCALE)
+    col_free = _sat(_masked_max(dist[:, None, :], in_window & seen[:, None, :]), FAR_DIST_SCALE_M)
+    out[..., 15] = np.tile(col_nav, (1, 3))
+    out[..., 16] = np.tile(col_vis, (1, 3))
+    out[..., 17] = np.tile(col_free, (1, 3))
+
+    # Elevation row indicator.
+    for level in range(3):
+        out[:, 12 * level : 12 * (level + 1), 18 + level] = 1.0
+
+    # Node-level context.
+    degree = nav.sum(axis=-1)
+    out[..., 21] = (degree / DEGREE_SCALE)[:, None]
+    out[..., 22] = _lg(seen.sum(axis=-1), SEEN_TOTAL_SCALE)[:, None]
+    mean_edge = np.where(nav, dist, 0.0).sum(axis=-1) / np.maximum(degree, 1)
+    out[..., 23] = (mean_edge / EDGE_SCALE_M)[:, None]
+    return out
+
+
+def compute_geometric_features(
+    connectivity_dir: str | Path,
+    expected_keys: Iterable[Sequence[str]],
+    *,
+    dim: int | None = None,
+    dtype: object = "float32",
+) -> FeatureTable:
+    """Geometric features (module docstring) for the expected keys.
+
+    Args:
+        connectivity_dir: folder of ``{scan}_connectivity.json`` files.
+        expected_keys: ``(scan, viewpoint)`` of each wanted row, in row order; the scans to read
+            are taken from these keys.
+        dim: None or `GEOMETRIC_DIM` (the width is fixed by the layout).
+        dtype: storage dtype, ``"float32"`` or ``"float16"``.
+
+    Returns:
+        A table whose row r is ``expected_keys[r]``; viewpoints of the files that are not expected
+        (excluded or isolated ones) are counted in ``skipped_rows`` and logged at INFO.
+
+    Raises:
+        ConfigError: for a ``dim`` other than `GEOMETRIC_DIM` or a bad dtype.
+        DataError: naming the file for a missing / malformed connectivity JSON, and listing the
+            expected viewpoints a file lacks.
+    """
+    if dim is not None and dim != GEOMETRIC_DIM:
+        raise ConfigError(f"geometric features have dim {GEOMETRIC_DIM} (fixed layout), got dim={dim}")
+    keys = normalize_keys(expected_keys)
+    target = storage_dtype(dtype)
+    data = np.empty((len(keys), NUM_VIEWS, GEOMETRIC_DIM), dtype=target)
+
+    by_scan: dict[str, list[int]] = {}
+    for r, (scan, _) in enumerate(keys):
+        by_scan.setdefault(scan, []).append(r)
+    skipped = 0
+    for scan, table_rows in by_scan.items():
+        conn = load_scan_connectivity(connectivity_dir, scan)
+        scan_keys: list[Key] = [keys[r] for r in table_rows]
+        file_rows = np.array([conn.index.get(vp, -1) for _, vp in scan_keys], dtype=np.int64)
+        raise_if_missing(file_rows >= 0, scan_keys, conn.path)
+        data[table_rows] = scan_geometric_features(conn, file_rows)
+        skipped += len(conn.viewpoints) - len(table_rows)
+    log_skipped(f"geometric features from {connectivity_dir}", skipped, len(keys))
+    return FeatureTable(keys, data, source=GEOMETRIC_SPEC, skipped_rows=skipped)

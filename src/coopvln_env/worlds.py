@@ -1,0 +1,159 @@
+"""A world = navigation graphs + episode splits + per-view features + vocabulary.
+
+The procedural default and real R2R data go through the same loading path: the procedural
+generator writes Matterport connectivity JSON, R2R JSON and a feature file, and
+:func:`load_world` reads either from disk.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from coopvln_env.data.episodes import Episode, episodes_from_items, find_splits, read_r2r_items, validate_item_on_graphs
+from coopvln_env.data.tokenizer import Vocab
+from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.features import FeatureTable, load_features
+from coopvln_env.world.navgraph import NavGraph, load_connectivity_dir
+
+logger = logging.getLogger(__name__)
+
+WORLD_KINDS = ("procedural", "r2r")
+
+
+@dataclass(eq=False)
+class World:
+    """Everything an environment needs, loaded once and shared by every env built on it.
+
+    Attributes:
+        name: a short description (``procedural(seed=0)`` or ``r2r``).
+        graphs: scan -> NavGraph, in sorted scan order; global node id = ``node_offset[scan] + node``.
+        splits: split name -> episodes.
+        features: per-view features of every graph node of ``feature_scans`` (None: graphs only).
+        vocab: instruction vocabulary built from the train split.
+        source: where the files came from (directories), for provenance in run records.
+    """
+
+    name: str
+    graphs: dict[str, NavGraph]
+    splits: dict[str, list[Episode]]
+    features: FeatureTable | None
+    vocab: Vocab | None
+    source: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.scans = list(self.graphs)
+        sizes = np.array([self.graphs[s].num_nodes for s in self.scans], dtype=np.int64)
+        offsets = np.concatenate([[0], np.cumsum(sizes)])
+        self.node_offset = {s: int(o) for s, o in zip(self.scans, offsets)}
+        self.num_nodes = int(offsets[-1])
+        self.viewpoint_names = [vp for s in self.scans for vp in self.graphs[s].viewpoints]
+        self.scan_of_node = np.repeat(np.arange(len(self.scans)), sizes)
+
+    def episodes(self, split: str) -> list[Episode]:
+        try:
+            return self.splits[split]
+        except KeyError:
+            raise ConfigError(f"unknown split {split!r}; this world has {sorted(self.splits)}") from None
+
+    def global_node(self, scan: str, viewpoint: str) -> int:
+        return self.node_offset[scan] + self.graphs[scan].node(viewpoint)
+
+    def viewpoint_of(self, global_node: int) -> tuple[str, str]:
+        """(scan, viewpoint) of a global node id."""
+        return self.scans[int(self.scan_of_node[global_node])], self.viewpoint_names[global_node]
+
+
+def _feature_keys(graphs: dict[str, NavGraph], scans: list[str]) -> list[tuple[str, str]]:
+    return [(s, vp) for s in scans for vp in graphs[s].viewpoints]
+
+
+def load_world(
+    world: str | None = None,
+    *,
+    world_seed: int = 0,
+    procedural_config=None,
+    connectivity_dir: str | Path | None = None,
+    r2r_dir: str | Path | None = None,
+    features: str | Path | None = None,
+    feature_dtype: str = "float32",
+    splits: list[str] | None = None,
+    load_features_: bool = True,
+) -> World:
+    """Load a world from the world flags shared by every CLI command and env constructor.
+
+    Args:
+        world: ``"procedural"`` (the embedded default) or ``"r2r"`` (real data). Inferred as
+            ``"r2r"`` when a connectivity or R2R directory is given.
+        world_seed: seed of the procedural world.
+        procedural_config: a full ``ProceduralConfig`` (overrides ``world_seed``).
+        connectivity_dir: directory of ``{scan}_connectivity.json`` (real data).
+        r2r_dir: directory of ``R2R_{split}.json`` (real data).
+        features: ``"geometric"``, a feature file (.tsv, .h5/.hdf5, .npz), or None for the
+            world's default (the procedural world's own features; geometric for real data).
+        feature_dtype: storage dtype of the feature table, ``"float32"`` or ``"float16"``.
+        splits: split names to load (default: every split found).
+        load_features_: False to skip features (statistics only).
+    """
+    if world is None:
+        world = "r2r" if (connectivity_dir is not None or r2r_dir is not None) else "procedural"
+    if world not in WORLD_KINDS:
+        raise ConfigError(f"unknown world {world!r}; choose one of {WORLD_KINDS}")
+    if world == "procedural":
+        if connectivity_dir is not None or r2r_dir is not None:
+            raise ConfigError("--connectivity/--r2r select real data; they cannot be combined with world='procedural'")
+        from coopvln_env.procedural import ProceduralConfig, ensure_procedural_world
+
+        cfg = procedural_config if procedural_config is not None else ProceduralConfig(seed=world_seed)
+        root = ensure_procedural_world(cfg)
+        connectivity_dir, r2r_dir = root / "connectivity", root / "r2r"
+        default_features: str | Path = root / "features" / "procedural_features.npz"
+        name = f"procedural(seed={cfg.seed})"
+    else:
+        if connectivity_dir is None or r2r_dir is None:
+            raise ConfigError("world='r2r' needs both connectivity_dir and r2r_dir")
+        default_features = "geometric"
+        name = "r2r"
+
+    graphs = load_connectivity_dir(connectivity_dir)
+    split_files = find_splits(r2r_dir)
+    wanted = list(split_files) if splits is None else list(splits)
+    for s in wanted:
+        if s not in split_files:
+            raise ConfigError(f"unknown split {s!r}; {r2r_dir} holds {sorted(split_files)}")
+    episodes: dict[str, list[Episode]] = {}
+    for s in wanted:
+        items = read_r2r_items(split_files[s])
+        for item in items:
+            validate_item_on_graphs(item, graphs, split_files[s])
+        episodes[s] = episodes_from_items(items, s)
+
+    vocab = None
+    if "train" in split_files:
+        train = episodes["train"] if "train" in episodes else episodes_from_items(read_r2r_items(split_files["train"]), "train")
+        vocab = Vocab.build([e.instruction for e in train])
+    else:
+        logger.warning("%s has no R2R_train.json: no vocabulary can be built", r2r_dir)
+
+    table = None
+    if load_features_:
+        used = sorted({e.scan for eps in episodes.values() for e in eps}) or list(graphs)
+        spec = default_features if features is None else features
+        table = load_features(spec, _feature_keys(graphs, used), connectivity_dir=connectivity_dir, dtype=feature_dtype)
+    return World(
+        name=name,
+        graphs=graphs,
+        splits=episodes,
+        features=table,
+        vocab=vocab,
+        source={"connectivity_dir": str(connectivity_dir), "r2r_dir": str(r2r_dir), "features": str(features or default_features)},
+    )
+
+
+def require_features(world: World) -> FeatureTable:
+    if world.features is None:
+        raise DataError(f"world {world.name} was loaded without features")
+    return world.features
