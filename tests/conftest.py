@@ -28,3 +28,30 @@ def connectivity_dir() -> Path:
 def r2r_dir() -> Path:
     """The real R2R splits (train, val_seen, val_unseen)."""
     return _require(R2R_DIR)
+
+
+@pytest.fixture(scope="session")
+def line_world_dirs(tmp_path_factory):
+    """A tiny corridor world in the real formats (connectivity JSON, R2R JSON, .npz features)."""
+    from tests.helpers import line_world, write_npz_features
+
+    root = tmp_path_factory.mktemp("line_world")
+    conn, r2r = line_world(root)
+    feats = write_npz_features(root / "features.npz", [("line", f"vp{i}") for i in range(8)])
+    return conn, r2r, feats
+
+
+@pytest.fixture(scope="session")
+def line_world_obj(line_world_dirs):
+    from coopvln_env.worlds import load_world
+
+    conn, r2r, feats = line_world_dirs
+    return load_world("r2r", connectivity_dir=conn, r2r_dir=r2r, features=feats)
+
+
+@pytest.fixture(scope="session")
+def real_world(connectivity_dir, r2r_dir):
+    """Real graphs and R2R splits with geometric features."""
+    from coopvln_env.worlds import load_world
+
+    return load_world("r2r", connectivity_dir=connectivity_dir, r2r_dir=r2r_dir, features="geometric")

@@ -73,6 +73,7 @@ class StepRecord:
 
     slot: np.ndarray
     episode_index: np.ndarray
+    env_step: np.ndarray  # (E,) steps since the env's episode started (its loop step)
     step: np.ndarray
     active: np.ndarray
     move: np.ndarray
@@ -139,6 +140,8 @@ class CoopAgent:
         self._needs_start = np.zeros(0, dtype=bool)
         self._done = np.zeros((0, 0), dtype=bool)
         self._step = np.zeros((0, 0), dtype=np.int64)
+        self._env_step = np.zeros(0, dtype=np.int64)
+        self._started = np.zeros(0, dtype=bool)
         self._book: _Book | None = None
         self._agent_ids: list[str] | None = None
         self.input_seconds = 0.0
@@ -160,6 +163,7 @@ class CoopAgent:
         if self._book is not None:
             self._book.slot[mask & self._started] += 1
             self._book.episode_index[mask] = -1
+        self._started[mask] = False  # counted once, even if reset twice before the next act
         self.gate.reset(mask)
 
     def set_episode_indices(self, episode_index: np.ndarray) -> None:
@@ -190,6 +194,7 @@ class CoopAgent:
         self._started = np.zeros(e, dtype=bool)
         self._done = np.zeros((e, n), dtype=bool)
         self._step = np.zeros((e, n), dtype=np.int64)
+        self._env_step = np.zeros(e, dtype=np.int64)
         b = e * n
         idx = torch.arange(n, device=self.device).repeat(e)
         self._state = self.backbone.initial_state(b, idx)
@@ -245,6 +250,7 @@ class CoopAgent:
         self._started[envs] = True
         self._done[envs] = False
         self._step[envs] = 0
+        self._env_step[envs] = 0
 
     # ------------------------------------------------------------ one step
     def forward(self, obs: Mapping[str, np.ndarray]) -> StepResult:
@@ -301,6 +307,7 @@ class CoopAgent:
         if self._book is not None:
             self._record(result, moves, sends, active)
         self._step += active
+        self._env_step += 1
         self._done |= stop
 
     def _record(self, result: StepResult, moves: Tensor, sends: Tensor | None, active: np.ndarray) -> None:
@@ -318,6 +325,7 @@ class CoopAgent:
             StepRecord(
                 slot=self._book.slot.copy(),
                 episode_index=self._book.episode_index.copy(),
+                env_step=self._env_step.copy(),
                 step=self._step.copy(),
                 active=active.copy(),
                 move=moves.cpu().numpy().reshape(e, n),

@@ -88,6 +88,7 @@ class CoopVLNParallelEnv(ParallelEnv):
         self._finished_flags: dict[str, tuple[bool, bool]] = {}
         self._traj: dict[str, list[list]] = {}
         self._sent_steps: dict[str, list[int]] = {}
+        self._moves_before: dict[str, dict[int, int]] = {}
         self._names = self.world.viewpoint_names
         self._action_fields = frozenset(self.core.single_action_space.spaces)
         self._with_message = "message" in self._action_fields
@@ -130,6 +131,7 @@ class CoopVLNParallelEnv(ParallelEnv):
         self._finished_flags = {}
         self._traj = {a: [self._record(0, i)] for i, a in enumerate(self.agents)}
         self._sent_steps = {a: [] for a in self.agents}
+        self._moves_before: dict[str, dict[int, int]] = {a: {} for a in self.agents}
         self._last_node = info["viewpoint"][0]
         return self._split_obs(obs), self._split_info(info, self.agents)
 
@@ -184,6 +186,8 @@ class CoopVLNParallelEnv(ParallelEnv):
                     self._traj[a].append(self._record(0, i))
                 if sent[i]:
                     self._sent_steps[a].append(int(info["step"][0, i]) - 1)
+                    # Index of the trajectory entry the sender stood on when it sent (for rendering).
+                    self._moves_before[a][int(info["step"][0, i]) - 1] = len(self._traj[a]) - 1 - int(moved[i])
         rew_l, term_l, trunc_l = rew[0].tolist(), term[0].tolist(), trunc[0].tolist()
         rewards, terminations, truncations = {}, {}, {}
         hold = self.config.absorbing and bool(c.active.any())

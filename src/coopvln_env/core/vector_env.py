@@ -202,10 +202,8 @@ class VectorCoopVLN:
         self.goal_local = t.local[self.goal]
         self.dist = self.dist.copy()
         self.dist[ag] = t.distances[self._row_base[self.node[ag]] + self.goal_local[ag]]
-        self.inbox = self.inbox.copy()
-        self.inbox[envs] = 0.0
-        self.inbox_from = self.inbox_from.copy()
-        self.inbox_from[envs] = 0
+        # No inbox to clear: a step delivers into a fresh inbox, and agents of an env that is being
+        # reset were inactive in that step, so nothing reached them.
         # Instruction arrays change only here; observations share them read-only between resets.
         self.instruction = self.instruction.copy()
         self.instruction[envs] = self.ep.tokens[episode_idx][:, None]
@@ -236,6 +234,7 @@ class VectorCoopVLN:
             if idx.min() < 0 or idx.max() >= len(self.episodes):
                 raise ConfigError(f"episode_indices must lie in [0, {len(self.episodes)}) for split {self.config.split!r}")
         self._start(np.arange(self.num_envs), idx)
+        self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
         f = self._false
         return self._observe(), self._infos(f, f, f, np.ones(self.num_envs, dtype=bool))
 
@@ -292,7 +291,7 @@ class VectorCoopVLN:
         resetting = self.needs_reset
         active = self.active
         if self._any_reset:
-            active = active & ~np.repeat(resetting, n)
+            active = active & ~np.repeat(resetting, n)  # agents of an env being reset do not act
         node = self.node
         is_stop = (move == k) & active
         going = active & ~is_stop
@@ -342,10 +341,12 @@ class VectorCoopVLN:
             self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
             return
         if n == 2:
+            # Copy only the messages that were sent: under a budget most slots are silent.
             self.inbox_from = transmitted[:, ::-1, None].astype(np.int8)
-            self.inbox = msg[:, ::-1] * transmitted[:, ::-1, None]
-            if self.inbox.dtype != np.float32:
-                self.inbox = self.inbox.astype(np.float32)
+            inbox = np.zeros((self.num_envs, 2, self.msg_dim), dtype=np.float32)
+            env_i, sender = np.nonzero(transmitted)
+            inbox[env_i, 1 - sender] = msg[env_i, sender]
+            self.inbox = inbox
             return
         # Receivers average the messages that reached them (self excluded).
         w = (transmitted[:, None, :] & self._partner_mask[None]).astype(np.float32)  # (E, recv, send)
@@ -362,16 +363,16 @@ class VectorCoopVLN:
         heading_bin = view % NUM_HEADINGS
         obs: dict[str, np.ndarray] = {}
         if cfg.obs_mode == "features":
-            obs["view"] = self.feature_table[base + view].reshape(e, n, -1)
-            obs["candidates"] = self.feature_table[self._cand_rows[node]].reshape(e, n, k, -1)
+            obs["view"] = np.take(self.feature_table, base + view, axis=0).reshape(e, n, -1)
+            obs["candidates"] = np.take(self.feature_table, self._cand_rows[node], axis=0).reshape(e, n, k, -1)
         else:
             obs["view_row"] = (base + view).reshape(e, n, 1)
             obs["candidate_rows"] = self._cand_rows[node].reshape(e, n, k)
-        ang = t.cand_angles[node * NUM_HEADINGS + heading_bin]
+        ang = np.take(t.cand_angles, node * NUM_HEADINGS + heading_bin, axis=0)
         if self.A > 4:
             ang = np.tile(ang, self.A // 4)
         obs["candidate_angles"] = ang.reshape(e, n, k, self.A)
-        mm = t.move_mask[node]
+        mm = np.take(t.move_mask, node, axis=0)
         if np.count_nonzero(active) != active.size:
             mm[~active] = self._inactive_mask  # a finished agent can only STOP (a no-op)
         obs["move_mask"] = mm.reshape(e, n, k + 1)
@@ -387,7 +388,7 @@ class VectorCoopVLN:
         if cfg.include_panorama:
             pano_rows = base[:, None] + np.arange(NUM_VIEWS)
             if cfg.obs_mode == "features":
-                obs["panorama"] = self.feature_table[pano_rows].reshape(e, n, NUM_VIEWS, -1)
+                obs["panorama"] = np.take(self.feature_table, pano_rows, axis=0).reshape(e, n, NUM_VIEWS, -1)
             else:
                 obs["panorama_rows"] = pano_rows.reshape(e, n, NUM_VIEWS)
             pa = t.pano_angles[heading_bin]

@@ -219,8 +219,8 @@ def _partition(rng: np.random.Generator, a: float, b: float, min_w: float = 2.4,
 
 def _house_shape(rng: np.random.Generator, n_floors: int) -> dict[str, float]:
     """Footprint, hallway band, end rooms and stair slot shared by every floor."""
-    width_range, depth_range = {1: ((17.0, 25.0), (10.5, 15.0)), 2: ((13.0, 19.0), (9.0, 13.0))}.get(
-        n_floors, ((11.0, 16.0), (9.0, 12.0))
+    width_range, depth_range = {1: ((15.0, 27.0), (10.0, 16.0)), 2: ((12.0, 21.0), (9.0, 14.0))}.get(
+        n_floors, ((10.0, 17.0), (9.0, 13.0))
     )
     width = rng.uniform(*width_range)
     depth = rng.uniform(*depth_range)

@@ -122,6 +122,7 @@ class PathDescriber:
             _wrap_deg(self.edge_heading[i] - self.edge_heading[i - 1]) for i in range(1, len(path) - 1)
         ] + [0.0]
         self.segments, self.end_door, self.start_door = self._segments()
+        self._sight_cache: dict[int, list[tuple[int, float, str]]] = {}
 
     # -- analysis ------------------------------------------------------------------------------
 
@@ -159,25 +160,42 @@ class PathDescriber:
         idx = list(seg.nodes) + ([seg.door_before] if seg.door_before is not None else [])
         return bool(self.sight.rooms[[self.path[i] for i in idx], t].any())
 
+    def door_seen(self, seg: _Segment) -> bool:
+        """Whether a door shows from the viewpoints just before or at the start of a segment."""
+        first = seg.nodes[0] if seg.door_before is None else seg.door_before
+        idx = [i for i in (first - 1, first) if i >= 0]
+        return bool(self.sight.door[[self.path[i] for i in idx]].any())
+
     def walk_heading(self, i: int) -> float:
         return float(self.edge_heading[min(i, len(self.path) - 2)])
+
+    def _sightings(self, i: int) -> list[tuple[int, float, str]]:
+        """(object index, distance, side) of the usable landmarks seen from path position i."""
+        if i not in self._sight_cache:
+            v = self.path[i]
+            objs = np.nonzero(self.sight.object_weight[v] >= LANDMARK_WEIGHT)[0]
+            out = []
+            if len(objs):
+                xy = np.array([(self.house.objects[int(o)].x, self.house.objects[int(o)].y) for o in objs])
+                local = xy - self.house.local_xy[v]
+                dist = np.hypot(local[:, 0], local[:, 1])
+                # A local heading h is the world heading h + rotation.
+                heading = np.degrees(np.arctan2(local[:, 0], local[:, 1]) + self.house.rotation)
+                for o, d, h in zip(objs, dist, heading):
+                    out.append((int(o), float(d), _side(_wrap_deg(float(h) - self.walk_heading(i)))))
+            self._sight_cache[i] = out
+        return self._sight_cache[i]
 
     def landmarks(self, positions: list[int], max_dist: float = 4.0) -> list[tuple[int, int, str]]:
         """(object index, path position, side) of usable landmarks seen from these positions,
         nearest first."""
         found: dict[int, tuple[float, int, str]] = {}
         for i in positions:
-            v = self.path[i]
-            for o in np.nonzero(self.sight.object_weight[v] >= LANDMARK_WEIGHT)[0]:
-                ob = self.house.objects[int(o)]
-                local = np.array([ob.x, ob.y]) - self.house.local_xy[v]
-                dist = float(np.hypot(*local))
+            for o, dist, side in self._sightings(i):
                 if dist > max_dist:
                     continue
-                world = self.house.to_world_xy(np.array([ob.x, ob.y])) - self.house.to_world_xy(self.house.local_xy[v])
-                rel = _wrap_deg(math.degrees(math.atan2(world[0], world[1])) - self.walk_heading(i))
-                if int(o) not in found or dist < found[int(o)][0]:
-                    found[int(o)] = (dist, i, _side(rel))
+                if o not in found or dist < found[o][0]:
+                    found[o] = (dist, i, side)
         order = sorted(found, key=lambda o: (found[o][0], o))
         # Two instances of one type near the path would make "the plant" ambiguous: keep the nearest.
         seen_types: set[str] = set()
@@ -202,10 +220,10 @@ class PathDescriber:
 
     def write(self, rng: np.random.Generator) -> str:
         """One instruction for this path (each call draws a new realisation)."""
-        detail = DETAIL_LEVELS[int(rng.choice(3, p=[0.25, 0.5, 0.25]))]
+        detail = DETAIL_LEVELS[int(rng.choice(3, p=[0.3, 0.5, 0.2]))]
         w = _Writer(rng, detail)
-        keep = {"terse": 0.35, "normal": 0.7, "verbose": 1.0}[detail]
-        landmark_budget = {"terse": int(rng.random() < 0.3), "normal": 1 + int(rng.random() < 0.4), "verbose": 3}[detail]
+        keep = {"terse": 0.3, "normal": 0.6, "verbose": 1.0}[detail]
+        landmark_budget = {"terse": int(rng.random() < 0.3), "normal": 1, "verbose": 2 + int(rng.random() < 0.3)}[detail]
         clauses: list[str] = []
         used_objects: set[int] = set()
         segs = self.segments
@@ -223,9 +241,9 @@ class PathDescriber:
                                    "turn all the way around"]))
         elif side0 != "ahead":
             clauses.append(_turn_phrase(w, side0, abs(rel0) < 60))
-        elif w.chance(0.5 * keep + 0.2):
+        elif w.chance(0.4 * keep + 0.1):
             clauses.append(w.pick(["walk forward", "go straight ahead", "head straight", "walk straight", "move forward"]))
-        if self.start_door and w.chance(0.6):
+        if self.start_door and w.chance(0.4):
             clauses.append(w.pick(["walk through the doorway", "go through the door", "step through the doorway"]))
 
         def pass_clauses(seg: _Segment, budget_left: int) -> list[str]:
@@ -250,7 +268,7 @@ class PathDescriber:
         def inner_turns(seg: _Segment) -> list[str]:
             out = []
             for i in seg.nodes[1:]:
-                if 1 <= i < last and abs(self.turns[i]) >= 55 and w.chance(0.4 + 0.6 * keep):
+                if 1 <= i < last and abs(self.turns[i]) >= 55 and w.chance(0.3 + 0.6 * keep):
                     side = "right" if self.turns[i] > 0 else "left"
                     marks = [m for m in self.landmarks([i], 2.0) if m[0] not in used_objects]
                     if marks and w.chance(0.5):
@@ -275,8 +293,12 @@ class PathDescriber:
                                        "take the stairs down", "walk down the steps"]))
                 continue
             if first and (len(segs) > 1 or self.end_door is not None):
+                before_exit = pass_clauses(seg, budget) if w.chance(0.6) else []
+                budget -= len(before_exit)
+                clauses += before_exit
+                climbs_next = len(segs) > 1 and segs[1].region[0] == "flight"
                 if rtype == "staircase":
-                    if self.sight.stairs[self.path[seg.nodes[0]]] and w.chance(keep):
+                    if not climbs_next and self.sight.stairs[self.path[seg.nodes[0]]] and w.chance(keep):
                         clauses.append(w.pick(["walk away from the stairs", "leave the stairs behind you"]))
                 elif named and w.chance(0.55 + 0.45 * keep):
                     r = w.room(rtype)
@@ -286,9 +308,10 @@ class PathDescriber:
                         clauses.append(w.pick([f"exit the {r}", f"leave the {r}", f"walk out of the {r}",
                                                f"go out of the {r}", f"head out of the {r}"]))
                 clauses += inner_turns(seg)
-                p = pass_clauses(seg, budget)
-                budget -= len(p)
-                clauses += p
+                if not before_exit:
+                    p = pass_clauses(seg, budget)
+                    budget -= len(p)
+                    clauses += p
                 continue
             if first:
                 # The whole path stays in one room.
@@ -305,12 +328,21 @@ class PathDescriber:
             side = "right" if turn > 0 else "left"
             turning = abs(turn) >= TURN_DEG
             if rtype == "staircase":
-                target = "the stairs" if self.sight.stairs[self.path[seg.nodes[0]]] else "the landing"
-                if final or w.chance(keep):
-                    if turning:
-                        clauses.append(f"{_turn_phrase(w, side, False)} towards {target}")
-                    else:
-                        clauses.append(w.pick([f"walk to {target}", f"head towards {target}", f"go to {target}"]))
+                after_flight = segs[s - 1].region[0] == "flight"
+                if after_flight:
+                    # Arrived by the stairs: say what to do at their top (or bottom).
+                    if turning and not final:
+                        up = self.house.level[self.path[seg.nodes[0]]] > self.house.level[self.path[seg.nodes[0] - 1]]
+                        where = "top" if up else "bottom"
+                        clauses.append(f"at the {where} of the stairs, {_turn_phrase(w, side, False)}")
+                else:
+                    target = ("the stairs" if self.sight.stairs[[self.path[i] for i in seg.nodes]].any()
+                              else "the landing" if named else "")
+                    if target and (final or w.chance(keep)):
+                        if turning:
+                            clauses.append(f"{_turn_phrase(w, side, False)} towards {target}")
+                        else:
+                            clauses.append(w.pick([f"walk to {target}", f"head towards {target}", f"go to {target}"]))
             elif final:
                 if named:
                     r = w.room(rtype)
@@ -327,9 +359,12 @@ class PathDescriber:
                         clauses.append(w.pick([f"enter the {r}", f"go into the {r}", f"walk into the {r}",
                                                f"head into the {r}", f"step into the {r}"]))
                 elif turning:
-                    clauses.append(w.pick([f"turn {side} into the next room", f"take a {side} through the door"]))
+                    clauses.append(w.pick([f"turn {side} into the next room"]
+                                          + ([f"take a {side} through the door"] if self.door_seen(seg) else [])))
                 else:
-                    clauses.append(w.pick(["go through the door", "walk through the doorway", "enter the next room"]))
+                    clauses.append(w.pick(["enter the next room"]
+                                          + (["go through the door", "walk through the doorway"]
+                                             if self.door_seen(seg) else [])))
             else:
                 if named and w.chance(0.5 + 0.5 * keep):
                     r = w.room(rtype)
@@ -357,7 +392,6 @@ class PathDescriber:
         """The stop clause and the object it names (if any)."""
         goal = self.path[-1]
         kind = self.house.kind[goal]
-        final_heading = self.walk_heading(len(self.path) - 2)
         marks = self.landmarks([len(self.path) - 1], max_dist=2.5)
         if marks and (kind not in (KIND_DOOR, KIND_FOOT, KIND_LANDING) or w.chance(0.4)) and w.chance(0.8):
             o, _, side = marks[0]
@@ -367,7 +401,6 @@ class PathDescriber:
                                f"stop when you reach the {name}"]), o
             return w.pick([f"stop next to the {name}", f"wait by the {name}", f"stop beside the {name}",
                            f"stop near the {name}", f"wait next to the {name}", f"stop by the {name}"]), o
-        del final_heading
         if kind == KIND_DOOR:
             door = self.house.doors[int(self.house.door[goal])]
             prev_rooms = set(self.house.node_room_ids(self.path[-2]))

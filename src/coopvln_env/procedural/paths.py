@@ -114,7 +114,7 @@ def sample_paths(
         free = ~used
         if not free.any():
             break
-        present = sorted({int(L) for L in lengths[free]})
+        present = [int(L) for L in np.unique(lengths[free])]
         p_len = np.array([weights_by_len[L] for L in present])
         want = present[int(rng.choice(len(present), p=p_len / p_len.sum()))]
         pool = np.nonzero(free & (lengths == want))[0]

@@ -1,0 +1,352 @@
+"""Builds a procedural world in memory and writes it in the real data formats, with a cache.
+
+Layout of a world directory::
+
+    world.json                              generator version, full config, splits, stats
+    connectivity/{scan}_connectivity.json   Matterport connectivity format (VLN-CONVENTIONS 1)
+    connectivity/scans.txt                  scan ids, train houses first
+    r2r/R2R_{train,val_seen,val_unseen}.json  R2R format (VLN-CONVENTIONS 5)
+    features/procedural_features.npz        keys (R,) "{scan}_{viewpoint}", features (R, 36, D) float32
+
+Every random draw comes from a stream seeded by (seed, house group, house index, purpose), and
+every file is written in a fixed order with fixed zip timestamps, so one config always yields
+byte-identical files.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coopvln_env.errors import DataError
+from coopvln_env.procedural.catalog import OBJECT_TYPES, ROOM_TYPES
+from coopvln_env.procedural.config import GENERATOR_VERSION, ProceduralConfig
+from coopvln_env.procedural.features import add_noise, compute_house_features, feature_layout
+from coopvln_env.procedural.houses import House, generate_house
+from coopvln_env.procedural.instructions import HouseSight, describe_paths, r2r_tokens
+from coopvln_env.procedural.paths import house_graph, sample_paths, start_heading
+
+logger = logging.getLogger(__name__)
+
+SPLITS = ("train", "val_seen", "val_unseen")
+FEATURES_FILE = "features/procedural_features.npz"
+#: Purposes of the per-house random streams (the 4th SeedSequence word; 0 is the layout).
+_STREAM_FEATURES, _STREAM_PATHS, _STREAM_INSTRUCTIONS, _STREAM_NOISE = 1, 2, 3, 4
+#: A temp dir older than this is an abandoned run (killed before cleanup) and may be removed.
+STALE_TEMP_S = 24 * 3600
+
+
+@dataclass
+class ProceduralWorld:
+    """A generated world in memory, before writing.
+
+    Attributes:
+        config: Its config.
+        houses: Train houses then unseen houses, in scan order.
+        groups: "train" or "unseen" per house.
+        clean_features: Per scan, (n, 36, D) noise-free features of every viewpoint (file order).
+        features: Per scan, (n_included, 36, D) float32 features as written (with noise).
+        splits: Per split, the R2R items as written.
+        stats: Graph, path and instruction statistics (also in world.json).
+    """
+
+    config: ProceduralConfig
+    houses: list[House]
+    groups: list[str]
+    clean_features: dict[str, np.ndarray]
+    features: dict[str, np.ndarray]
+    splits: dict[str, list[dict[str, Any]]]
+    stats: dict[str, Any]
+
+
+def _stream(cfg: ProceduralConfig, group: str, index: int, purpose: int) -> np.random.Generator:
+    code = {"train": 0, "unseen": 1}[group]
+    return np.random.default_rng(np.random.SeedSequence([cfg.seed, code, index, purpose]))
+
+
+def build_world(config: ProceduralConfig | None = None) -> ProceduralWorld:
+    """Generates every house, path, instruction and feature of a world, in memory.
+
+    Args:
+        config: World config (default `ProceduralConfig()`).
+
+    Returns:
+        The world; `write_world` turns it into files.
+    """
+    cfg = config or ProceduralConfig()
+    houses: list[House] = []
+    groups: list[str] = []
+    clean: dict[str, np.ndarray] = {}
+    written: dict[str, np.ndarray] = {}
+    splits: dict[str, list[dict[str, Any]]] = {s: [] for s in SPLITS}
+    plan = [("train", i) for i in range(cfg.train_houses)] + [("unseen", i) for i in range(cfg.unseen_houses)]
+    pending: dict[str, list[tuple[str, House, HouseSight, list[int], float, float, np.random.Generator]]] = {
+        s: [] for s in SPLITS
+    }
+    for group, index in plan:
+        house = generate_house(cfg, group, index)
+        if house.scan in clean:
+            raise DataError(f"scan id collision for {group} house {index}", item=house.scan)
+        houses.append(house)
+        groups.append(group)
+        feats, object_weight = compute_house_features(house, cfg.feature_dim, _stream(cfg, group, index, _STREAM_FEATURES))
+        clean[house.scan] = feats
+        written[house.scan] = add_noise(feats[house.included], cfg.feature_noise,
+                                        _stream(cfg, group, index, _STREAM_NOISE))
+        sight = HouseSight.from_features(feats, object_weight)
+        graph = house_graph(house.positions, house.edges, house.included)
+        counts = ([cfg.paths_per_house, cfg.val_seen_paths_per_house] if group == "train"
+                  else [cfg.unseen_paths_per_house])
+        names = ["train", "val_seen"] if group == "train" else ["val_unseen"]
+        path_rng = _stream(cfg, group, index, _STREAM_PATHS)
+        text_rng = _stream(cfg, group, index, _STREAM_INSTRUCTIONS)
+        node_room = house.room[graph.nodes]
+        sampled = sample_paths(path_rng, graph, node_room, counts, cfg.min_path_viewpoints, cfg.max_path_viewpoints,
+                               cfg.min_path_distance, cfg.max_path_distance)
+        local = {int(v): k for k, v in enumerate(graph.nodes)}
+        positions = house.positions
+        for name, paths in zip(names, sampled):
+            for path in paths:
+                d = positions[path[1]] - positions[path[0]]
+                heading = start_heading(path_rng, float(np.arctan2(d[0], d[1])))
+                distance = float(graph.distances[local[path[0]], local[path[-1]]])
+                pending[name].append((house.scan, house, sight, path, heading, distance, text_rng))
+    path_id = 0
+    for name in SPLITS:
+        for scan, house, sight, path, heading, distance, text_rng in pending[name]:
+            texts = describe_paths(house, sight, path, heading, cfg.instructions_per_path, text_rng)
+            splits[name].append({
+                "distance": round(distance, 2),
+                "scan": scan,
+                "path_id": path_id,
+                "path": [house.viewpoint_ids[v] for v in path],
+                "heading": heading,
+                "instructions": texts,
+            })
+            path_id += 1
+    world = ProceduralWorld(cfg, houses, groups, clean, written, splits, {})
+    world.stats = world_stats(world)
+    return world
+
+
+def world_stats(world: ProceduralWorld) -> dict[str, Any]:
+    """Statistics to compare with the real data (VLN-CONVENTIONS section 6)."""
+    nodes, degrees, lengths = [], [], []
+    for house in world.houses:
+        g = house_graph(house.positions, house.edges, house.included)
+        nodes.append(len(g.nodes))
+        keep = house.included[house.edges[:, 0]] & house.included[house.edges[:, 1]]
+        e = house.edges[keep]
+        pos = house.positions
+        lengths.extend(np.linalg.norm(pos[e[:, 0]] - pos[e[:, 1]], axis=1).tolist())
+        degrees.extend(np.bincount(e.ravel(), minlength=house.n)[g.nodes].tolist())
+    lengths_a, degrees_a = np.array(lengths), np.array(degrees)
+
+    def summary(values) -> dict[str, float]:
+        a = np.asarray(values, dtype=np.float64)
+        if a.size == 0:
+            return {}
+        return {"min": round(float(a.min()), 4), "median": round(float(np.median(a)), 4),
+                "mean": round(float(a.mean()), 4), "p95": round(float(np.percentile(a, 95)), 4),
+                "max": round(float(a.max()), 4)}
+
+    splits = {}
+    for name, items in world.splits.items():
+        tokens = [len(r2r_tokens(t)) for it in items for t in it["instructions"]]
+        path_len = [len(it["path"]) for it in items]
+        splits[name] = {
+            "scans": len({it["scan"] for it in items}),
+            "paths": len(items),
+            "instructions": sum(len(it["instructions"]) for it in items),
+            "path_viewpoints": summary(path_len),
+            "path_viewpoints_hist": {str(k): int(v) for k, v in enumerate(np.bincount(path_len)) if v} if path_len else {},
+            "distance_m": summary([it["distance"] for it in items]),
+            "instruction_tokens": summary(tokens),
+        }
+    return {
+        "scans": len(world.houses),
+        "floors_hist": {str(k): int(v) for k, v in enumerate(np.bincount([h.n_floors for h in world.houses])) if v},
+        "nodes_per_scan": summary(nodes),
+        "nodes": int(sum(nodes)),
+        "excluded_viewpoints": int(sum(int((~h.included).sum()) for h in world.houses)),
+        "edges": int(len(lengths_a)),
+        "degree": summary(degrees_a),
+        "degree_hist": {str(k): int(v) for k, v in enumerate(np.bincount(degrees_a)) if v},
+        "edge_length_m": summary(lengths_a),
+        "splits": splits,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Files
+# --------------------------------------------------------------------------------------------
+
+
+def _connectivity(house: House) -> list[dict[str, Any]]:
+    pos = house.positions
+    unobstructed = house.unobstructed()
+    out = []
+    for i in range(house.n):
+        x, y, z = (round(float(c), 6) for c in pos[i])
+        out.append({
+            "image_id": house.viewpoint_ids[i],
+            "pose": [1.0, 0.0, 0.0, x, 0.0, 1.0, 0.0, y, 0.0, 0.0, 1.0, z, 0.0, 0.0, 0.0, 1.0],
+            "included": bool(house.included[i]),
+            "visible": house.visible[i].tolist(),
+            "unobstructed": unobstructed[i].tolist(),
+            "height": round(float(house.height[i]), 6),
+        })
+    return out
+
+
+def _write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Like `np.savez`, but with fixed zip timestamps so that the bytes depend only on the data."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for name, array in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_STORED
+            info.external_attr = 0o644 << 16
+            with zf.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.ascontiguousarray(array), allow_pickle=False)
+
+
+def _dump_json(path: Path, obj: Any, indent: int | None = None) -> None:
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        json.dump(obj, f, indent=indent, ensure_ascii=True)
+        f.write("\n")
+
+
+def write_world(world: ProceduralWorld, out_dir: str | os.PathLike[str]) -> Path:
+    """Writes a built world into `out_dir` (created; must be empty or absent).
+
+    Raises:
+        FileExistsError: if `out_dir` holds files (a world is never merged into another).
+    """
+    out = Path(out_dir)
+    if out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out} is not empty; a procedural world is written into an empty directory")
+    for sub in ("connectivity", "r2r", "features"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    for house in world.houses:
+        _dump_json(out / "connectivity" / f"{house.scan}_connectivity.json", _connectivity(house))
+    (out / "connectivity" / "scans.txt").write_text("".join(f"{h.scan}\n" for h in world.houses), encoding="utf-8")
+    for name in SPLITS:
+        _dump_json(out / "r2r" / f"R2R_{name}.json", world.splits[name])
+    keys = [f"{h.scan}_{h.viewpoint_ids[i]}" for h in world.houses for i in np.nonzero(h.included)[0]]
+    feats = np.concatenate([world.features[h.scan] for h in world.houses], axis=0)
+    _write_npz(out / FEATURES_FILE, {"keys": np.array(keys, dtype=f"<U{max(len(k) for k in keys)}"), "features": feats})
+    cfg = world.config
+    meta = {
+        "generator": "coopvln_env.procedural",
+        "generator_version": GENERATOR_VERSION,
+        "config_hash": cfg.config_hash(),
+        "config": cfg.to_dict(),
+        "splits": {
+            "train": {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == "train"]},
+            "val_seen": {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == "train"]},
+            "val_unseen": {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == "unseen"]},
+        },
+        "features": {"file": FEATURES_FILE, "dim": cfg.feature_dim, "layout": feature_layout(cfg.feature_dim),
+                     "room_types": list(ROOM_TYPES), "object_types": list(OBJECT_TYPES)},
+        "stats": world.stats,
+    }
+    # world.json goes last: its presence marks a complete world.
+    _dump_json(out / "world.json", meta, indent=2)
+    return out
+
+
+def generate_world(config: ProceduralConfig | None, out_dir: str | os.PathLike[str]) -> Path:
+    """Generates a world and writes it into `out_dir` (no cache; see `ensure_procedural_world`).
+
+    Args:
+        config: World config (default `ProceduralConfig()`).
+        out_dir: Empty or absent directory.
+
+    Returns:
+        `out_dir` as a Path.
+    """
+    cfg = config or ProceduralConfig()
+    start = time.perf_counter()
+    world = build_world(cfg)
+    out = write_world(world, out_dir)
+    logger.info("generated procedural world %s-%s (%d scans, %d train paths) in %.1f s into %s",
+                GENERATOR_VERSION, cfg.config_hash(), len(world.houses), len(world.splits["train"]),
+                time.perf_counter() - start, out)
+    return out
+
+
+def default_cache_dir() -> Path:
+    """`$COOPVLN_CACHE` if set, else `~/.cache/coopvln`."""
+    env = os.environ.get("COOPVLN_CACHE")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "coopvln"
+
+
+def world_dir(config: ProceduralConfig | None = None, cache_dir: str | os.PathLike[str] | None = None) -> Path:
+    """Where the cached world of a config lives: `{cache}/procedural/{version}-{confighash}`."""
+    cfg = config or ProceduralConfig()
+    root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    return root / "procedural" / f"{GENERATOR_VERSION}-{cfg.config_hash()}"
+
+
+def _remove_stale_temps(target: Path) -> None:
+    now = time.time()
+    for p in target.parent.glob(f".{target.name}.tmp-*"):
+        try:
+            if now - p.stat().st_mtime > STALE_TEMP_S:
+                shutil.rmtree(p, ignore_errors=True)
+        except OSError:
+            pass
+
+
+def ensure_procedural_world(
+    config: ProceduralConfig | None = None, cache_dir: str | os.PathLike[str] | None = None
+) -> Path:
+    """Directory of the world of `config`, generating it into the cache if absent.
+
+    The world is generated into a temp dir beside the target and renamed into place, so an
+    interrupted run leaves no half world, and of two concurrent generators the second simply
+    finds the first one's world (its own copy is discarded).
+
+    Args:
+        config: World config (default `ProceduralConfig()`).
+        cache_dir: Cache root (default `default_cache_dir()`).
+
+    Returns:
+        The world directory (with `world.json`).
+
+    Raises:
+        DataError: if the target directory exists without `world.json` (not made by us).
+    """
+    cfg = config or ProceduralConfig()
+    target = world_dir(cfg, cache_dir)
+    if (target / "world.json").is_file():
+        logger.debug("procedural world cache hit: %s", target)
+        return target
+    if target.exists():
+        raise DataError("cached procedural world is incomplete (no world.json); delete the directory", path=target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temps(target)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    try:
+        generate_world(cfg, tmp)
+        try:
+            os.rename(tmp, target)
+        except OSError:
+            # Another process renamed its world into place first; it is identical to ours.
+            if not (target / "world.json").is_file():
+                raise
+            logger.debug("procedural world %s was generated concurrently; keeping the existing one", target)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return target

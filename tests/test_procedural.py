@@ -1,0 +1,436 @@
+"""The procedural-houses world: determinism, file formats, graph and path statistics,
+groundable instructions, and the atomic cache."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.procedural import (
+    GENERATOR_VERSION,
+    INFORMATIVE_DIMS,
+    OBJECT_TYPES,
+    ROOM_TYPES,
+    SPLITS,
+    ProceduralConfig,
+    build_world,
+    ensure_procedural_world,
+    feature_layout,
+    generate_world,
+    mentions,
+    r2r_tokens,
+    world_dir,
+)
+from coopvln_env.procedural import writer as writer_module
+from coopvln_env.procedural.features import DIM, VISIBLE_THRESHOLD
+
+SMALL = dict(train_houses=3, unseen_houses=2, paths_per_house=10, val_seen_paths_per_house=3, unseen_paths_per_house=8)
+R2R_KEYS = {"distance", "scan", "path_id", "path", "heading", "instructions"}
+CONNECTIVITY_KEYS = {"image_id", "pose", "included", "unobstructed", "visible", "height"}
+
+
+def small_config(**overrides) -> ProceduralConfig:
+    return ProceduralConfig(**(SMALL | {"seed": 7} | overrides))
+
+
+def file_digests(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def load_graph(path: Path) -> tuple[nx.Graph, list[dict]]:
+    """The loaders' rule (VLN-CONVENTIONS section 1): neighbours = unobstructed and included."""
+    data = json.loads(path.read_text())
+    g = nx.Graph()
+    for i, item in enumerate(data):
+        if not item["included"]:
+            continue
+        for j, ok in enumerate(item["unobstructed"]):
+            if ok and data[j]["included"]:
+                assert data[j]["unobstructed"][i], f"asymmetric unobstructed {i} {j} in {path.name}"
+                pi = np.array(item["pose"])[[3, 7, 11]]
+                pj = np.array(data[j]["pose"])[[3, 7, 11]]
+                g.add_edge(item["image_id"], data[j]["image_id"], weight=float(np.linalg.norm(pi - pj)))
+    for item in data:
+        if item["image_id"] in g:
+            g.nodes[item["image_id"]]["position"] = np.array(item["pose"])[[3, 7, 11]]
+    return g, data
+
+
+@pytest.fixture(scope="module")
+def world_path(tmp_path_factory) -> Path:
+    """A small noise-free world, so that feature values can be checked exactly."""
+    return generate_world(small_config(feature_noise=0.0), tmp_path_factory.mktemp("world") / "w")
+
+
+@pytest.fixture(scope="module")
+def graphs(world_path) -> dict[str, nx.Graph]:
+    out = {}
+    for p in sorted((world_path / "connectivity").glob("*_connectivity.json")):
+        out[p.name[: -len("_connectivity.json")]], _ = load_graph(p)
+    return out
+
+
+@pytest.fixture(scope="module")
+def splits(world_path) -> dict[str, list[dict]]:
+    return {s: json.loads((world_path / "r2r" / f"R2R_{s}.json").read_text()) for s in SPLITS}
+
+
+@pytest.fixture(scope="module")
+def features(world_path) -> dict[str, np.ndarray]:
+    with np.load(world_path / "features" / "procedural_features.npz", allow_pickle=False) as z:
+        keys, data = z["keys"], z["features"]
+    return {str(k): data[r] for r, k in enumerate(keys)}
+
+
+# --- config -----------------------------------------------------------------------------------
+
+
+def test_config_validation_and_hash():
+    with pytest.raises(ConfigError):
+        ProceduralConfig(feature_dim=INFORMATIVE_DIMS - 1)
+    with pytest.raises(ConfigError):
+        ProceduralConfig(min_floors=3, max_floors=2)
+    with pytest.raises(ConfigError):
+        ProceduralConfig(max_degree=14)
+    with pytest.raises(ConfigError):
+        ProceduralConfig.from_dict({"seed": 1, "trian_houses": 3})
+    assert ProceduralConfig.from_dict({"seed": 1}) == ProceduralConfig(seed=1)
+    assert ProceduralConfig(floor_height=3).config_hash() == ProceduralConfig(floor_height=3.0).config_hash()
+    assert ProceduralConfig(seed=1).config_hash() != ProceduralConfig(seed=2).config_hash()
+    assert world_dir(ProceduralConfig(), "/c") == Path("/c/procedural") / f"{GENERATOR_VERSION}-{ProceduralConfig().config_hash()}"
+
+
+def test_feature_layout_covers_every_dim():
+    layout = feature_layout(64)
+    assert layout["room_types"] == (0, len(ROOM_TYPES))
+    assert layout["objects"] == (len(ROOM_TYPES), len(ROOM_TYPES) + len(OBJECT_TYPES))
+    covered = sorted(d for a, b in layout.values() for d in range(a, b))
+    assert covered == list(range(64))
+
+
+# --- determinism ------------------------------------------------------------------------------
+
+
+def test_same_seed_gives_identical_files_and_other_seed_differs(tmp_path):
+    cfg = small_config(train_houses=2, unseen_houses=1)
+    a = file_digests(generate_world(cfg, tmp_path / "a"))
+    b = file_digests(generate_world(cfg, tmp_path / "b"))
+    assert a == b
+    c = file_digests(generate_world(small_config(train_houses=2, unseen_houses=1, seed=8), tmp_path / "c"))
+    assert set(c) != set(a) or all(c[k] != a[k] for k in a if k.startswith(("r2r", "features")))
+    assert a["features/procedural_features.npz"] != c.get("features/procedural_features.npz")
+
+
+def test_output_does_not_depend_on_python_hash_seed(tmp_path):
+    cfg = small_config(train_houses=1, unseen_houses=1, paths_per_house=4, val_seen_paths_per_house=1,
+                       unseen_paths_per_house=3)
+    here = file_digests(generate_world(cfg, tmp_path / "here"))
+    code = (
+        "import sys; from coopvln_env.procedural import ProceduralConfig, generate_world;"
+        f"generate_world(ProceduralConfig.from_dict({cfg.to_dict()!r}), sys.argv[1])"
+    )
+    for hash_seed in ("1", "12345"):
+        out = tmp_path / f"sub{hash_seed}"
+        subprocess.run([sys.executable, "-c", code, str(out)], check=True, env=os.environ | {"PYTHONHASHSEED": hash_seed})
+        assert file_digests(out) == here
+
+
+def test_adding_houses_keeps_existing_houses(tmp_path):
+    small = build_world(small_config(train_houses=2, unseen_houses=1))
+    large = build_world(small_config(train_houses=3, unseen_houses=1))
+    assert [h.scan for h in small.houses[:2]] == [h.scan for h in large.houses[:2]]
+    assert np.array_equal(small.houses[1].local_xy, large.houses[1].local_xy)
+
+
+# --- formats ----------------------------------------------------------------------------------
+
+
+def test_connectivity_format(world_path, graphs):
+    scans = (world_path / "connectivity" / "scans.txt").read_text().split()
+    assert sorted(scans) == sorted(graphs)
+    excluded_total = 0
+    for scan in scans:
+        assert len(scan) == 11 and scan.isalnum()
+        data = json.loads((world_path / "connectivity" / f"{scan}_connectivity.json").read_text())
+        n = len(data)
+        for i, item in enumerate(data):
+            assert set(item) == CONNECTIVITY_KEYS
+            assert len(item["image_id"]) == 32 and all(c in "0123456789abcdef" for c in item["image_id"])
+            pose = np.array(item["pose"], dtype=np.float64).reshape(4, 4)
+            assert np.allclose(pose[3], [0, 0, 0, 1]) and np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3))
+            assert len(item["unobstructed"]) == n and len(item["visible"]) == n
+            assert not item["unobstructed"][i] and not item["visible"][i]
+            assert 0.66 <= item["height"] <= 1.60
+            assert isinstance(item["included"], bool)
+        inc = np.array([d["included"] for d in data])
+        u = np.array([d["unobstructed"] for d in data])
+        assert np.array_equal(u[np.ix_(inc, inc)], u[np.ix_(inc, inc)].T)
+        excluded_total += int((~inc).sum())
+        # The graph holds exactly the included viewpoints and is one component.
+        g = graphs[scan]
+        assert set(g.nodes) == {d["image_id"] for d in data if d["included"]}
+        assert nx.is_connected(g)
+        # z = floor * ~3 m + camera height ~1.5 m.
+        z = np.array([d["pose"][11] for d in data])
+        floors_z = z - np.array([d["height"] for d in data])
+        assert np.all(floors_z > -0.01)
+    assert excluded_total > 0, "some viewpoints must be excluded, like the real scans"
+
+
+def test_feature_file(world_path, graphs, features):
+    with np.load(world_path / "features" / "procedural_features.npz", allow_pickle=False) as z:
+        assert z["features"].dtype == np.float32
+        assert z["features"].shape == (len(z["keys"]), 36, 64)
+        assert z["keys"].dtype.kind == "U"
+    expected = {f"{scan}_{vp}" for scan, g in graphs.items() for vp in g.nodes}
+    assert set(features) == expected
+
+
+def test_r2r_format_and_paths(splits, graphs):
+    ids = [it["path_id"] for s in SPLITS for it in splits[s]]
+    assert len(ids) == len(set(ids))
+    for split, items in splits.items():
+        assert items, split
+        for it in items:
+            assert set(it) == R2R_KEYS
+            g = graphs[it["scan"]]
+            path = it["path"]
+            assert 4 <= len(path) <= 7
+            assert all(g.has_edge(a, b) for a, b in zip(path[:-1], path[1:])), "consecutive viewpoints must be adjacent"
+            geodesic = nx.dijkstra_path_length(g, path[0], path[-1])
+            along = sum(g[a][b]["weight"] for a, b in zip(path[:-1], path[1:]))
+            assert abs(along - geodesic) < 1e-6, "the reference path is a shortest path"
+            assert abs(it["distance"] - geodesic) <= 0.006
+            assert 5.0 <= geodesic <= 20.0
+            assert isinstance(it["heading"], float) and 0.0 <= it["heading"] < 2 * math.pi
+            assert len(it["instructions"]) == 3 and all(isinstance(t, str) and t for t in it["instructions"])
+            assert len(set(it["instructions"])) >= 2
+
+
+def test_splits_seen_and_unseen(splits, world_path):
+    train_scans = {it["scan"] for it in splits["train"]}
+    assert {it["scan"] for it in splits["val_seen"]} <= train_scans
+    assert not {it["scan"] for it in splits["val_unseen"]} & train_scans
+    train_pairs = {(it["path"][0], it["path"][-1]) for it in splits["train"]}
+    for it in splits["val_seen"]:
+        assert (it["path"][0], it["path"][-1]) not in train_pairs
+        assert (it["path"][-1], it["path"][0]) not in train_pairs
+    meta = json.loads((world_path / "world.json").read_text())
+    assert meta["generator_version"] == GENERATOR_VERSION
+    assert ProceduralConfig.from_dict(meta["config"]) == small_config(feature_noise=0.0)
+    assert set(meta["splits"]["val_unseen"]["scans"]).isdisjoint(meta["splits"]["train"]["scans"])
+    unseen_vps = set()
+    for scan in meta["splits"]["val_unseen"]["scans"]:
+        unseen_vps |= {d["image_id"] for d in json.loads((world_path / "connectivity" / f"{scan}_connectivity.json").read_text())}
+    for scan in meta["splits"]["train"]["scans"]:
+        data = json.loads((world_path / "connectivity" / f"{scan}_connectivity.json").read_text())
+        assert unseen_vps.isdisjoint(d["image_id"] for d in data)
+
+
+def test_graph_statistics(graphs):
+    degrees = np.array([d for g in graphs.values() for _, d in g.degree()])
+    lengths = np.array([w for g in graphs.values() for *_, w in g.edges(data="weight")])
+    nodes = np.array([g.number_of_nodes() for g in graphs.values()])
+    assert degrees.max() <= 13 and degrees.min() >= 1
+    assert 3.3 <= degrees.mean() <= 4.9
+    assert 1.6 <= np.median(lengths) <= 2.5 and lengths.max() <= 9.5
+    assert nodes.min() >= 40 and nodes.max() <= 260
+
+
+# --- features and instructions ------------------------------------------------------------------
+
+
+def test_navigable_dim_marks_each_neighbours_view(graphs, features):
+    """The view holding a neighbour (pointId by the geometry rule) shows it as navigable."""
+    for scan, g in graphs.items():
+        for u, v in list(g.edges)[:200]:
+            for a, b in ((u, v), (v, u)):
+                d = g.nodes[b]["position"] - g.nodes[a]["position"]
+                heading = math.atan2(d[0], d[1]) % (2 * math.pi)
+                elevation = math.atan2(d[2], math.hypot(d[0], d[1]))
+                k = int(round(heading / (math.pi / 6))) % 12
+                level = int(np.argmin([abs(elevation - e) for e in (-math.pi / 6, 0.0, math.pi / 6)]))
+                assert features[f"{scan}_{a}"][12 * level + k, DIM["navigable"]] > 0.99
+
+
+def test_object_features_point_at_objects():
+    """An object's strongest view is the one facing it (world headings, rotation included)."""
+    world = build_world(small_config(train_houses=2, unseen_houses=0, feature_noise=0.0))
+    checked = 0
+    for house in world.houses:
+        feats = world.clean_features[house.scan]
+        for ob in house.objects[:15]:
+            dim = len(ROOM_TYPES) + OBJECT_TYPES.index(ob.type)
+            target = house.to_world_xy(np.array([ob.x, ob.y]))
+            pos = house.positions
+            for v in range(house.n):
+                horizon = feats[v, 12:24, dim]
+                d = target - pos[v, :2]
+                if np.hypot(*d) < 1.5 or horizon.max() < 0.3 or house.raster_floor[v] != ob.floor:
+                    continue
+                # Another instance of the type might be the one seen; skip ambiguous types.
+                if sum(o.type == ob.type and o.floor == ob.floor for o in house.objects) > 1:
+                    continue
+                best = int(np.argmax(horizon)) * 30.0
+                heading = math.degrees(math.atan2(d[0], d[1])) % 360
+                assert abs((best - heading + 180) % 360 - 180) <= 40.0
+                checked += 1
+    assert checked > 20
+
+
+def test_instructions_are_groundable(splits, features):
+    """Every room, object, door and stairs an instruction names shows in a view along its path."""
+    room0, obj0 = feature_layout()["room_types"][0], feature_layout()["objects"][0]
+    named_something = 0
+    total = 0
+    for split in SPLITS:
+        for it in splits[split]:
+            views = np.stack([features[f"{it['scan']}_{vp}"] for vp in it["path"]])  # (T, 36, D)
+            best = views.max(axis=(0, 1))
+            for text in it["instructions"]:
+                total += 1
+                m = mentions(text)
+                named_something += bool(m["rooms"] or m["objects"])
+                for room in m["rooms"]:
+                    assert best[room0 + ROOM_TYPES.index(room)] >= VISIBLE_THRESHOLD, (room, text)
+                for obj in m["objects"]:
+                    assert best[obj0 + OBJECT_TYPES.index(obj)] >= VISIBLE_THRESHOLD, (obj, text)
+                if m["stairs"]:
+                    assert best[DIM["stairs"]] >= VISIBLE_THRESHOLD, text
+                if m["door"]:
+                    assert best[DIM["door"]] >= VISIBLE_THRESHOLD, text
+    assert named_something >= 0.9 * total
+
+
+def test_instruction_style(splits):
+    texts = [t for s in SPLITS for it in splits[s] for t in it["instructions"]]
+    tokens = np.array([len(r2r_tokens(t)) for t in texts])
+    assert tokens.min() >= 5 and tokens.max() <= 80
+    assert 22 <= tokens.mean() <= 36
+    for t in texts:
+        assert t[0].isupper() and t.endswith("."), t
+    assert len(set(texts)) >= 0.9 * len(texts)
+
+
+def test_turn_around_matches_start_heading(splits, graphs):
+    """'Turn around' at the start means the first step goes backwards from the start heading."""
+    checked = 0
+    for it in splits["train"] + splits["val_unseen"]:
+        g = graphs[it["scan"]]
+        d = g.nodes[it["path"][1]]["position"] - g.nodes[it["path"][0]]["position"]
+        rel = (math.degrees(math.atan2(d[0], d[1]) - it["heading"]) + 180) % 360 - 180
+        for t in it["instructions"]:
+            low = t.lower()
+            if low.startswith(("turn around", "turn all the way around", "turn to face the opposite")):
+                assert abs(rel) > 140, (rel, t)
+                checked += 1
+            elif low.startswith(("turn left", "turn to your left", "make a left")):
+                assert -140 <= rel <= -40, (rel, t)
+                checked += 1
+    assert checked > 5
+
+
+# --- cache --------------------------------------------------------------------------------------
+
+
+def test_cache_reuse_and_atomic_write(tmp_path, monkeypatch):
+    cfg = small_config(train_houses=1, unseen_houses=1, paths_per_house=4, val_seen_paths_per_house=1,
+                       unseen_paths_per_house=3)
+    path = ensure_procedural_world(cfg, cache_dir=tmp_path)
+    assert path == world_dir(cfg, tmp_path) and (path / "world.json").is_file()
+    stamp = (path / "world.json").stat().st_mtime_ns
+
+    def boom(*args, **kwargs):
+        raise AssertionError("a cached world must not be regenerated")
+
+    monkeypatch.setattr(writer_module, "generate_world", boom)
+    assert ensure_procedural_world(cfg, cache_dir=tmp_path) == path
+    assert (path / "world.json").stat().st_mtime_ns == stamp
+    assert [p.name for p in (tmp_path / "procedural").iterdir()] == [path.name], "no temp dirs left behind"
+
+
+def test_cache_env_var(tmp_path, monkeypatch):
+    monkeypatch.setenv("COOPVLN_CACHE", str(tmp_path / "env-cache"))
+    assert writer_module.default_cache_dir() == tmp_path / "env-cache"
+    assert world_dir(ProceduralConfig()).parent == tmp_path / "env-cache" / "procedural"
+
+
+def test_interrupted_generation_leaves_nothing(tmp_path, monkeypatch):
+    cfg = small_config(train_houses=1, unseen_houses=0)
+    real_write = writer_module.write_world
+
+    def interrupted(world, out_dir):
+        real_write(world, out_dir)
+        (Path(out_dir) / "world.json").unlink()
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(writer_module, "write_world", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        ensure_procedural_world(cfg, cache_dir=tmp_path)
+    assert list((tmp_path / "procedural").iterdir()) == []
+
+
+def test_concurrent_generator_keeps_first_world(tmp_path, monkeypatch):
+    cfg = small_config(train_houses=1, unseen_houses=0)
+    target = world_dir(cfg, tmp_path)
+    real_generate = writer_module.generate_world
+
+    def racing(config, out_dir):
+        # Another process finishes first and renames its world into place.
+        other = tmp_path / "procedural" / ".other"
+        real_generate(config, other)
+        os.rename(other, target)
+        return real_generate(config, out_dir)
+
+    monkeypatch.setattr(writer_module, "generate_world", racing)
+    assert ensure_procedural_world(cfg, cache_dir=tmp_path) == target
+    assert (target / "world.json").is_file()
+    assert [p.name for p in (tmp_path / "procedural").iterdir()] == [target.name]
+
+
+def test_incomplete_cached_world_is_reported(tmp_path):
+    cfg = small_config(train_houses=1, unseen_houses=0)
+    world_dir(cfg, tmp_path).mkdir(parents=True)
+    with pytest.raises(DataError, match="world.json"):
+        ensure_procedural_world(cfg, cache_dir=tmp_path)
+
+
+def test_generate_world_refuses_non_empty_dir(tmp_path):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "f").write_text("")
+    with pytest.raises(FileExistsError):
+        generate_world(small_config(train_houses=1, unseen_houses=0), tmp_path / "x")
+
+
+@pytest.mark.slow
+def test_default_world_matches_real_statistics():
+    """The default config against VLN-CONVENTIONS section 6 (prints the stats for the docs)."""
+    import time
+
+    start = time.perf_counter()
+    world = build_world(ProceduralConfig())
+    elapsed = time.perf_counter() - start
+    stats = world.stats
+    print(json.dumps(stats | {"build_seconds": round(elapsed, 2)}, indent=1))
+    assert elapsed < 30
+    assert 90 <= stats["nodes_per_scan"]["mean"] <= 150
+    assert 3.7 <= stats["degree"]["mean"] <= 4.5 and stats["degree"]["max"] <= 13
+    assert 1.8 <= stats["edge_length_m"]["median"] <= 2.3
+    train = stats["splits"]["train"]
+    assert 3000 <= train["instructions"] <= 4500
+    assert 5.6 <= train["path_viewpoints"]["mean"] <= 6.3
+    assert 25 <= train["instruction_tokens"]["mean"] <= 34
