@@ -187,7 +187,8 @@ def test_three_agents_average_messages(line_world_obj):
 def test_pairing_starts_and_teacher_reaches_the_goal(line_world_obj):
     env = CoopVLNParallelEnv(line_world_obj, split="val_unseen")
     _, infos = env.reset(options={"episode_index": 0})  # path vp0..vp5: agent_1 starts at floor(5/2) = vp2
-    assert infos["agent_0"]["viewpoint"] == "vp0" and infos["agent_1"]["viewpoint"] == "vp2"
+    assert env.viewpoint_id(infos["agent_0"]["viewpoint"]) == ("line", "vp0")
+    assert env.viewpoint_id(infos["agent_1"]["viewpoint"]) == ("line", "vp2")
     total = {a: 0.0 for a in env.agents}
     last, ended = {}, {}
     while env.agents:

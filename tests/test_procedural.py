@@ -4,6 +4,7 @@ groundable instructions, and the atomic cache."""
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -34,7 +35,13 @@ from coopvln_env.procedural import (
 from coopvln_env.procedural import writer as writer_module
 from coopvln_env.procedural.features import DIM, VISIBLE_THRESHOLD
 
-SMALL = dict(train_houses=3, unseen_houses=2, paths_per_house=10, val_seen_paths_per_house=3, unseen_paths_per_house=8)
+SMALL = {
+    "train_houses": 3,
+    "unseen_houses": 2,
+    "paths_per_house": 10,
+    "val_seen_paths_per_house": 3,
+    "unseen_paths_per_house": 8,
+}
 R2R_KEYS = {"distance", "scan", "path_id", "path", "heading", "instructions"}
 CONNECTIVITY_KEYS = {"image_id", "pose", "included", "unobstructed", "visible", "height"}
 
@@ -111,7 +118,10 @@ def test_config_validation_and_hash():
     assert ProceduralConfig.from_dict({"seed": 1}) == ProceduralConfig(seed=1)
     assert ProceduralConfig(floor_height=3).config_hash() == ProceduralConfig(floor_height=3.0).config_hash()
     assert ProceduralConfig(seed=1).config_hash() != ProceduralConfig(seed=2).config_hash()
-    assert world_dir(ProceduralConfig(), "/c") == Path("/c/procedural") / f"{GENERATOR_VERSION}-{ProceduralConfig().config_hash()}"
+    assert (
+        world_dir(ProceduralConfig(), "/c")
+        == Path("/c/procedural") / f"{GENERATOR_VERSION}-{ProceduralConfig().config_hash()}"
+    )
 
 
 def test_feature_layout_covers_every_dim():
@@ -136,8 +146,13 @@ def test_same_seed_gives_identical_files_and_other_seed_differs(tmp_path):
 
 
 def test_output_does_not_depend_on_python_hash_seed(tmp_path):
-    cfg = small_config(train_houses=1, unseen_houses=1, paths_per_house=4, val_seen_paths_per_house=1,
-                       unseen_paths_per_house=3)
+    cfg = small_config(
+        train_houses=1,
+        unseen_houses=1,
+        paths_per_house=4,
+        val_seen_paths_per_house=1,
+        unseen_paths_per_house=3,
+    )
     here = file_digests(generate_world(cfg, tmp_path / "here"))
     code = (
         "import sys; from coopvln_env.procedural import ProceduralConfig, generate_world;"
@@ -145,7 +160,9 @@ def test_output_does_not_depend_on_python_hash_seed(tmp_path):
     )
     for hash_seed in ("1", "12345"):
         out = tmp_path / f"sub{hash_seed}"
-        subprocess.run([sys.executable, "-c", code, str(out)], check=True, env=os.environ | {"PYTHONHASHSEED": hash_seed})
+        subprocess.run(
+            [sys.executable, "-c", code, str(out)], check=True, env=os.environ | {"PYTHONHASHSEED": hash_seed}
+        )
         assert file_digests(out) == here
 
 
@@ -171,7 +188,9 @@ def test_connectivity_format(world_path, graphs):
             assert set(item) == CONNECTIVITY_KEYS
             assert len(item["image_id"]) == 32 and all(c in "0123456789abcdef" for c in item["image_id"])
             pose = np.array(item["pose"], dtype=np.float64).reshape(4, 4)
-            assert np.allclose(pose[3], [0, 0, 0, 1]) and np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3))
+            assert np.allclose(pose[3], [0, 0, 0, 1]) and np.allclose(
+                pose[:3, :3] @ pose[:3, :3].T, np.eye(3)
+            )
             assert len(item["unobstructed"]) == n and len(item["visible"]) == n
             assert not item["unobstructed"][i] and not item["visible"][i]
             assert 0.66 <= item["height"] <= 1.60
@@ -210,9 +229,11 @@ def test_r2r_format_and_paths(splits, graphs):
             g = graphs[it["scan"]]
             path = it["path"]
             assert 4 <= len(path) <= 7
-            assert all(g.has_edge(a, b) for a, b in zip(path[:-1], path[1:])), "consecutive viewpoints must be adjacent"
+            assert all(g.has_edge(a, b) for a, b in itertools.pairwise(path)), (
+                "consecutive viewpoints must be adjacent"
+            )
             geodesic = nx.dijkstra_path_length(g, path[0], path[-1])
-            along = sum(g[a][b]["weight"] for a, b in zip(path[:-1], path[1:]))
+            along = sum(g[a][b]["weight"] for a, b in itertools.pairwise(path))
             assert abs(along - geodesic) < 1e-6, "the reference path is a shortest path"
             assert abs(it["distance"] - geodesic) <= 0.006
             assert 5.0 <= geodesic <= 20.0
@@ -235,7 +256,10 @@ def test_splits_seen_and_unseen(splits, world_path):
     assert set(meta["splits"]["val_unseen"]["scans"]).isdisjoint(meta["splits"]["train"]["scans"])
     unseen_vps = set()
     for scan in meta["splits"]["val_unseen"]["scans"]:
-        unseen_vps |= {d["image_id"] for d in json.loads((world_path / "connectivity" / f"{scan}_connectivity.json").read_text())}
+        unseen_vps |= {
+            d["image_id"]
+            for d in json.loads((world_path / "connectivity" / f"{scan}_connectivity.json").read_text())
+        }
     for scan in meta["splits"]["train"]["scans"]:
         data = json.loads((world_path / "connectivity" / f"{scan}_connectivity.json").read_text())
         assert unseen_vps.isdisjoint(d["image_id"] for d in data)
@@ -262,7 +286,7 @@ def test_navigable_dim_marks_each_neighbours_view(graphs, features):
                 d = g.nodes[b]["position"] - g.nodes[a]["position"]
                 heading = math.atan2(d[0], d[1]) % (2 * math.pi)
                 elevation = math.atan2(d[2], math.hypot(d[0], d[1]))
-                k = int(round(heading / (math.pi / 6))) % 12
+                k = round(heading / (math.pi / 6)) % 12
                 level = int(np.argmin([abs(elevation - e) for e in (-math.pi / 6, 0.0, math.pi / 6)]))
                 assert features[f"{scan}_{a}"][12 * level + k, DIM["navigable"]] > 0.99
 
@@ -348,8 +372,13 @@ def test_turn_around_matches_start_heading(splits, graphs):
 
 
 def test_cache_reuse_and_atomic_write(tmp_path, monkeypatch):
-    cfg = small_config(train_houses=1, unseen_houses=1, paths_per_house=4, val_seen_paths_per_house=1,
-                       unseen_paths_per_house=3)
+    cfg = small_config(
+        train_houses=1,
+        unseen_houses=1,
+        paths_per_house=4,
+        val_seen_paths_per_house=1,
+        unseen_paths_per_house=3,
+    )
     path = ensure_procedural_world(cfg, cache_dir=tmp_path)
     assert path == world_dir(cfg, tmp_path) and (path / "world.json").is_file()
     stamp = (path / "world.json").stat().st_mtime_ns

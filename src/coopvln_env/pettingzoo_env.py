@@ -146,12 +146,11 @@ class CoopVLNParallelEnv(ParallelEnv):
 
     def _split_info(self, info: dict[str, np.ndarray], agents: list[str]) -> dict[str, dict]:
         cols = {k: info[k][0].tolist() for k in self._info_keys}
-        names = self._names
         out = {}
         for a in agents:
             i = self._index[a]
             out[a] = {
-                "viewpoint": names[cols["viewpoint"][i]],
+                "viewpoint": cols["viewpoint"][i],  # global node id: env.viewpoint_id(i) names it
                 "step": cols["step"][i],
                 "transmitted": cols["transmitted"][i],
                 "send_blocked": cols["send_blocked"][i],
@@ -254,6 +253,10 @@ class CoopVLNParallelEnv(ParallelEnv):
         """This episode's trajectory of each agent in the R2R submission format (one file per agent)."""
         ep = self.core.episode(0)
         return [{"agent": a, "instr_id": ep.instr_id, "trajectory": list(t)} for a, t in self._traj.items()]
+
+    def viewpoint_id(self, node: int) -> tuple[str, str]:
+        """(scan, viewpoint id) of a global node id such as ``infos[agent]["viewpoint"]``."""
+        return self.world.viewpoint_of(int(node))
 
     def state(self) -> np.ndarray:
         """A global state for centralised critics: each agent's node id, view index, steps and budget used."""

@@ -83,12 +83,35 @@ OBJECT_TYPES: tuple[str, ...] = tuple(OBJECT_SPECS)
 #: Objects a room of each type holds: (object, probability). At least one is always placed, so
 #: that a room type can be told apart by its furniture as in real images.
 ROOM_OBJECTS: dict[str, tuple[tuple[str, float], ...]] = {
-    "kitchen": (("fridge", 0.95), ("stove", 0.9), ("sink", 0.9), ("table", 0.5), ("cabinet", 0.6), ("chair", 0.4)),
-    "living room": (("sofa", 0.95), ("television", 0.7), ("armchair", 0.6), ("rug", 0.5), ("fireplace", 0.35),
-                    ("lamp", 0.5), ("piano", 0.2), ("bookshelf", 0.3), ("plant", 0.4)),
+    "kitchen": (
+        ("fridge", 0.95),
+        ("stove", 0.9),
+        ("sink", 0.9),
+        ("table", 0.5),
+        ("cabinet", 0.6),
+        ("chair", 0.4),
+    ),
+    "living room": (
+        ("sofa", 0.95),
+        ("television", 0.7),
+        ("armchair", 0.6),
+        ("rug", 0.5),
+        ("fireplace", 0.35),
+        ("lamp", 0.5),
+        ("piano", 0.2),
+        ("bookshelf", 0.3),
+        ("plant", 0.4),
+    ),
     "dining room": (("table", 0.95), ("chair", 0.8), ("cabinet", 0.4), ("painting", 0.5), ("plant", 0.3)),
-    "bedroom": (("bed", 1.0), ("dresser", 0.6), ("lamp", 0.6), ("wardrobe", 0.5), ("mirror", 0.3), ("rug", 0.3),
-                ("desk", 0.2)),
+    "bedroom": (
+        ("bed", 1.0),
+        ("dresser", 0.6),
+        ("lamp", 0.6),
+        ("wardrobe", 0.5),
+        ("mirror", 0.3),
+        ("rug", 0.3),
+        ("desk", 0.2),
+    ),
     "bathroom": (("toilet", 0.95), ("sink", 0.95), ("bathtub", 0.5), ("shower", 0.5), ("mirror", 0.7)),
     "hallway": (("painting", 0.5), ("plant", 0.3), ("mirror", 0.2), ("rug", 0.3), ("clock", 0.2)),
     "office": (("desk", 0.95), ("chair", 0.8), ("computer", 0.7), ("bookshelf", 0.6), ("lamp", 0.4)),
@@ -104,8 +127,20 @@ ROOM_OBJECTS: dict[str, tuple[tuple[str, float], ...]] = {
 
 #: Objects that may turn up anywhere as distractors (things that wander between rooms).
 DISTRACTOR_OBJECTS: tuple[str, ...] = (
-    "plant", "painting", "lamp", "chair", "clock", "mirror", "rug", "cabinet", "bookshelf", "armchair",
-    "television", "bicycle", "table", "desk",
+    "plant",
+    "painting",
+    "lamp",
+    "chair",
+    "clock",
+    "mirror",
+    "rug",
+    "cabinet",
+    "bookshelf",
+    "armchair",
+    "television",
+    "bicycle",
+    "table",
+    "desk",
 )
 
 #: Words an instruction may use for each room type; the first is the canonical name.

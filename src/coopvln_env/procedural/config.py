@@ -17,7 +17,7 @@ from coopvln_env.errors import ConfigError
 
 #: Bump on any change that alters the generated files for an unchanged config, so that stale
 #: cached worlds are never reused (the cache key is this string plus the config hash).
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 
 
 @dataclass(frozen=True)
@@ -98,9 +98,21 @@ class ProceduralConfig:
         def fail(field: str, why: str) -> None:
             raise ConfigError(f"ProceduralConfig.{field}={getattr(self, field)!r}: {why}")
 
-        for name in ("seed", "train_houses", "unseen_houses", "paths_per_house", "val_seen_paths_per_house",
-                     "unseen_paths_per_house", "instructions_per_path", "min_floors", "max_floors",
-                     "max_degree", "min_path_viewpoints", "max_path_viewpoints", "feature_dim"):
+        for name in (
+            "seed",
+            "train_houses",
+            "unseen_houses",
+            "paths_per_house",
+            "val_seen_paths_per_house",
+            "unseen_paths_per_house",
+            "instructions_per_path",
+            "min_floors",
+            "max_floors",
+            "max_degree",
+            "min_path_viewpoints",
+            "max_path_viewpoints",
+            "feature_dim",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
                 fail(name, "must be an int")
@@ -133,7 +145,10 @@ class ProceduralConfig:
         if not 1.0 <= self.viewpoint_spacing <= 4.0:
             fail("viewpoint_spacing", "must be in [1, 4] metres")
         if not 1.3 * self.viewpoint_spacing <= self.edge_radius <= 9.0:
-            fail("edge_radius", f"must be in [1.3 * viewpoint_spacing, 9] = [{1.3 * self.viewpoint_spacing}, 9]")
+            fail(
+                "edge_radius",
+                f"must be in [1.3 * viewpoint_spacing, 9] = [{1.3 * self.viewpoint_spacing}, 9]",
+            )
         for name in ("diagonal_edge_prob", "long_edge_prob", "excluded_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 fail(name, "must be a probability in [0, 1]")

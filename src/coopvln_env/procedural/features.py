@@ -18,16 +18,30 @@ agent can ground them. The layout is `feature_layout(D)`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from coopvln_env.procedural.catalog import OBJECT_SPECS, OBJECT_TYPES, ROOM_TYPES
 from coopvln_env.procedural.raster import STEP
 
+if TYPE_CHECKING:  # houses imports config, which imports this module for its width check
+    from coopvln_env.procedural.houses import House
+    from coopvln_env.procedural.raster import FloorRaster
+
 N_ROOM_TYPES = len(ROOM_TYPES)
 N_OBJECT_TYPES = len(OBJECT_TYPES)
 ROOM_DIMS = slice(0, N_ROOM_TYPES)
 OBJECT_DIMS = slice(N_ROOM_TYPES, N_ROOM_TYPES + N_OBJECT_TYPES)
-_SCALARS = ("wall_distance", "free_space", "navigable", "navigable_proximity", "door", "stairs", "height_change")
+_SCALARS = (
+    "wall_distance",
+    "free_space",
+    "navigable",
+    "navigable_proximity",
+    "door",
+    "stairs",
+    "height_change",
+)
 DIM = {name: N_ROOM_TYPES + N_OBJECT_TYPES + k for k, name in enumerate(_SCALARS)}
 #: Dims that carry information; the remaining `feature_dim - INFORMATIVE_DIMS` are distractors.
 INFORMATIVE_DIMS = N_ROOM_TYPES + N_OBJECT_TYPES + len(_SCALARS)
@@ -52,7 +66,10 @@ def feature_layout(feature_dim: int = 64) -> dict[str, tuple[int, int]]:
     >>> feature_layout(64)["objects"]
     (15, 45)
     """
-    layout = {"room_types": (ROOM_DIMS.start, ROOM_DIMS.stop), "objects": (OBJECT_DIMS.start, OBJECT_DIMS.stop)}
+    layout = {
+        "room_types": (ROOM_DIMS.start, ROOM_DIMS.stop),
+        "objects": (OBJECT_DIMS.start, OBJECT_DIMS.stop),
+    }
     layout |= {name: (d, d + 1) for name, d in DIM.items()}
     layout["distractors"] = (INFORMATIVE_DIMS, feature_dim)
     return layout
@@ -88,8 +105,17 @@ def _to_views(per_row_heading: np.ndarray) -> np.ndarray:
     return per_row_heading.reshape(*per_row_heading.shape[:-2], 36)
 
 
-def _target_views(house, raster, vps: np.ndarray, t_xy: np.ndarray, t_zlo: np.ndarray, t_zhi: np.ndarray,
-                  radius: np.ndarray, stop_short: np.ndarray, max_dist: float) -> np.ndarray:
+def _target_views(
+    house: House,
+    raster: FloorRaster,
+    vps: np.ndarray,
+    t_xy: np.ndarray,
+    t_zlo: np.ndarray,
+    t_zhi: np.ndarray,
+    radius: np.ndarray,
+    stop_short: np.ndarray,
+    max_dist: float,
+) -> np.ndarray:
     """(V, T, 36) weight of each target in each view of each viewpoint (0 where unseen)."""
     V, T = len(vps), len(t_xy)
     if V == 0 or T == 0:
@@ -115,7 +141,9 @@ def _target_views(house, raster, vps: np.ndarray, t_xy: np.ndarray, t_zlo: np.nd
     return _to_views(w)
 
 
-def compute_house_features(house, feature_dim: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def compute_house_features(
+    house: House, feature_dim: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Noise-free features of every viewpoint of a house.
 
     Args:
@@ -157,7 +185,9 @@ def compute_house_features(house, feature_dim: int, rng: np.random.Generator) ->
         base = (np.arange(V)[:, None, None] * N_RAYS + np.arange(N_RAYS)[None, :, None]) * n_rooms + seen
         for row, (rmin, rmax) in enumerate(ROW_RANGES):
             mask = (t >= rmin) & (t <= rmax)
-            counts = np.bincount(base[:, :, mask].ravel(), minlength=V * N_RAYS * n_rooms).reshape(V, N_RAYS, n_rooms)
+            counts = np.bincount(base[:, :, mask].ravel(), minlength=V * N_RAYS * n_rooms).reshape(
+                V, N_RAYS, n_rooms
+            )
             hist[:, row] = np.einsum("kj,vjr->vkr", kernel, counts)
         hist /= np.maximum(hist.sum(axis=-1, keepdims=True), 1e-9)
         share = hist.reshape(V, 36, n_rooms)
@@ -175,7 +205,9 @@ def compute_house_features(house, feature_dim: int, rng: np.random.Generator) ->
             specs = [OBJECT_SPECS[o.type] for o in objs]
             floor_z = floor * house.floor_height
             w = _target_views(
-                house, raster, vps,
+                house,
+                raster,
+                vps,
                 np.array([(o.x, o.y) for o in objs]),
                 np.array([floor_z + s.z0 for s in specs]),
                 np.array([floor_z + s.z1 for s in specs]),
@@ -192,9 +224,15 @@ def compute_house_features(house, feature_dim: int, rng: np.random.Generator) ->
         if doors:
             floor_z = floor * house.floor_height
             w = _target_views(
-                house, raster, vps, np.array([d.center for d in doors]),
-                np.full(len(doors), floor_z), np.full(len(doors), floor_z + 2.0),
-                np.array([0.5 * (d.hi - d.lo) for d in doors]), np.zeros(len(doors)), MAX_OBJECT_M,
+                house,
+                raster,
+                vps,
+                np.array([d.center for d in doors]),
+                np.full(len(doors), floor_z),
+                np.full(len(doors), floor_z + 2.0),
+                np.array([0.5 * (d.hi - d.lo) for d in doors]),
+                np.zeros(len(doors)),
+                MAX_OBJECT_M,
             )
             out[vps, :, DIM["door"]] = w.max(axis=1)
             own = np.nonzero(house.kind[vps] == 1)[0]
@@ -212,8 +250,15 @@ def compute_house_features(house, feature_dim: int, rng: np.random.Generator) ->
         if points:
             zs_arr = np.array(zs)
             w = _target_views(
-                house, raster, vps, np.array(points), zs_arr, zs_arr + 0.4,
-                np.full(len(points), 0.5), np.full(len(points), 0.3), MAX_OBJECT_M,
+                house,
+                raster,
+                vps,
+                np.array(points),
+                zs_arr,
+                zs_arr + 0.4,
+                np.full(len(points), 0.5),
+                np.full(len(points), 0.3),
+                MAX_OBJECT_M,
             )
             out[vps, :, DIM["stairs"]] = w.max(axis=1)
 
@@ -269,4 +314,3 @@ __all__ = [
     "feature_layout",
     "visible_room_types",
 ]
-

@@ -13,6 +13,7 @@ rotated by a random heading and shifted, as real scans have arbitrary world fram
 from __future__ import annotations
 
 import hashlib
+import itertools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -201,7 +202,9 @@ class _Slot:
     type: str = ""
 
 
-def _partition(rng: np.random.Generator, a: float, b: float, min_w: float = 2.4, max_w: float = 5.2) -> list[tuple[float, float]]:
+def _partition(
+    rng: np.random.Generator, a: float, b: float, min_w: float = 2.4, max_w: float = 5.2
+) -> list[tuple[float, float]]:
     """Splits [a, b] into room widths in [min_w, max_w] (one piece if it is too short)."""
     if b - a < 2 * min_w:
         return [(a, b)] if b - a > 1e-6 else []
@@ -290,14 +293,19 @@ def _floor_slots(rng: np.random.Generator, shape: dict[str, float], floor: int, 
                 else:
                     slots.append(_Slot((x0, y0, x1, y1), "strip", strip=name))
     if floor >= 1 and rng.random() < 0.4:
-        outer = [i for i, s in enumerate(slots) if s.role in ("strip", "back") and abs(s.rect[3] - d) < 1e-9
-                 and s.rect[2] - s.rect[0] >= 2.4]
+        outer = [
+            i
+            for i, s in enumerate(slots)
+            if s.role in ("strip", "back") and abs(s.rect[3] - d) < 1e-9 and s.rect[2] - s.rect[0] >= 2.4
+        ]
         if outer:
             host = outer[int(rng.integers(len(outer)))]
             hx0, _, hx1, _ = slots[host].rect
             bw = rng.uniform(2.4, hx1 - hx0)
             bx0 = rng.uniform(hx0, hx1 - bw)
-            slots.append(_Slot((bx0, d, bx0 + bw, d + rng.uniform(1.4, 2.0)), "balcony", parent=host, type="balcony"))
+            slots.append(
+                _Slot((bx0, d, bx0 + bw, d + rng.uniform(1.4, 2.0)), "balcony", parent=host, type="balcony")
+            )
     return slots
 
 
@@ -329,8 +337,14 @@ def _assign_types(rng: np.random.Generator, slots: list[_Slot], floor: int, n_fl
             required.append("dining room")
         if n_floors == 1:
             required += ["bedroom", "bedroom"]
-        big_pool = {"family room": 1.0, "office": 1.0, "bedroom": 1.0 if n_floors == 1 else 0.4,
-                    "dining room": 0.4, "gym": 0.3, "entryway": 0.6}
+        big_pool = {
+            "family room": 1.0,
+            "office": 1.0,
+            "bedroom": 1.0 if n_floors == 1 else 0.4,
+            "dining room": 0.4,
+            "gym": 0.3,
+            "entryway": 0.6,
+        }
         small_pool = {"bathroom": 1.0, "closet": 1.3, "laundry room": 1.0, "entryway": 0.3}
         small_required = ["bathroom"] if rng.random() < 0.85 else []
     else:
@@ -384,7 +398,9 @@ def _door_on(rng: np.random.Generator, wall, width: float) -> tuple[str, float, 
 _OPEN_PLAN = {"living room", "dining room", "kitchen", "family room", "entryway"}
 
 
-def _floor_doors(rng: np.random.Generator, slots: list[_Slot]) -> list[tuple[int, int, tuple[str, float, float, float]]]:
+def _floor_doors(
+    rng: np.random.Generator, slots: list[_Slot]
+) -> list[tuple[int, int, tuple[str, float, float, float]]]:
     """Doors of one floor: every room reachable, plus some shortcuts and open-plan openings."""
     doors: list[tuple[int, int, tuple[str, float, float, float]]] = []
     linked: set[tuple[int, int]] = set()
@@ -410,7 +426,11 @@ def _floor_doors(rng: np.random.Generator, slots: list[_Slot]) -> list[tuple[int
     for i in range(len(slots)):
         for j in range(i + 1, len(slots)):
             si, sj = slots[i], slots[j]
-            if "hall" in (si.role, sj.role) or "stairs" in (si.role, sj.role) or "balcony" in (si.role, sj.role):
+            if (
+                "hall" in (si.role, sj.role)
+                or "stairs" in (si.role, sj.role)
+                or "balcony" in (si.role, sj.role)
+            ):
                 continue
             if _shared_wall(si.rect, sj.rect) is None:
                 continue
@@ -426,7 +446,9 @@ def _floor_doors(rng: np.random.Generator, slots: list[_Slot]) -> list[tuple[int
 # --------------------------------------------------------------------------------------------
 
 
-def _room_grid(rng: np.random.Generator, rect: tuple[float, float, float, float], spacing: float) -> np.ndarray:
+def _room_grid(
+    rng: np.random.Generator, rect: tuple[float, float, float, float], spacing: float
+) -> np.ndarray:
     """Jittered grid of viewpoints inside a room, about `spacing` apart."""
     x0, y0, x1, y1 = rect
     s = spacing * rng.uniform(0.9, 1.15)
@@ -462,8 +484,8 @@ def _place_objects(
     objects: list[PlacedObject] = []
     door_centres: dict[int, list[tuple[float, float]]] = {}
     for d in doors:
-        for r in d.rooms:
-            door_centres.setdefault(r, []).append(d.center)
+        for room_index in d.rooms:
+            door_centres.setdefault(room_index, []).append(d.center)
     for room in rooms:
         wanted: list[tuple[str, bool]] = []
         for name, p in ROOM_OBJECTS[room.type]:
@@ -505,7 +527,11 @@ def _place_objects(
                 if ok:
                     if spec.placement != "mounted" and name != "rug":
                         placed_here.append((px, py, r))
-                    objects.append(PlacedObject(len(objects), name, room.index, room.floor, float(px), float(py), distractor))
+                    objects.append(
+                        PlacedObject(
+                            len(objects), name, room.index, room.floor, float(px), float(py), distractor
+                        )
+                    )
                     break
     return objects
 
@@ -659,8 +685,15 @@ def generate_house(cfg: ProceduralConfig, group: str, index: int) -> House:
         a, b = np.array(fl.start), np.array(fl.end)
         chain = [foot_vp[fl.lower_floor]]
         for frac in (1.0 / 3.0, 2.0 / 3.0):
-            chain.append(add_vp(a + frac * (b - a), fl.lower_floor + frac, KIND_FLIGHT, stair_room[fl.lower_floor],
-                                flight=fl.index))
+            chain.append(
+                add_vp(
+                    a + frac * (b - a),
+                    fl.lower_floor + frac,
+                    KIND_FLIGHT,
+                    stair_room[fl.lower_floor],
+                    flight=fl.index,
+                )
+            )
         chain.append(landing_vp[fl.lower_floor + 1])
         chains.append(chain)
 
@@ -679,7 +712,7 @@ def generate_house(cfg: ProceduralConfig, group: str, index: int) -> House:
         edges |= {(int(members[i]), int(members[j])) for i, j in floor_edges}
         visible[np.ix_(members, members)] = los
     for chain in chains:
-        edges |= {(min(a, b), max(a, b)) for a, b in zip(chain[:-1], chain[1:])}
+        edges |= {(min(a, b), max(a, b)) for a, b in itertools.pairwise(chain)}
     edge_arr = np.array(sorted(edges), dtype=np.int64).reshape(-1, 2)
     visible[edge_arr[:, 0], edge_arr[:, 1]] = True
     visible[edge_arr[:, 1], edge_arr[:, 0]] = True
@@ -693,7 +726,11 @@ def generate_house(cfg: ProceduralConfig, group: str, index: int) -> House:
     for _ in range(int(rng.binomial(n, cfg.excluded_fraction))):
         cut = nx.articulation_points(graph)
         blocked = set(cut)
-        options = [v for v in sorted(graph.nodes) if kind_arr[v] == KIND_ROOM and v not in blocked and graph.degree(v) > 0]
+        options = [
+            v
+            for v in sorted(graph.nodes)
+            if kind_arr[v] == KIND_ROOM and v not in blocked and graph.degree(v) > 0
+        ]
         if len(options) <= 2:
             break
         v = options[int(rng.integers(len(options)))]

@@ -118,9 +118,11 @@ class PathDescriber:
         self.pos = pos
         d = pos[1:] - pos[:-1]
         self.edge_heading = np.degrees(np.arctan2(d[:, 0], d[:, 1]))  # per edge, world
-        self.turns = [0.0] + [
-            _wrap_deg(self.edge_heading[i] - self.edge_heading[i - 1]) for i in range(1, len(path) - 1)
-        ] + [0.0]
+        self.turns = (
+            [0.0]
+            + [_wrap_deg(self.edge_heading[i] - self.edge_heading[i - 1]) for i in range(1, len(path) - 1)]
+            + [0.0]
+        )
         self.segments, self.end_door, self.start_door = self._segments()
         self._sight_cache: dict[int, list[tuple[int, float, str]]] = {}
 
@@ -223,7 +225,11 @@ class PathDescriber:
         detail = DETAIL_LEVELS[int(rng.choice(3, p=[0.3, 0.5, 0.2]))]
         w = _Writer(rng, detail)
         keep = {"terse": 0.3, "normal": 0.6, "verbose": 1.0}[detail]
-        landmark_budget = {"terse": int(rng.random() < 0.3), "normal": 1, "verbose": 2 + int(rng.random() < 0.3)}[detail]
+        landmark_budget = {
+            "terse": int(rng.random() < 0.3),
+            "normal": 1,
+            "verbose": 2 + int(rng.random() < 0.3),
+        }[detail]
         clauses: list[str] = []
         used_objects: set[int] = set()
         segs = self.segments
@@ -237,32 +243,65 @@ class PathDescriber:
         rel0 = _wrap_deg(self.edge_heading[0] - math.degrees(self.heading))
         side0 = "behind" if abs(rel0) > 140 else _side(rel0, 40.0)
         if side0 == "behind":
-            clauses.append(w.pick(["turn around", "turn around", "turn to face the opposite direction",
-                                   "turn all the way around"]))
+            clauses.append(
+                w.pick(
+                    [
+                        "turn around",
+                        "turn around",
+                        "turn to face the opposite direction",
+                        "turn all the way around",
+                    ]
+                )
+            )
         elif side0 != "ahead":
             clauses.append(_turn_phrase(w, side0, abs(rel0) < 60))
         elif w.chance(0.4 * keep + 0.1):
-            clauses.append(w.pick(["walk forward", "go straight ahead", "head straight", "walk straight", "move forward"]))
+            clauses.append(
+                w.pick(
+                    ["walk forward", "go straight ahead", "head straight", "walk straight", "move forward"]
+                )
+            )
         if self.start_door and w.chance(0.4):
-            clauses.append(w.pick(["walk through the doorway", "go through the door", "step through the doorway"]))
+            clauses.append(
+                w.pick(["walk through the doorway", "go through the door", "step through the doorway"])
+            )
 
         def pass_clauses(seg: _Segment, budget_left: int) -> list[str]:
             if budget_left <= 0 or not w.chance(0.5 + 0.5 * keep):
                 return []
-            out = []
+            out: list[str] = []
             for o, i, side in self.landmarks([i for i in seg.nodes if i < last]):
                 if o in used_objects or len(out) >= min(budget_left, 2):
                     continue
                 used_objects.add(o)
                 name = w.obj(self.house.objects[o].type)
                 if side == "ahead":
-                    out.append(w.pick([f"walk towards the {name}", f"head towards the {name}", f"go towards the {name}"]))
+                    out.append(
+                        w.pick(
+                            [f"walk towards the {name}", f"head towards the {name}", f"go towards the {name}"]
+                        )
+                    )
                 elif w.chance(0.5):
-                    out.append(w.pick([f"pass the {name} on your {side}", f"walk past the {name} on your {side}",
-                                       f"keep the {name} on your {side}"]))
+                    out.append(
+                        w.pick(
+                            [
+                                f"pass the {name} on your {side}",
+                                f"walk past the {name} on your {side}",
+                                f"keep the {name} on your {side}",
+                            ]
+                        )
+                    )
                 else:
-                    out.append(w.pick([f"walk past the {name}", f"go past the {name}", f"pass the {name}",
-                                       f"walk by the {name}"]))
+                    out.append(
+                        w.pick(
+                            [
+                                f"walk past the {name}",
+                                f"go past the {name}",
+                                f"pass the {name}",
+                                f"walk by the {name}",
+                            ]
+                        )
+                    )
             return out
 
         def inner_turns(seg: _Segment) -> list[str]:
@@ -273,7 +312,9 @@ class PathDescriber:
                     marks = [m for m in self.landmarks([i], 2.0) if m[0] not in used_objects]
                     if marks and w.chance(0.5):
                         used_objects.add(marks[0][0])
-                        out.append(f"{_turn_phrase(w, side, False)} at the {w.obj(self.house.objects[marks[0][0]].type)}")
+                        out.append(
+                            f"{_turn_phrase(w, side, False)} at the {w.obj(self.house.objects[marks[0][0]].type)}"
+                        )
                     else:
                         out.append(_turn_phrase(w, side, abs(self.turns[i]) < 70))
             return out
@@ -287,10 +328,26 @@ class PathDescriber:
                 before = self.path[max(seg.nodes[0] - 1, 0)]
                 after = self.path[min(seg.nodes[-1] + 1, last)]
                 up = self.house.level[after] >= self.house.level[before]
-                clauses.append(w.pick(["go up the stairs", "walk up the stairs", "climb the stairs", "head upstairs",
-                                       "take the stairs up", "walk up the steps"] if up else
-                                      ["go down the stairs", "walk down the stairs", "head downstairs",
-                                       "take the stairs down", "walk down the steps"]))
+                clauses.append(
+                    w.pick(
+                        [
+                            "go up the stairs",
+                            "walk up the stairs",
+                            "climb the stairs",
+                            "head upstairs",
+                            "take the stairs up",
+                            "walk up the steps",
+                        ]
+                        if up
+                        else [
+                            "go down the stairs",
+                            "walk down the stairs",
+                            "head downstairs",
+                            "take the stairs down",
+                            "walk down the steps",
+                        ]
+                    )
+                )
                 continue
             if first and (len(segs) > 1 or self.end_door is not None):
                 before_exit = pass_clauses(seg, budget) if w.chance(0.6) else []
@@ -303,10 +360,21 @@ class PathDescriber:
                 elif named and w.chance(0.55 + 0.45 * keep):
                     r = w.room(rtype)
                     if rtype == "hallway" and len(seg.nodes) > 1:
-                        clauses.append(w.pick([f"walk down the {r}", f"go down the {r}", f"walk along the {r}"]))
+                        clauses.append(
+                            w.pick([f"walk down the {r}", f"go down the {r}", f"walk along the {r}"])
+                        )
                     else:
-                        clauses.append(w.pick([f"exit the {r}", f"leave the {r}", f"walk out of the {r}",
-                                               f"go out of the {r}", f"head out of the {r}"]))
+                        clauses.append(
+                            w.pick(
+                                [
+                                    f"exit the {r}",
+                                    f"leave the {r}",
+                                    f"walk out of the {r}",
+                                    f"go out of the {r}",
+                                    f"head out of the {r}",
+                                ]
+                            )
+                        )
                 clauses += inner_turns(seg)
                 if not before_exit:
                     p = pass_clauses(seg, budget)
@@ -317,8 +385,15 @@ class PathDescriber:
                 # The whole path stays in one room.
                 if named:
                     r = w.room(rtype)
-                    clauses.append(w.pick([f"walk across the {r}", f"walk to the other side of the {r}",
-                                           f"go straight through the {r}"]))
+                    clauses.append(
+                        w.pick(
+                            [
+                                f"walk across the {r}",
+                                f"walk to the other side of the {r}",
+                                f"go straight through the {r}",
+                            ]
+                        )
+                    )
                 clauses += inner_turns(seg)
                 p = pass_clauses(seg, budget)
                 budget -= len(p)
@@ -332,54 +407,117 @@ class PathDescriber:
                 if after_flight:
                     # Arrived by the stairs: say what to do at their top (or bottom).
                     if turning and not final:
-                        up = self.house.level[self.path[seg.nodes[0]]] > self.house.level[self.path[seg.nodes[0] - 1]]
+                        up = (
+                            self.house.level[self.path[seg.nodes[0]]]
+                            > self.house.level[self.path[seg.nodes[0] - 1]]
+                        )
                         where = "top" if up else "bottom"
                         clauses.append(f"at the {where} of the stairs, {_turn_phrase(w, side, False)}")
                 else:
-                    target = ("the stairs" if self.sight.stairs[[self.path[i] for i in seg.nodes]].any()
-                              else "the landing" if named else "")
+                    target = (
+                        "the stairs"
+                        if self.sight.stairs[[self.path[i] for i in seg.nodes]].any()
+                        else "the landing"
+                        if named
+                        else ""
+                    )
                     if target and (final or w.chance(keep)):
                         if turning:
                             clauses.append(f"{_turn_phrase(w, side, False)} towards {target}")
                         else:
-                            clauses.append(w.pick([f"walk to {target}", f"head towards {target}", f"go to {target}"]))
+                            clauses.append(
+                                w.pick([f"walk to {target}", f"head towards {target}", f"go to {target}"])
+                            )
             elif final:
                 if named:
                     r = w.room(rtype)
-                    marks = [m for m in self.landmarks(seg.nodes) if m[0] not in used_objects
-                             and self.house.objects[m[0]].room == seg.region[1] and not self.house.objects[m[0]].distractor]
+                    marks = [
+                        m
+                        for m in self.landmarks(seg.nodes)
+                        if m[0] not in used_objects
+                        and self.house.objects[m[0]].room == seg.region[1]
+                        and not self.house.objects[m[0]].distractor
+                    ]
                     if marks and w.chance(0.2):
                         used_objects.add(marks[0][0])
                         r = f"room with the {w.obj(self.house.objects[marks[0][0]].type)}"
                     if turning and w.chance(0.8):
-                        clauses.append(w.pick([f"turn {side} into the {r}", f"take a {side} into the {r}",
-                                               f"make a {side} into the {r}", f"turn {side} and enter the {r}",
-                                               f"go {side} into the {r}"]))
+                        clauses.append(
+                            w.pick(
+                                [
+                                    f"turn {side} into the {r}",
+                                    f"take a {side} into the {r}",
+                                    f"make a {side} into the {r}",
+                                    f"turn {side} and enter the {r}",
+                                    f"go {side} into the {r}",
+                                ]
+                            )
+                        )
                     else:
-                        clauses.append(w.pick([f"enter the {r}", f"go into the {r}", f"walk into the {r}",
-                                               f"head into the {r}", f"step into the {r}"]))
+                        clauses.append(
+                            w.pick(
+                                [
+                                    f"enter the {r}",
+                                    f"go into the {r}",
+                                    f"walk into the {r}",
+                                    f"head into the {r}",
+                                    f"step into the {r}",
+                                ]
+                            )
+                        )
                 elif turning:
-                    clauses.append(w.pick([f"turn {side} into the next room"]
-                                          + ([f"take a {side} through the door"] if self.door_seen(seg) else [])))
+                    clauses.append(
+                        w.pick(
+                            [f"turn {side} into the next room"]
+                            + ([f"take a {side} through the door"] if self.door_seen(seg) else [])
+                        )
+                    )
                 else:
-                    clauses.append(w.pick(["enter the next room"]
-                                          + (["go through the door", "walk through the doorway"]
-                                             if self.door_seen(seg) else [])))
+                    clauses.append(
+                        w.pick(
+                            ["enter the next room"]
+                            + (
+                                ["go through the door", "walk through the doorway"]
+                                if self.door_seen(seg)
+                                else []
+                            )
+                        )
+                    )
             else:
                 if named and w.chance(0.5 + 0.5 * keep):
                     r = w.room(rtype)
                     if rtype == "hallway":
-                        body = w.pick([f"walk down the {r}", f"go down the {r}", f"continue down the {r}",
-                                       f"walk along the {r}"])
-                        clauses.append(f"{_turn_phrase(w, side, False)} and {body}" if turning and w.chance(0.6)
-                                       else (f"turn {side} into the {r}" if turning else body))
+                        body = w.pick(
+                            [
+                                f"walk down the {r}",
+                                f"go down the {r}",
+                                f"continue down the {r}",
+                                f"walk along the {r}",
+                            ]
+                        )
+                        clauses.append(
+                            f"{_turn_phrase(w, side, False)} and {body}"
+                            if turning and w.chance(0.6)
+                            else (f"turn {side} into the {r}" if turning else body)
+                        )
                     elif turning and w.chance(0.7):
                         clauses.append(w.pick([f"turn {side} into the {r}", f"take a {side} into the {r}"]))
                         if w.chance(0.5):
-                            clauses.append(w.pick([f"walk through the {r}", f"cross the {r}", "walk through it"]))
+                            clauses.append(
+                                w.pick([f"walk through the {r}", f"cross the {r}", "walk through it"])
+                            )
                     else:
-                        clauses.append(w.pick([f"walk through the {r}", f"go through the {r}", f"walk across the {r}",
-                                               f"continue through the {r}", f"pass through the {r}"]))
+                        clauses.append(
+                            w.pick(
+                                [
+                                    f"walk through the {r}",
+                                    f"go through the {r}",
+                                    f"walk across the {r}",
+                                    f"continue through the {r}",
+                                    f"pass through the {r}",
+                                ]
+                            )
+                        )
                 elif turning and w.chance(0.3 + 0.7 * keep):
                     clauses.append(_turn_phrase(w, side, False))
             clauses += inner_turns(seg)
@@ -397,10 +535,23 @@ class PathDescriber:
             o, _, side = marks[0]
             name = w.obj(self.house.objects[o].type)
             if side == "ahead" and w.chance(0.6):
-                return w.pick([f"stop in front of the {name}", f"wait in front of the {name}",
-                               f"stop when you reach the {name}"]), o
-            return w.pick([f"stop next to the {name}", f"wait by the {name}", f"stop beside the {name}",
-                           f"stop near the {name}", f"wait next to the {name}", f"stop by the {name}"]), o
+                return w.pick(
+                    [
+                        f"stop in front of the {name}",
+                        f"wait in front of the {name}",
+                        f"stop when you reach the {name}",
+                    ]
+                ), o
+            return w.pick(
+                [
+                    f"stop next to the {name}",
+                    f"wait by the {name}",
+                    f"stop beside the {name}",
+                    f"stop near the {name}",
+                    f"wait next to the {name}",
+                    f"stop by the {name}",
+                ]
+            ), o
         if kind == KIND_DOOR:
             door = self.house.doors[int(self.house.door[goal])]
             prev_rooms = set(self.house.node_room_ids(self.path[-2]))
@@ -409,26 +560,52 @@ class PathDescriber:
             if named:
                 rtype = self.house.rooms[named[0]].type
                 r = w.room(rtype)
-                return w.pick([f"wait in the doorway of the {r}", f"stop in the doorway of the {r}",
-                               f"stop at the entrance to the {r}", f"wait at the door of the {r}"]), None
+                return w.pick(
+                    [
+                        f"wait in the doorway of the {r}",
+                        f"stop in the doorway of the {r}",
+                        f"stop at the entrance to the {r}",
+                        f"wait at the door of the {r}",
+                    ]
+                ), None
             return w.pick(["wait in the doorway", "stop in the doorway"]), None
         if kind == KIND_LANDING and self.sight.stairs[goal]:
-            return w.pick(["stop at the top of the stairs", "wait at the top of the stairs",
-                           "stop on the landing at the top of the stairs"]), None
+            return w.pick(
+                [
+                    "stop at the top of the stairs",
+                    "wait at the top of the stairs",
+                    "stop on the landing at the top of the stairs",
+                ]
+            ), None
         if kind == KIND_FOOT and self.sight.stairs[goal]:
-            return w.pick(["stop at the bottom of the stairs", "wait at the foot of the stairs",
-                           "stop in front of the stairs"]), None
+            return w.pick(
+                [
+                    "stop at the bottom of the stairs",
+                    "wait at the foot of the stairs",
+                    "stop in front of the stairs",
+                ]
+            ), None
         if kind == KIND_FLIGHT:
-            return w.pick(["stop on the stairs", "wait halfway up the stairs", "stop partway up the stairs"]), None
+            return w.pick(
+                ["stop on the stairs", "wait halfway up the stairs", "stop partway up the stairs"]
+            ), None
         room = self.house.rooms[int(self.house.room[goal])]
         if self.sight.rooms[goal, ROOM_TYPES.index(room.type)]:
             r = w.room(room.type)
             first_inside = len(self.segments) > 1 and self.segments[-1].nodes[0] == len(self.path) - 1
             if first_inside and w.chance(0.6):
-                return w.pick([f"stop just inside the {r}", f"wait just inside the {r}",
-                               f"stop once you enter the {r}"]), None
-            return w.pick([f"stop in the {r}", f"wait in the {r}", f"stop inside the {r}",
-                           f"wait in the middle of the {r}", f"stop once you are in the {r}"]), None
+                return w.pick(
+                    [f"stop just inside the {r}", f"wait just inside the {r}", f"stop once you enter the {r}"]
+                ), None
+            return w.pick(
+                [
+                    f"stop in the {r}",
+                    f"wait in the {r}",
+                    f"stop inside the {r}",
+                    f"wait in the middle of the {r}",
+                    f"stop once you are in the {r}",
+                ]
+            ), None
         return w.pick(["stop there", "wait there", "stop"]), None
 
     def _join(self, w: _Writer, clauses: list[str], stop_clause: str) -> str:
@@ -454,8 +631,9 @@ class PathDescriber:
         return " ".join(out)
 
 
-def describe_paths(house: House, sight: HouseSight, path: list[int], heading: float, count: int,
-                   rng: np.random.Generator) -> list[str]:
+def describe_path(
+    house: House, sight: HouseSight, path: list[int], heading: float, count: int, rng: np.random.Generator
+) -> list[str]:
     """`count` different instructions for one path (retrying a few times to avoid repeats)."""
     describer = PathDescriber(house, sight, path, heading)
     out: list[str] = []

@@ -132,9 +132,11 @@ def sample_paths(
     groups: list[list[list[int]]] = []
     cursor = 0
     for c in counts:
-        chunk = picked[cursor:cursor + c]
+        chunk = picked[cursor : cursor + c]
         cursor += c
-        groups.append([[int(graph.nodes[v]) for v in graph.path(int(starts[k]), int(goals[k]))] for k in chunk])
+        groups.append(
+            [[int(graph.nodes[v]) for v in graph.path(int(starts[k]), int(goals[k]))] for k in chunk]
+        )
     return groups
 
 

@@ -115,7 +115,9 @@ class FloorRaster:
         hit[:, 0] = False
         return ~hit.any(axis=1)
 
-    def cast(self, origins: np.ndarray, directions: np.ndarray, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    def cast(
+        self, origins: np.ndarray, directions: np.ndarray, samples: int
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Marches rays from each origin in each direction.
 
         Args:

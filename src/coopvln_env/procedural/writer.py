@@ -33,7 +33,7 @@ from coopvln_env.procedural.catalog import OBJECT_TYPES, ROOM_TYPES
 from coopvln_env.procedural.config import GENERATOR_VERSION, ProceduralConfig
 from coopvln_env.procedural.features import add_noise, compute_house_features, feature_layout
 from coopvln_env.procedural.houses import House, generate_house
-from coopvln_env.procedural.instructions import HouseSight, describe_paths, r2r_tokens
+from coopvln_env.procedural.instructions import HouseSight, describe_path, r2r_tokens
 from coopvln_env.procedural.paths import house_graph, sample_paths, start_heading
 
 logger = logging.getLogger(__name__)
@@ -99,20 +99,34 @@ def build_world(config: ProceduralConfig | None = None) -> ProceduralWorld:
             raise DataError(f"scan id collision for {group} house {index}", item=house.scan)
         houses.append(house)
         groups.append(group)
-        feats, object_weight = compute_house_features(house, cfg.feature_dim, _stream(cfg, group, index, _STREAM_FEATURES))
+        feats, object_weight = compute_house_features(
+            house, cfg.feature_dim, _stream(cfg, group, index, _STREAM_FEATURES)
+        )
         clean[house.scan] = feats
-        written[house.scan] = add_noise(feats[house.included], cfg.feature_noise,
-                                        _stream(cfg, group, index, _STREAM_NOISE))
+        written[house.scan] = add_noise(
+            feats[house.included], cfg.feature_noise, _stream(cfg, group, index, _STREAM_NOISE)
+        )
         sight = HouseSight.from_features(feats, object_weight)
         graph = house_graph(house.positions, house.edges, house.included)
-        counts = ([cfg.paths_per_house, cfg.val_seen_paths_per_house] if group == "train"
-                  else [cfg.unseen_paths_per_house])
+        counts = (
+            [cfg.paths_per_house, cfg.val_seen_paths_per_house]
+            if group == "train"
+            else [cfg.unseen_paths_per_house]
+        )
         names = ["train", "val_seen"] if group == "train" else ["val_unseen"]
         path_rng = _stream(cfg, group, index, _STREAM_PATHS)
         text_rng = _stream(cfg, group, index, _STREAM_INSTRUCTIONS)
         node_room = house.room[graph.nodes]
-        sampled = sample_paths(path_rng, graph, node_room, counts, cfg.min_path_viewpoints, cfg.max_path_viewpoints,
-                               cfg.min_path_distance, cfg.max_path_distance)
+        sampled = sample_paths(
+            path_rng,
+            graph,
+            node_room,
+            counts,
+            cfg.min_path_viewpoints,
+            cfg.max_path_viewpoints,
+            cfg.min_path_distance,
+            cfg.max_path_distance,
+        )
         local = {int(v): k for k, v in enumerate(graph.nodes)}
         positions = house.positions
         for name, paths in zip(names, sampled):
@@ -124,15 +138,17 @@ def build_world(config: ProceduralConfig | None = None) -> ProceduralWorld:
     path_id = 0
     for name in SPLITS:
         for scan, house, sight, path, heading, distance, text_rng in pending[name]:
-            texts = describe_paths(house, sight, path, heading, cfg.instructions_per_path, text_rng)
-            splits[name].append({
-                "distance": round(distance, 2),
-                "scan": scan,
-                "path_id": path_id,
-                "path": [house.viewpoint_ids[v] for v in path],
-                "heading": heading,
-                "instructions": texts,
-            })
+            texts = describe_path(house, sight, path, heading, cfg.instructions_per_path, text_rng)
+            splits[name].append(
+                {
+                    "distance": round(distance, 2),
+                    "scan": scan,
+                    "path_id": path_id,
+                    "path": [house.viewpoint_ids[v] for v in path],
+                    "heading": heading,
+                    "instructions": texts,
+                }
+            )
             path_id += 1
     world = ProceduralWorld(cfg, houses, groups, clean, written, splits, {})
     world.stats = world_stats(world)
@@ -156,9 +172,13 @@ def world_stats(world: ProceduralWorld) -> dict[str, Any]:
         a = np.asarray(values, dtype=np.float64)
         if a.size == 0:
             return {}
-        return {"min": round(float(a.min()), 4), "median": round(float(np.median(a)), 4),
-                "mean": round(float(a.mean()), 4), "p95": round(float(np.percentile(a, 95)), 4),
-                "max": round(float(a.max()), 4)}
+        return {
+            "min": round(float(a.min()), 4),
+            "median": round(float(np.median(a)), 4),
+            "mean": round(float(a.mean()), 4),
+            "p95": round(float(np.percentile(a, 95)), 4),
+            "max": round(float(a.max()), 4),
+        }
 
     splits = {}
     for name, items in world.splits.items():
@@ -169,17 +189,21 @@ def world_stats(world: ProceduralWorld) -> dict[str, Any]:
             "paths": len(items),
             "instructions": sum(len(it["instructions"]) for it in items),
             "path_viewpoints": summary(path_len),
-            "path_viewpoints_hist": {str(k): int(v) for k, v in enumerate(np.bincount(path_len)) if v} if path_len else {},
+            "path_viewpoints_hist": {str(k): int(v) for k, v in enumerate(np.bincount(path_len)) if v}
+            if path_len
+            else {},
             "distance_m": summary([it["distance"] for it in items]),
             "instruction_tokens": summary(tokens),
         }
     return {
         "scans": len(world.houses),
-        "floors_hist": {str(k): int(v) for k, v in enumerate(np.bincount([h.n_floors for h in world.houses])) if v},
+        "floors_hist": {
+            str(k): int(v) for k, v in enumerate(np.bincount([h.n_floors for h in world.houses])) if v
+        },
         "nodes_per_scan": summary(nodes),
         "nodes": int(sum(nodes)),
         "excluded_viewpoints": int(sum(int((~h.included).sum()) for h in world.houses)),
-        "edges": int(len(lengths_a)),
+        "edges": len(lengths_a),
         "degree": summary(degrees_a),
         "degree_hist": {str(k): int(v) for k, v in enumerate(np.bincount(degrees_a)) if v},
         "edge_length_m": summary(lengths_a),
@@ -198,14 +222,16 @@ def _connectivity(house: House) -> list[dict[str, Any]]:
     out = []
     for i in range(house.n):
         x, y, z = (round(float(c), 6) for c in pos[i])
-        out.append({
-            "image_id": house.viewpoint_ids[i],
-            "pose": [1.0, 0.0, 0.0, x, 0.0, 1.0, 0.0, y, 0.0, 0.0, 1.0, z, 0.0, 0.0, 0.0, 1.0],
-            "included": bool(house.included[i]),
-            "visible": house.visible[i].tolist(),
-            "unobstructed": unobstructed[i].tolist(),
-            "height": round(float(house.height[i]), 6),
-        })
+        out.append(
+            {
+                "image_id": house.viewpoint_ids[i],
+                "pose": [1.0, 0.0, 0.0, x, 0.0, 1.0, 0.0, y, 0.0, 0.0, 1.0, z, 0.0, 0.0, 0.0, 1.0],
+                "included": bool(house.included[i]),
+                "visible": house.visible[i].tolist(),
+                "unobstructed": unobstructed[i].tolist(),
+                "height": round(float(house.height[i]), 6),
+            }
+        )
     return out
 
 
@@ -239,12 +265,17 @@ def write_world(world: ProceduralWorld, out_dir: str | os.PathLike[str]) -> Path
         (out / sub).mkdir(parents=True, exist_ok=True)
     for house in world.houses:
         _dump_json(out / "connectivity" / f"{house.scan}_connectivity.json", _connectivity(house))
-    (out / "connectivity" / "scans.txt").write_text("".join(f"{h.scan}\n" for h in world.houses), encoding="utf-8")
+    (out / "connectivity" / "scans.txt").write_text(
+        "".join(f"{h.scan}\n" for h in world.houses), encoding="utf-8"
+    )
     for name in SPLITS:
         _dump_json(out / "r2r" / f"R2R_{name}.json", world.splits[name])
     keys = [f"{h.scan}_{h.viewpoint_ids[i]}" for h in world.houses for i in np.nonzero(h.included)[0]]
     feats = np.concatenate([world.features[h.scan] for h in world.houses], axis=0)
-    _write_npz(out / FEATURES_FILE, {"keys": np.array(keys, dtype=f"<U{max(len(k) for k in keys)}"), "features": feats})
+    _write_npz(
+        out / FEATURES_FILE,
+        {"keys": np.array(keys, dtype=f"<U{max(len(k) for k in keys)}"), "features": feats},
+    )
     cfg = world.config
     meta = {
         "generator": "coopvln_env.procedural",
@@ -256,8 +287,13 @@ def write_world(world: ProceduralWorld, out_dir: str | os.PathLike[str]) -> Path
             "val_seen": {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == "train"]},
             "val_unseen": {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == "unseen"]},
         },
-        "features": {"file": FEATURES_FILE, "dim": cfg.feature_dim, "layout": feature_layout(cfg.feature_dim),
-                     "room_types": list(ROOM_TYPES), "object_types": list(OBJECT_TYPES)},
+        "features": {
+            "file": FEATURES_FILE,
+            "dim": cfg.feature_dim,
+            "layout": feature_layout(cfg.feature_dim),
+            "room_types": list(ROOM_TYPES),
+            "object_types": list(OBJECT_TYPES),
+        },
         "stats": world.stats,
     }
     # world.json goes last: its presence marks a complete world.
@@ -279,9 +315,15 @@ def generate_world(config: ProceduralConfig | None, out_dir: str | os.PathLike[s
     start = time.perf_counter()
     world = build_world(cfg)
     out = write_world(world, out_dir)
-    logger.info("generated procedural world %s-%s (%d scans, %d train paths) in %.1f s into %s",
-                GENERATOR_VERSION, cfg.config_hash(), len(world.houses), len(world.splits["train"]),
-                time.perf_counter() - start, out)
+    logger.info(
+        "generated procedural world %s-%s (%d scans, %d train paths) in %.1f s into %s",
+        GENERATOR_VERSION,
+        cfg.config_hash(),
+        len(world.houses),
+        len(world.splits["train"]),
+        time.perf_counter() - start,
+        out,
+    )
     return out
 
 
@@ -291,7 +333,9 @@ def default_cache_dir() -> Path:
     return Path(env).expanduser() if env else Path.home() / ".cache" / "coopvln"
 
 
-def world_dir(config: ProceduralConfig | None = None, cache_dir: str | os.PathLike[str] | None = None) -> Path:
+def world_dir(
+    config: ProceduralConfig | None = None, cache_dir: str | os.PathLike[str] | None = None
+) -> Path:
     """Where the cached world of a config lives: `{cache}/procedural/{version}-{confighash}`."""
     cfg = config or ProceduralConfig()
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
@@ -333,12 +377,16 @@ def ensure_procedural_world(
         logger.debug("procedural world cache hit: %s", target)
         return target
     if target.exists():
-        raise DataError("cached procedural world is incomplete (no world.json); delete the directory", path=target)
+        raise DataError(
+            "cached procedural world is incomplete (no world.json); delete the directory", path=target
+        )
     target.parent.mkdir(parents=True, exist_ok=True)
     _remove_stale_temps(target)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
     try:
         generate_world(cfg, tmp)
+        # mkdtemp makes the dir private; a cache (possibly shared via $COOPVLN_CACHE) is readable.
+        os.chmod(tmp, 0o755)
         try:
             os.rename(tmp, target)
         except OSError:

@@ -1,0 +1,116 @@
+"""The ``coopvln`` command as a user runs it: subprocesses, JSON output, exit codes on bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from tests.helpers import write_connectivity
+
+
+def run_cli(*args, check=True, env=None):
+    proc = subprocess.run([sys.executable, "-m", "agents.cli", *map(str, args)], capture_output=True, text=True, env=env, timeout=600)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"coopvln {' '.join(map(str, args))} failed ({proc.returncode}):\n{proc.stderr}")
+    return proc
+
+
+def test_data_stats_on_real_data(connectivity_dir, r2r_dir):
+    d = json.loads(run_cli("data", "stats", "--connectivity", connectivity_dir, "--r2r", r2r_dir, "--json").stdout)
+    assert (d["scans"], d["nodes"], d["edges"], d["max_degree"]) == (72, 8589, 17563, 13)
+    got = {s: (v["paths"], v["instructions"], v["scans"]) for s, v in d["splits"].items()}
+    assert got == {"train": (4675, 14039, 61), "val_seen": (340, 1021, 56), "val_unseen": (783, 2349, 11)}
+    only_graphs = json.loads(run_cli("data", "stats", "--connectivity", connectivity_dir, "--json").stdout)
+    assert only_graphs["nodes"] == 8589 and only_graphs["splits"] == {}
+    only_r2r = json.loads(run_cli("data", "stats", "--world", "r2r", "--r2r", r2r_dir, "--json").stdout)
+    assert only_r2r["splits"]["val_seen"]["instructions"] == 1021 and "nodes" not in only_r2r
+    text = run_cli("data", "stats", "--connectivity", connectivity_dir, "--r2r", r2r_dir).stdout
+    assert "8,589 nodes" in text and "val_unseen" in text
+
+
+def test_data_stats_on_graphs_never_seen(line_world_dirs):
+    conn, r2r, _ = line_world_dirs
+    d = json.loads(run_cli("data", "stats", "--connectivity", conn, "--r2r", r2r, "--json").stdout)
+    assert (d["scans"], d["nodes"], d["edges"], d["max_degree"]) == (1, 8, 7, 2)
+    assert d["splits"]["train"] == {**d["splits"]["train"], "paths": 3, "instructions": 9, "scans": 1}
+
+
+def test_broken_copies_of_real_files_fail_with_the_file_named(tmp_path, connectivity_dir, r2r_dir):
+    conn = tmp_path / "conn"
+    conn.mkdir()
+    src = connectivity_dir / "8194nk5LbLH_connectivity.json"
+    broken = conn / src.name
+    broken.write_text(src.read_text()[:5000])
+    proc = run_cli("data", "stats", "--connectivity", conn, "--json", check=False)
+    assert proc.returncode != 0 and str(broken) in proc.stderr and "malformed JSON" in proc.stderr
+    # A reference path whose viewpoints are not adjacent, in a copy of the real val_unseen split.
+    shutil.copy(src, broken)
+    items = json.loads((r2r_dir / "R2R_val_unseen.json").read_text())
+    items = [i for i in items if i["scan"] == "8194nk5LbLH"][:3]
+    items[1]["path"] = [items[1]["path"][0], items[1]["path"][-1]]
+    r2r = tmp_path / "r2r"
+    r2r.mkdir()
+    (r2r / "R2R_val_unseen.json").write_text(json.dumps(items))
+    proc = run_cli("data", "stats", "--connectivity", conn, "--r2r", r2r, check=False)
+    assert proc.returncode == 2 and "not adjacent" in proc.stderr and f"path_id {items[1]['path_id']}" in proc.stderr
+    items[1]["scan"] = "XXXXXXXXXXX"
+    (r2r / "R2R_val_unseen.json").write_text(json.dumps(items))
+    proc = run_cli("data", "stats", "--connectivity", conn, "--r2r", r2r, check=False)
+    assert proc.returncode == 2 and "unknown scan 'XXXXXXXXXXX'" in proc.stderr
+
+
+def test_missing_directory_is_a_clear_error(tmp_path):
+    proc = run_cli("data", "stats", "--connectivity", tmp_path / "absent", check=False)
+    assert proc.returncode == 2 and "connectivity directory not found" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_eval_stop_baseline_matches_the_standard_evaluator(connectivity_dir, r2r_dir):
+    for split, (ne, ndtw, cls) in {"val_seen": (10.18, 0.209, 0.178), "val_unseen": (9.48, 0.225, 0.182)}.items():
+        out = json.loads(
+            run_cli("eval", "--policy", "stop", "--world", "r2r", "--connectivity", connectivity_dir, "--r2r", r2r_dir, "--features", "geometric", "--split", split, "--json").stdout
+        )
+        m = out["metrics"]["agent_0"]
+        assert set(m) == {"TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS"}
+        assert abs(m["NE"] - ne) < 0.01 and abs(m["nDTW"] - ndtw) < 0.002 and abs(m["CLS"] - cls) < 0.002 and m["SR"] == 0
+        assert out["episodes"] == {"val_seen": 1021, "val_unseen": 2349}[split] and out["messages"]["total"] == 0
+
+
+def test_eval_random_writes_trajectories_that_score_offline(tmp_path, line_world_dirs):
+    conn, r2r, feats = line_world_dirs
+    flags = ["--connectivity", conn, "--r2r", r2r, "--features", feats, "--split", "val_unseen"]
+    out = json.loads(run_cli("eval", "--policy", "random", *flags, "--out", tmp_path, "--json").stdout)
+    assert out["episodes"] == 6 and 0.0 <= out["metrics"]["agent_0"]["SR"] <= 1.0
+    for agent in ("agent_0", "agent_1"):
+        sub = tmp_path / f"val_unseen_{agent}.json"
+        scores = json.loads(run_cli("score", *flags, "--submission", sub, "--agent", agent, "--json").stdout)
+        assert scores == pytest.approx(out["metrics"][agent])
+    entries = json.loads((tmp_path / "val_unseen_agent_0.json").read_text())
+    (tmp_path / "partial.json").write_text(json.dumps(entries[:-1]))
+    proc = run_cli("score", *flags, "--submission", tmp_path / "partial.json", check=False)
+    assert proc.returncode == 2 and "have no trajectory" in proc.stderr and "partial.json" in proc.stderr
+
+
+def test_unknown_policy_without_run_and_bad_world_flags(line_world_dirs):
+    conn, r2r, feats = line_world_dirs
+    proc = run_cli("eval", "--policy", "learned", "--connectivity", conn, "--r2r", r2r, "--features", feats, check=False)
+    assert proc.returncode == 2 and "--run" in proc.stderr
+    proc = run_cli("eval", "--world", "procedural", "--connectivity", conn, check=False)
+    assert proc.returncode == 2 and "cannot be combined" in proc.stderr
+
+
+def test_bench_rows_have_the_documented_fields(line_world_obj):
+    from coopvln_env.bench.env_bench import bench_world
+
+    rows = bench_world(line_world_obj, "line", seconds=0.02, batches=(1, 4))
+    assert {r["impl"] for r in rows} == {"naive", "parallel_env", "vector_core"}
+    for r in rows:
+        assert {"impl", "batch", "mode", "dtype", "agent_steps_per_s", "vs_naive", "vs_memcpy"} <= set(r)
+        assert r["agent_steps_per_s"] > 0 and r["vs_memcpy"] > 0
+    assert {(r["mode"], r["dtype"]) for r in rows if r["impl"] == "vector_core"} == {
+        ("features", "float32"), ("features", "float16"), ("indices", "float32"), ("indices", "float16")
+    }
