@@ -66,19 +66,21 @@ def test_vector_core_equals_parallel_env_step_for_step(line_world_obj, moves, se
     cobs, _ = core.reset(options={"episode_indices": idx})
     pobs = [env.reset(options={"episode_index": int(i)})[0] for env, i in zip(envs, idx)]
     rng = np.random.default_rng(seed)
+    live = set(range(e))  # envs whose ParallelEnv episode is still running
     for t, m in enumerate(moves):
         move = (np.arange(e * 2).reshape(e, 2) + m) % 16
         send = rng.integers(0, 2, (e, 2))
         msg = rng.standard_normal((e, 2, 512)).astype(np.float32)
-        for i, env in enumerate(envs):
-            for j, a in enumerate(env.possible_agents):
+        for i in live:
+            for j, a in enumerate(envs[i].possible_agents):
                 for key, value in cobs.items():
                     np.testing.assert_array_equal(value[i, j], pobs[i][a][key], err_msg=f"step {t} env {i} {a} {key}")
-        if not core.active.any():
+        live = {i for i in live if envs[i].agents}
+        if not live:
             break
         cobs, crew, cterm, ctrunc, cinfo = core.step({"move": move, "send": send, "message": msg})
         for i, env in enumerate(envs):
-            if not env.agents:
+            if i not in live:
                 continue
             acts = {a: {"move": int(move[i, j]), "send": int(send[i, j]), "message": msg[i, j]} for j, a in enumerate(env.possible_agents) if a in env.agents}
             pobs[i], prew, _, _, pinfo = env.step(acts)

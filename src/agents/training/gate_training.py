@@ -162,7 +162,7 @@ def train_gate(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
             seen += len(idx)
         mlp.eval()
         with torch.no_grad():
