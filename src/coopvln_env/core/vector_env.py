@@ -31,6 +31,11 @@ def graph_tables_for(world, max_candidates: int):
     return cache[max_candidates]
 
 
+def _gather(table: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``table[rows]``: fancy indexing has less overhead on a few rows, ``np.take`` streams many faster."""
+    return table[rows] if rows.size < 512 else np.take(table, rows, axis=0)
+
+
 def _frozen(a: np.ndarray) -> np.ndarray:
     """Mark an array that observations share as read-only, so no caller can corrupt the env."""
     a.flags.writeable = False
@@ -149,8 +154,7 @@ class VectorCoopVLN:
         self.episode_index = np.zeros(e, dtype=np.int64)
         self.inbox = np.zeros((e, n, self.msg_dim), dtype=np.float32)
         self.inbox_from = np.zeros((e, n, max(n - 1, 0)), dtype=np.int8)
-        self.instruction = np.zeros((e, n, self.config.instruction_len), dtype=np.int64)
-        self.instruction_mask = np.zeros((e, n, self.config.instruction_len), dtype=np.int8)
+        self.agent_episode = np.zeros(b, dtype=np.int64)
         self.needs_reset = np.zeros(e, dtype=bool)
         self._any_reset = False
         self._false = np.zeros(b, dtype=bool)
@@ -204,13 +208,7 @@ class VectorCoopVLN:
         self.dist[ag] = t.distances[self._row_base[self.node[ag]] + self.goal_local[ag]]
         # No inbox to clear: a step delivers into a fresh inbox, and agents of an env that is being
         # reset were inactive in that step, so nothing reached them.
-        # Instruction arrays change only here; observations share them read-only between resets.
-        self.instruction = self.instruction.copy()
-        self.instruction[envs] = self.ep.tokens[episode_idx][:, None]
-        _frozen(self.instruction)
-        self.instruction_mask = self.instruction_mask.copy()
-        self.instruction_mask[envs] = self.ep.token_mask[episode_idx][:, None]
-        _frozen(self.instruction_mask)
+        self.agent_episode = np.repeat(self.episode_index, n)
         self.needs_reset = self.needs_reset.copy()
         self.needs_reset[envs] = False
         self._any_reset = bool(self.needs_reset.any())
@@ -363,23 +361,23 @@ class VectorCoopVLN:
         heading_bin = view % NUM_HEADINGS
         obs: dict[str, np.ndarray] = {}
         if cfg.obs_mode == "features":
-            obs["view"] = np.take(self.feature_table, base + view, axis=0).reshape(e, n, -1)
-            obs["candidates"] = np.take(self.feature_table, self._cand_rows[node], axis=0).reshape(e, n, k, -1)
+            obs["view"] = _gather(self.feature_table, base + view).reshape(e, n, -1)
+            obs["candidates"] = _gather(self.feature_table, self._cand_rows[node]).reshape(e, n, k, -1)
         else:
             obs["view_row"] = (base + view).reshape(e, n, 1)
             obs["candidate_rows"] = self._cand_rows[node].reshape(e, n, k)
-        ang = np.take(t.cand_angles, node * NUM_HEADINGS + heading_bin, axis=0)
+        ang = _gather(t.cand_angles, node * NUM_HEADINGS + heading_bin)
         if self.A > 4:
             ang = np.tile(ang, self.A // 4)
         obs["candidate_angles"] = ang.reshape(e, n, k, self.A)
-        mm = np.take(t.move_mask, node, axis=0)
+        mm = _gather(t.move_mask, node)
         if np.count_nonzero(active) != active.size:
             mm[~active] = self._inactive_mask  # a finished agent can only STOP (a no-op)
         obs["move_mask"] = mm.reshape(e, n, k + 1)
         can_send = active if self._budget < 0 else active & (self.used < self._budget)
         obs["send_mask"] = self._send_rows[can_send.view(np.int8)].reshape(e, n, 2)
-        obs["instruction"] = self.instruction
-        obs["instruction_mask"] = self.instruction_mask
+        obs["instruction"] = _gather(self.ep.tokens, self.agent_episode).reshape(e, n, -1)
+        obs["instruction_mask"] = _gather(self.ep.token_mask, self.agent_episode).reshape(e, n, -1)
         obs["message"] = self.inbox
         obs["message_from"] = self.inbox_from
         left = self._budget_left[self.used] if self._budget > 0 else np.repeat(self._budget_left, e * n, axis=0)
@@ -388,7 +386,7 @@ class VectorCoopVLN:
         if cfg.include_panorama:
             pano_rows = base[:, None] + np.arange(NUM_VIEWS)
             if cfg.obs_mode == "features":
-                obs["panorama"] = np.take(self.feature_table, pano_rows, axis=0).reshape(e, n, NUM_VIEWS, -1)
+                obs["panorama"] = _gather(self.feature_table, pano_rows).reshape(e, n, NUM_VIEWS, -1)
             else:
                 obs["panorama_rows"] = pano_rows.reshape(e, n, NUM_VIEWS)
             pa = t.pano_angles[heading_bin]
