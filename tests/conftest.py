@@ -55,3 +55,11 @@ def real_world(connectivity_dir, r2r_dir):
     from coopvln_env.worlds import load_world
 
     return load_world("r2r", connectivity_dir=connectivity_dir, r2r_dir=r2r_dir, features="geometric")
+
+
+@pytest.fixture(scope="session")
+def procedural_world():
+    """The embedded default world (generated once into the cache, ~5 s)."""
+    from coopvln_env.worlds import load_world
+
+    return load_world("procedural")

@@ -21,11 +21,11 @@ OBS_KEYS = {
 PRIVILEGED = ("goal", "distance", "path", "target", "teacher", "oracle", "success")
 
 
-@pytest.fixture(params=["line", "real"])
+@pytest.fixture(params=["line", "procedural", "real"])
 def world(request, line_world_obj):
     if request.param == "line":
         return line_world_obj
-    return request.getfixturevalue("real_world")
+    return request.getfixturevalue(f"{request.param}_world")
 
 
 def _split(world):
@@ -224,3 +224,21 @@ def test_real_teacher_succeeds_on_every_val_episode(real_world):
     while core.active.any():
         _, _, _, _, info = core.step({"move": core.oracle.teacher_moves(), "send": np.zeros((core.num_envs, 2), int), "message": np.zeros((core.num_envs, 2, 512), np.float32)})
     assert info["success"].all() and (info["step"] <= 8).all()
+
+
+def test_vector_core_rejects_bad_batched_actions(line_world_obj):
+    from coopvln_env.core import EnvConfig, VectorCoopVLN
+
+    core = VectorCoopVLN(line_world_obj, num_envs=2, config=EnvConfig(split="val_unseen"))
+    core.reset(seed=0)
+    ok = {"move": np.zeros((2, 2), int), "send": np.zeros((2, 2), int), "message": np.zeros((2, 2, 512), np.float32)}
+    with pytest.raises(ActionError, match="missing \\['message'\\], unexpected \\['msg'\\]"):
+        core.step({"move": ok["move"], "send": ok["send"], "msg": ok["message"]})
+    with pytest.raises(ActionError, match="'move' must have shape \\(2, 2\\)"):
+        core.step({**ok, "move": np.zeros(4, int)})
+    bad = ok["message"].copy()
+    bad[1, 0, 3] = np.nan
+    with pytest.raises(ActionError, match="agent_0 \\(env 1\\): action field 'message' holds NaN"):
+        core.step({**ok, "message": bad})
+    with pytest.raises(ActionError, match="agent_1 \\(env 0\\): action field 'send'"):
+        core.step({**ok, "send": np.array([[0, 3], [0, 0]])})

@@ -75,6 +75,7 @@ class TrainConfig:
         reinforce_lr: its learning rate (RMSprop, as IC3Net).
         message_cost: per-message cost subtracted from the sender's reward (REINFORCE only).
         phase3_updates: optimizer updates of phase 3 (0 skips the fine-tuning).
+        phase3_mode: rollouts of phase 3, as ``phase1_mode`` (the paper: ``"student"``).
         phase3_lr: Adam learning rate of phase 3.
         grad_clip: gradient norm clip of every optimizer.
         checkpoint_every: write a resumable checkpoint every this many updates within a phase.
@@ -111,6 +112,7 @@ class TrainConfig:
     reinforce_lr: float = 1e-3
     message_cost: float = 0.0
     phase3_updates: int = 100
+    phase3_mode: str = "student"
     phase3_lr: float = 2e-4
     grad_clip: float = 5.0
     checkpoint_every: int = 50
@@ -135,6 +137,7 @@ class TrainConfig:
             raise bad("checkpoint_every", "checkpoint_every and log_every must be >= 1")
         for name, options in (
             ("phase1_mode", PHASE1_MODES),
+            ("phase3_mode", PHASE1_MODES),
             ("student_action", STUDENT_ACTIONS),
             ("gate_kind", GATE_KINDS),
             ("finished_partner", FINISHED_PARTNER_RULES),

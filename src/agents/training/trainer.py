@@ -296,13 +296,16 @@ class Trainer:
     def phase1(self) -> None:
         """Imitation learning without messages (budget 0)."""
         cfg = self.config
-        if cfg.phase1_mode == "teacher":
-            mode_of = lambda u: "teacher"  # noqa: E731
-        elif cfg.phase1_mode == "student":
-            mode_of = lambda u: cfg.student_action  # noqa: E731
-        else:
-            mode_of = lambda u: "teacher" if u % 2 == 0 else cfg.student_action  # noqa: E731
-        self._imitation(1, cfg.phase1_updates, cfg.phase1_lr, 0, None, mode_of)
+        self._imitation(1, cfg.phase1_updates, cfg.phase1_lr, 0, None, self._mode_of(cfg.phase1_mode))
+
+    def _mode_of(self, mode: str):
+        """Update index -> rollout move source for a phase mode."""
+        cfg = self.config
+        if mode == "teacher":
+            return lambda u: "teacher"
+        if mode == "student":
+            return lambda u: cfg.student_action
+        return lambda u: "teacher" if u % 2 == 0 else cfg.student_action
 
     def phase3(self) -> None:
         """Joint fine-tuning with the frozen gate, messages through the env's budget."""
@@ -311,7 +314,7 @@ class Trainer:
         for p in (self.gate_mlp, self.talk_head):
             if p is not None:
                 p.requires_grad_(False)
-        self._imitation(3, cfg.phase3_updates, cfg.phase3_lr, cfg.budget, gate, lambda u: cfg.student_action)
+        self._imitation(3, cfg.phase3_updates, cfg.phase3_lr, cfg.budget, gate, self._mode_of(cfg.phase3_mode))
 
     # ------------------------------------------------------------ phase 2
     def collect_labels(self, episodes: int) -> dict[str, np.ndarray]:

@@ -243,14 +243,13 @@ class VectorCoopVLN:
 
     def _check_actions(self, actions: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         shape = (self.num_envs, self.num_agents)
-        try:
-            move, send = actions["move"], actions["send"]
-        except (KeyError, TypeError):
-            raise ActionError(f"actions must be a mapping with fields {sorted(self.single_action_space.spaces)}") from None
-        if len(actions) != len(self.single_action_space.spaces):
-            extra = sorted(set(actions) - set(self.single_action_space.spaces))
-            missing = sorted(set(self.single_action_space.spaces) - set(actions))
-            raise ActionError(f"actions need fields {sorted(self.single_action_space.spaces)}; missing {missing}, unexpected {extra}")
+        fields = self.single_action_space.spaces.keys()
+        if not isinstance(actions, Mapping):
+            raise ActionError(f"actions must be a mapping with fields {sorted(fields)}, got {type(actions).__name__}")
+        if actions.keys() != fields:
+            missing, extra = sorted(set(fields) - set(actions)), sorted(set(actions) - set(fields))
+            raise ActionError(f"actions need fields {sorted(fields)}; missing {missing}, unexpected {extra}")
+        move, send = actions["move"], actions["send"]
         out = []
         for name, a, hi in (("move", move, self.K), ("send", send, 1)):
             a = np.asarray(a)
