@@ -3,14 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
 
 import pytest
-
-from tests.helpers import write_connectivity
 
 
 def run_cli(*args, check=True, env=None):

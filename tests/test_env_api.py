@@ -7,10 +7,9 @@ import warnings
 import numpy as np
 import pytest
 from pettingzoo.test import api_test, parallel_api_test
-
-import coopvln_env
 from pettingzoo.utils.conversions import parallel_to_aec
 
+import coopvln_env
 from coopvln_env.errors import ActionError, ConfigError
 from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
 

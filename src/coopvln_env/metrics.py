@@ -31,7 +31,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, Protocol
@@ -39,6 +38,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 
 from coopvln_env.errors import DataError
+from coopvln_env.io import atomic_write_text
 
 __all__ = [
     "METRIC_KEYS",
@@ -486,18 +486,6 @@ def trajectory_metrics(
 # --------------------------------------------------------------------------------------------
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write via a temp file in the same directory + os.replace, so readers never see half a file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _check_entry(entry: Any, k: int, path: object | None) -> tuple[str, list[str]]:
@@ -564,7 +552,7 @@ def write_submission(path: str | os.PathLike[str], trajectories: Iterable[Mappin
                 )
             points.append([point[0], float(point[1]), float(point[2])])
         out.append({"instr_id": instr_id, "trajectory": points})
-    _atomic_write_text(path, json.dumps(out))
+    atomic_write_text(path, json.dumps(out))
     return path
 
 

@@ -13,7 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from coopvln_env.data.episodes import Episode, episodes_from_items, find_splits, read_r2r_items, validate_item_on_graphs
+from coopvln_env.data.episodes import (
+    Episode,
+    episodes_from_items,
+    find_splits,
+    read_r2r_items,
+    validate_item_on_graphs,
+)
 from coopvln_env.data.tokenizer import Vocab
 from coopvln_env.errors import ConfigError, DataError
 from coopvln_env.features import FeatureTable, load_features

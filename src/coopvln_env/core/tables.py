@@ -13,7 +13,14 @@ import numpy as np
 
 from coopvln_env.data.episodes import Episode, agent_start_indices
 from coopvln_env.errors import ConfigError, DataError
-from coopvln_env.world.geometry import NUM_HEADINGS, NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS, angle_features, start_view_index
+from coopvln_env.world.geometry import (
+    NUM_HEADINGS,
+    NUM_VIEWS,
+    VIEW_ELEVATIONS,
+    VIEW_HEADINGS,
+    angle_features,
+    start_view_index,
+)
 
 
 @dataclass(eq=False)

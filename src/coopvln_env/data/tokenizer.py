@@ -22,7 +22,6 @@ from __future__ import annotations
 import os
 import re
 import string
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Literal
@@ -30,6 +29,7 @@ from typing import Literal
 import numpy as np
 
 from coopvln_env.errors import DataError
+from coopvln_env.io import atomic_write_text
 
 __all__ = [
     "BOS",
@@ -94,18 +94,6 @@ def tokenize(text: str) -> list[str]:
     return tokens
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    """Write via a temp file in the same directory + os.replace, so readers never see half a file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class Vocab:
@@ -231,7 +219,7 @@ class Vocab:
         else:
             raise ValueError(f"layout must be 'coopvln' or 'anderson', got {layout!r}")
         path = Path(path)
-        _atomic_write_text(path, "".join(t + "\n" for t in tokens))
+        atomic_write_text(path, "".join(t + "\n" for t in tokens))
         return path
 
     # ---------------------------------------------------------------- lookup
