@@ -237,9 +237,14 @@ class CoopAgent:
             return
         rows_np = (envs[:, None] * n + np.arange(n)).ravel()
         rows = torch.as_tensor(rows_np, device=self.device)
-        tokens = torch.as_tensor(np.asarray(obs["instruction"]).reshape(e * n, -1)[rows_np]).to(self.device, torch.long)
-        tmask = torch.as_tensor(np.asarray(obs["instruction_mask"]).reshape(e * n, -1)[rows_np]).to(self.device, torch.bool)
-        new_mem = self.backbone.encode_instruction(tokens, tmask)
+        tok_np = np.asarray(obs["instruction"]).reshape(e * n, -1)[rows_np]
+        # The agents of one env hear the same instruction: encode each distinct one once.
+        uniq, inverse = np.unique(tok_np, axis=0, return_inverse=True)
+        tokens = torch.as_tensor(uniq).to(self.device, torch.long)
+        tmask = tokens != 0
+        mem = self.backbone.encode_instruction(tokens, tmask)
+        inv = torch.as_tensor(inverse.reshape(-1), device=self.device)
+        new_mem = mem.select(inv)
         init = self.backbone.initial_state(rows.numel(), torch.as_tensor(np.tile(np.arange(n), envs.size), device=self.device))
         if envs.size == e:  # everything restarts: no link to the previous episodes' graph
             self._state, self._memory = init, new_mem

@@ -270,7 +270,7 @@ class PathDescriber:
             if budget_left <= 0 or not w.chance(0.5 + 0.5 * keep):
                 return []
             out: list[str] = []
-            for o, i, side in self.landmarks([i for i in seg.nodes if i < last]):
+            for o, _node, side in self.landmarks([i for i in seg.nodes if i < last]):
                 if o in used_objects or len(out) >= min(budget_left, 2):
                     continue
                 used_objects.add(o)
