@@ -15,9 +15,19 @@ from agents.training.config import ConfigMismatchError, TrainConfig
 from agents.training.gate_training import GateReport, classification_metrics, train_gate
 from agents.training.labels import hindsight_labels, simulated_budget_left
 from agents.training.rollout import PhaseTimer, episode_batch, run_batch
-from agents.training.trainer import Trainer, build_backbone, closed_loop_sr, resolve_model_config, train, world_fingerprint
+from agents.training.trainer import (
+    PHASE1_FIELDS,
+    Trainer,
+    build_backbone,
+    closed_loop_sr,
+    fork_run,
+    resolve_model_config,
+    train,
+    world_fingerprint,
+)
 
 __all__ = [
+    "PHASE1_FIELDS",
     "ConfigMismatchError",
     "GateReport",
     "MetricsLog",
@@ -30,6 +40,7 @@ __all__ = [
     "classification_metrics",
     "closed_loop_sr",
     "episode_batch",
+    "fork_run",
     "hindsight_labels",
     "load_checkpoint",
     "package_versions",

@@ -54,8 +54,8 @@ class TrainConfig:
             ``"student"`` (step with the model's own move, CE against the oracle's move at the
             state reached; the oracle is valid off the reference path) or ``"mixed"`` (each
             update alternates teacher and student, as EnvDrop's ML mix).
-        student_action: how a student-forcing rollout picks its move (``"sample"``, EnvDrop's
-            choice, or ``"argmax"``).
+        student_action: how a student-forcing rollout picks its move: ``"argmax"`` (the
+            states greedy evaluation visits; measured better here) or ``"sample"`` (EnvDrop's).
         phase1_updates: optimizer updates of phase 1.
         phase1_lr: Adam learning rate of phase 1.
         phase2_episodes: training episodes rolled out (no messages) to collect hindsight labels.
@@ -75,7 +75,11 @@ class TrainConfig:
         reinforce_lr: its learning rate (RMSprop, as IC3Net).
         message_cost: per-message cost subtracted from the sender's reward (REINFORCE only).
         phase3_updates: optimizer updates of phase 3 (0 skips the fine-tuning).
-        phase3_mode: rollouts of phase 3, as ``phase1_mode`` (the paper: ``"student"``).
+        phase3_mode: rollouts of phase 3, as ``phase1_mode``. The paper fine-tunes with
+            student forcing; pure ``"student"`` fine-tuning of a teacher-forced policy made
+            agents forget to STOP in our measurements (SR fell from 18% to 4% in 40
+            updates), so the default alternates teacher- and student-forcing updates
+            (``"mixed"``), which keeps the student-forcing signal without that collapse.
         phase3_lr: Adam learning rate of phase 3.
         grad_clip: gradient norm clip of every optimizer.
         checkpoint_every: write a resumable checkpoint every this many updates within a phase.
@@ -96,8 +100,8 @@ class TrainConfig:
     obs_mode: str = "indices"
     model: BackboneConfig = field(default_factory=BackboneConfig)
     phase1_mode: str = "teacher"
-    student_action: str = "sample"
-    phase1_updates: int = 300
+    student_action: str = "argmax"
+    phase1_updates: int = 400
     phase1_lr: float = 1e-3
     phase2_episodes: int = 2048
     finished_partner: str = "exclude"
@@ -112,7 +116,7 @@ class TrainConfig:
     reinforce_lr: float = 1e-3
     message_cost: float = 0.0
     phase3_updates: int = 100
-    phase3_mode: str = "student"
+    phase3_mode: str = "mixed"
     phase3_lr: float = 2e-4
     grad_clip: float = 5.0
     checkpoint_every: int = 50
@@ -166,7 +170,7 @@ class TrainConfig:
         base: dict[str, Any] = dict(
             model=model,
             num_envs=64,
-            phase1_updates=80,
+            phase1_updates=150,
             phase2_episodes=512,
             gate_epochs=20,
             gate_batch=256,

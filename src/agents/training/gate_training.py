@@ -28,6 +28,9 @@ class GateReport:
     Attributes:
         train_loss: mean weighted BCE per epoch on the training part.
         val_loss: the same on the held-out part after each epoch.
+        dev_loss: the same on a dev part of the training episodes, which picks the epoch
+            whose weights are kept (early stopping; the held-out part plays no role in it).
+        best_epoch: the kept epoch (1-based).
         val: held-out metrics at the threshold tau: accuracy, balanced accuracy, precision,
             recall, firing rate (share of steps with p > tau), and the chance levels
             (majority-class accuracy, balanced accuracy 0.5).
@@ -37,6 +40,8 @@ class GateReport:
 
     train_loss: list[float] = field(default_factory=list)
     val_loss: list[float] = field(default_factory=list)
+    dev_loss: list[float] = field(default_factory=list)
+    best_epoch: int = 0
     val: dict[str, float] = field(default_factory=dict)
     counts: dict[str, float] = field(default_factory=dict)
     pos_weight: float = 1.0
@@ -45,6 +50,8 @@ class GateReport:
         return {
             "train_loss": self.train_loss,
             "val_loss": self.val_loss,
+            "dev_loss": self.dev_loss,
+            "best_epoch": self.best_epoch,
             "val": self.val,
             "counts": self.counts,
             "pos_weight": self.pos_weight,
@@ -133,25 +140,35 @@ def train_gate(
     tr, va = split_by_group(groups, val_fraction, seed)
     if not va.any():
         va = tr.copy()
+    # Early stopping reads a dev part of the training episodes, so that the held-out numbers
+    # reported below stay untouched by model selection.
+    fit, hold = tr.copy(), tr.copy()
+    if len(np.unique(groups[tr])) > 4:
+        inner_fit, inner_dev = split_by_group(groups[tr], 0.15, seed + 1)
+        fit[tr], hold[tr] = inner_fit, inner_dev
     dev = torch.device(device)
     if mlp is None:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             mlp = GateMLP(hidden.shape[1], width)
     mlp = mlp.to(dev)
-    n_pos = float(labels[tr].sum())
-    n_neg = float(tr.sum()) - n_pos
+    n_pos = float(labels[fit].sum())
+    n_neg = float(fit.sum()) - n_pos
     pos_weight = n_neg / n_pos if n_pos > 0 else 1.0
     loss_fn = nn.BCEWithLogitsLoss(pos_weight=torch.tensor(pos_weight, device=dev))
     opt = torch.optim.Adam(mlp.parameters(), lr=lr)
-    x_tr = torch.as_tensor(hidden[tr], device=dev)
-    b_tr = torch.as_tensor(budget_left[tr], device=dev)
-    y_tr = torch.as_tensor(labels[tr], device=dev)
+    x_tr = torch.as_tensor(hidden[fit], device=dev)
+    b_tr = torch.as_tensor(budget_left[fit], device=dev)
+    y_tr = torch.as_tensor(labels[fit], device=dev)
+    x_dv = torch.as_tensor(hidden[hold], device=dev)
+    b_dv = torch.as_tensor(budget_left[hold], device=dev)
+    y_dv = torch.as_tensor(labels[hold], device=dev)
     x_va = torch.as_tensor(hidden[va], device=dev)
     b_va = torch.as_tensor(budget_left[va], device=dev)
     y_va = torch.as_tensor(labels[va], device=dev)
     report = GateReport(pos_weight=pos_weight)
     rng = np.random.default_rng([seed, 11])
+    best = (float("inf"), -1, None)
     for epoch in range(epochs):
         mlp.train()
         order = torch.as_tensor(rng.permutation(len(y_tr)), device=dev)
@@ -167,19 +184,28 @@ def train_gate(
         mlp.eval()
         with torch.no_grad():
             val_loss = float(loss_fn(mlp(x_va, b_va), y_va))
+            dev_loss = float(loss_fn(mlp(x_dv, b_dv), y_dv))
+        if dev_loss < best[0]:
+            best = (dev_loss, epoch, {k: v.detach().clone() for k, v in mlp.state_dict().items()})
         report.train_loss.append(total / max(seen, 1))
         report.val_loss.append(val_loss)
+        report.dev_loss.append(dev_loss)
         if progress is not None:
             progress(epoch, report.train_loss[-1], val_loss)
+    if best[2] is not None:
+        mlp.load_state_dict(best[2])
+    report.best_epoch = best[1] + 1
+    mlp.eval()
     with torch.no_grad():
         p_va = torch.sigmoid(mlp(x_va, b_va)).cpu().numpy()
         p_tr = torch.sigmoid(mlp(x_tr, b_tr)).cpu().numpy()
     report.val = classification_metrics(p_va, labels[va], tau)
-    report.val["train_balanced_accuracy"] = classification_metrics(p_tr, labels[tr], tau)["balanced_accuracy"]
+    report.val["train_balanced_accuracy"] = classification_metrics(p_tr, labels[fit], tau)["balanced_accuracy"]
     report.counts = {
-        "train_samples": int(tr.sum()),
+        "train_samples": int(fit.sum()),
+        "dev_samples": int(hold.sum()),
         "val_samples": int(va.sum()),
-        "train_positive_rate": float(labels[tr].mean()),
+        "train_positive_rate": float(labels[fit].mean()),
         "val_positive_rate": float(labels[va].mean()),
         "episodes": int(len(np.unique(groups))),
     }

@@ -36,7 +36,7 @@ from agents.agent import CoopAgent
 from agents.gating import GateMLP, LearnedGate, NoneGate, ReinforceGate, TalkHead, discounted_returns, reinforce_loss
 from agents.models import BackboneConfig, NavBackbone
 from agents.training.checkpoint import MetricsLog, atomic_write_json, check_run_dir, load_checkpoint, save_checkpoint
-from agents.training.config import TrainConfig
+from agents.training.config import ConfigMismatchError, TrainConfig
 from agents.training.gate_training import train_gate
 from agents.training.labels import hindsight_labels, simulated_budget_left
 from agents.training.rollout import PhaseTimer, episode_batch, run_batch
@@ -112,7 +112,10 @@ class Trainer:
         self.device = torch.device(config.device)
         self.log = MetricsLog(self.run_dir / "metrics.jsonl")
         self.summary: dict[str, Any] = {}
-        self.backbone = build_backbone(self.model_config, world, self.device)
+        # Built from the seeded torch RNG (see run); a fresh one here for direct use.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            self.backbone = build_backbone(self.model_config, world, self.device)
         self.gate_mlp: GateMLP | None = None
         self.talk_head: TalkHead | None = None
         self._cores: dict[tuple[str, Any, int], Any] = {}
@@ -487,6 +490,35 @@ def closed_loop_sr(core, agent: CoopAgent, total: int) -> dict[str, float]:
             succ.append(res.success[:keep])
     s = np.concatenate(succ).astype(np.float64)
     return {f"SR_agent_{i}": float(s[:, i].mean()) for i in range(s.shape[1])} | {"episodes": int(len(s))}
+
+
+PHASE1_FIELDS = frozenset(
+    {"seed", "num_agents", "max_steps", "num_envs", "obs_mode", "phase1_mode", "student_action", "phase1_updates", "phase1_lr", "grad_clip"}
+)
+"""TrainConfig fields that phase 1 depends on (``model.*`` too): runs that agree on them can share it."""
+
+
+def fork_run(src_dir: str | Path, out_dir: str | Path, config: TrainConfig) -> Path:
+    """Start a new run from another run's phase 1 (e.g. one phase 1 for budgets 1, 3, 5, None).
+
+    The new run directory gets ``config.json`` and a copy of the source's phase-1 checkpoint
+    re-stamped with ``config``; ``train(world, config, out_dir, phases=(2, 3))`` then continues.
+
+    Raises:
+        ConfigMismatchError: the configs differ in a field phase 1 depends on.
+        FileNotFoundError: the source has no finished phase 1.
+    """
+    src_dir, out_dir = Path(src_dir), Path(out_dir)
+    src = src_dir / "checkpoints" / "phase1.pt"
+    data = load_checkpoint(src)
+    diff = TrainConfig.from_dict(data["config"]).differences(config)
+    relevant = {k: v for k, v in diff.items() if k.split(".")[0] in PHASE1_FIELDS or k.startswith("model.")}
+    if relevant:
+        raise ConfigMismatchError(f"phase 1 of {src_dir}", relevant)
+    check_run_dir(out_dir, config)
+    payload = {k: v for k, v in data.items() if k not in ("format", "config", "seed", "versions")}
+    save_checkpoint(out_dir / "checkpoints" / "phase1.pt", payload, config)
+    return out_dir
 
 
 def train(world, config: TrainConfig, out_dir: str | Path, phases: Iterable[int] = (1, 2, 3)) -> Path:

@@ -1,0 +1,155 @@
+"""CoopAgent on the real environment: the vectorized core and the PettingZoo ParallelEnv."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+import torch
+
+from agents.agent import CoopAgent
+from agents.gating import make_gate
+from agents.models import BackboneConfig, NavBackbone
+
+MSG = 16
+
+
+@functools.lru_cache(maxsize=1)
+def tiny_world():
+    from coopvln_env import load_world
+    from coopvln_env.procedural import ProceduralConfig
+
+    cfg = ProceduralConfig(
+        seed=3,
+        train_houses=2,
+        unseen_houses=1,
+        paths_per_house=12,
+        val_seen_paths_per_house=2,
+        unseen_paths_per_house=6,
+        instructions_per_path=1,
+        max_floors=1,
+    )
+    return load_world(procedural_config=cfg)
+
+
+def backbone(world, seed: int = 0) -> NavBackbone:
+    torch.manual_seed(seed)
+    cfg = BackboneConfig(
+        feature_dim=world.features.dim,
+        vocab_size=len(world.vocab),
+        hidden_dim=24,
+        context_dim=MSG,
+        msg_dim=MSG,
+        text_dim=16,
+        msg_hidden_dim=8,
+        word_dim=8,
+        action_dim=8,
+    )
+    model = NavBackbone(cfg)
+    model.eval()
+    return model
+
+
+def core(world, budget, num_envs=3, **kw):
+    from coopvln_env.core import EnvConfig, VectorCoopVLN
+
+    return VectorCoopVLN(world, num_envs=num_envs, config=EnvConfig(split="train", budget=budget, msg_dim=MSG, max_steps=8, **kw), seed=0)
+
+
+@pytest.mark.parametrize("budget", [0, 1, 3, None])
+@pytest.mark.parametrize("obs_mode", ["features", "indices"])
+def test_batched_policy_on_the_core_obeys_budget(budget, obs_mode) -> None:
+    w = tiny_world()
+    c = core(w, budget, obs_mode=obs_mode)
+    agent = CoopAgent(backbone(w), make_gate("always"), feature_table=c.feature_table, record="summary")
+    obs, infos = c.reset(seed=0)
+    agent.reset(np.ones(c.num_envs, dtype=bool))
+    for _ in range(40):
+        actions = agent.act(obs)
+        assert actions["move"].shape == (3, 2) and actions["move"].dtype == np.int64
+        assert actions["send"].shape == (3, 2)
+        assert actions["message"].shape == (3, 2, MSG) and actions["message"].dtype == np.float32
+        legal = np.take_along_axis(obs["move_mask"], actions["move"][..., None], -1)[..., 0]
+        assert legal.all(), "a masked move was chosen"
+        assert not (actions["send"] & (obs["send_mask"][..., 1] == 0)).any()
+        obs, _, _, _, infos = c.step(actions)
+        assert not infos["send_blocked"].any()
+        if budget is not None:
+            assert (infos["transmissions_used"] <= budget).all()
+        if infos["reset"].any():
+            agent.reset(infos["reset"])
+    assert agent.records and all(np.isfinite(r.confidence).all() for r in agent.records)
+
+
+def test_state_resets_only_for_the_envs_that_start() -> None:
+    w = tiny_world()
+    c = core(w, 0, num_envs=2)
+    agent = CoopAgent(backbone(w))
+    obs, _ = c.reset(seed=1)
+    agent.act(obs)
+    h_before = agent._state.hidden.clone()
+    agent.reset(np.array([True, False]))
+    res = agent.forward(obs)  # starts env 0 again, leaves env 1 alone
+    h0 = agent.backbone.initial_state(2, torch.arange(2)).hidden
+    assert torch.allclose(agent._state.hidden[:2], h0)
+    assert torch.allclose(agent._state.hidden[2:], h_before[2:])
+    assert res.step.tolist() == [0, 0, 1, 1]
+
+
+def test_finished_agents_keep_their_last_state() -> None:
+    w = tiny_world()
+    c = core(w, None, num_envs=2)
+    agent = CoopAgent(backbone(w), record="full")
+    obs, _ = c.reset(seed=2)
+    stop = np.full((2, 2), c.STOP)
+    moves = agent.act(obs)["move"]
+    obs, *_ = c.step({"move": np.where([[True, False], [True, False]], stop, moves), "send": np.zeros((2, 2), int), "message": np.zeros((2, 2, MSG), np.float32)})
+    h_after_stop = agent._state.hidden.reshape(2, 2, -1)[:, 0].clone()
+    agent.act(obs)
+    assert torch.allclose(agent._state.hidden.reshape(2, 2, -1)[:, 0], h_after_stop)
+    assert not agent.records[-1].active[:, 0].any()
+
+
+def test_parallel_env_dict_interface() -> None:
+    import coopvln_env
+
+    w = tiny_world()
+    env = coopvln_env.parallel_env(world_obj=w, budget=2, msg_dim=MSG, max_steps=8)
+    agent = CoopAgent(backbone(w), make_gate("always"))
+    for episode in range(2):
+        observations, infos = env.reset(seed=episode)
+        agent.reset()
+        sent = {a: 0 for a in env.possible_agents}
+        steps = 0
+        while env.agents:
+            actions = agent.act(observations)
+            assert set(actions) == set(observations)
+            for a, act in actions.items():
+                space = env.action_space(a)
+                assert space["move"].contains(np.int64(act["move"])) and space["send"].contains(np.int64(act["send"]))
+                assert space["message"].contains(act["message"])
+                assert observations[a]["move_mask"][act["move"]] == 1
+                sent[a] += act["send"]
+            observations, rewards, terms, truncs, infos = env.step(actions)
+            steps += 1
+            assert steps <= 8
+        assert all(v <= 2 for v in sent.values())
+
+
+def test_sampling_is_seeded_and_greedy_is_deterministic() -> None:
+    w = tiny_world()
+
+    def run(greedy: bool, seed: int) -> list[np.ndarray]:
+        c = core(w, 0, num_envs=2)
+        agent = CoopAgent(backbone(w), greedy=greedy, seed=seed)
+        obs, _ = c.reset(seed=0)
+        out = []
+        for _ in range(6):
+            a = agent.act(obs)
+            out.append(a["move"])
+            obs, *_ = c.step(a)
+        return out
+
+    assert all(np.array_equal(a, b) for a, b in zip(run(False, 5), run(False, 5)))
+    assert all(np.array_equal(a, b) for a, b in zip(run(True, 1), run(True, 2)))

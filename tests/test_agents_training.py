@@ -1,0 +1,255 @@
+"""Three-phase training on a tiny world: checkpoints, resume, config mismatch, evaluation, analysis."""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import agents.training.trainer as trainer_mod
+from agents.analysis import alignment_table, firing_patterns, hidden_state_alignment, paired_ttest
+from agents.evaluation import evaluate_run
+from agents.models import BackboneConfig
+from agents.training import ConfigMismatchError, TrainConfig, fork_run, load_checkpoint, read_metrics, save_checkpoint, train
+from agents.training.rollout import episode_batch
+
+
+@functools.lru_cache(maxsize=1)
+def tiny_world():
+    from coopvln_env import load_world
+    from coopvln_env.procedural import ProceduralConfig
+
+    cfg = ProceduralConfig(
+        seed=3,
+        train_houses=2,
+        unseen_houses=1,
+        paths_per_house=12,
+        val_seen_paths_per_house=2,
+        unseen_paths_per_house=6,
+        instructions_per_path=1,
+        max_floors=1,
+    )
+    return load_world(procedural_config=cfg)
+
+
+def tiny_config(**kw) -> TrainConfig:
+    model = BackboneConfig(
+        hidden_dim=16, context_dim=8, msg_dim=8, text_dim=8, msg_hidden_dim=4, word_dim=8, action_dim=4, dropout=0.1
+    )
+    base = dict(
+        model=model,
+        num_envs=4,
+        max_steps=6,
+        phase1_updates=4,
+        phase1_mode="mixed",
+        phase2_episodes=8,
+        gate_epochs=2,
+        gate_batch=16,
+        gate_width=8,
+        phase3_updates=2,
+        checkpoint_every=2,
+        eval_episodes=6,
+        calibration_episodes=8,
+        log_every=1,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_full_pipeline_writes_the_run_directory(tmp_path) -> None:
+    out = train(tiny_world(), tiny_config(), tmp_path / "run")
+    assert (out / "config.json").exists() and TrainConfig.load(out / "config.json") == tiny_config()
+    for p in (1, 2, 3):
+        assert (out / "checkpoints" / f"phase{p}.pt").exists()
+        assert not (out / "checkpoints" / f"phase{p}.partial.pt").exists()
+    assert not list((out / "checkpoints").glob(".*.tmp"))  # atomic writes leave no temp file
+    ckpt = load_checkpoint(out / "checkpoints" / "phase3.pt", tiny_config())
+    assert set(ckpt["versions"]) == {"coopvln", "torch", "numpy"} and ckpt["seed"] == 0
+    assert ckpt["config"] == tiny_config().to_dict()
+    records = read_metrics(out / "metrics.jsonl")
+    assert {r["phase"] for r in records} >= {1, 2, 3, "calibration"}
+    assert any("gate_train_loss" in r for r in records)
+    stats = json.loads((out / "gate_stats.json").read_text())
+    assert 0.0 <= stats["rate"] <= 1.0 and "entropy_threshold" in stats
+    summary = json.loads((out / "summary.json").read_text())
+    assert "phase1" in summary["validation"] and "phase1" in summary["time_share"]
+    assert {"balanced_accuracy", "chance_balanced_accuracy"} <= set(summary["gate"]["val"])
+
+    # Evaluation of every policy through coopvln_env.evaluation.evaluate_policy.
+    world = tiny_world()
+    results = {}
+    for policy in ("none", "learned", "random", "entropy", "always", "late"):
+        res = evaluate_run(world, out, policy, 1, "val_unseen", num_envs=4, include_steps=True)
+        assert set(res["metrics"]["agent_0"]) == {"TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS"}
+        assert res["episodes"] == len(world.episodes("val_unseen"))
+        assert res["gate"]["messages_per_episode_by_agent"]["agent_0"] <= 1.0
+        json.dumps({k: v for k, v in res.items()})  # JSON-ready
+        results[policy] = res
+    assert results["none"]["gate"]["sends"] == 0
+    assert results["always"]["gate"]["share_steps_0_2"] == 1.0  # budget 1, sent at step 0
+    table = alignment_table(results)
+    assert table["none"]["total"] == 0.0
+    assert firing_patterns(results["always"])["sends"] == results["always"]["gate"]["sends"]
+    for base in ("stop", "random_walk"):
+        res = evaluate_run(world, out, base, 1, "val_unseen", num_envs=4)
+        assert res["metrics"]["agent_0"]["SR"] >= 0.0
+    assert evaluate_run(world, out, "stop", 1, "val_unseen")["metrics"]["agent_0"]["TL"] == 0.0
+
+
+def test_interrupted_run_resumes_to_the_same_weights(tmp_path, monkeypatch) -> None:
+    world = tiny_world()
+    cfg = tiny_config(phase1_updates=5, phase1_mode="student", student_action="sample")
+    reference = train(world, cfg, tmp_path / "ref", phases=(1,))
+    ref_state = load_checkpoint(reference / "checkpoints" / "phase1.pt")["backbone"]
+
+    real_run_batch = trainer_mod.run_batch
+    calls = {"n": 0}
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 4:  # during update 4, after the checkpoint of update 2
+            raise KeyboardInterrupt
+        return real_run_batch(*args, **kwargs)
+
+    monkeypatch.setattr(trainer_mod, "run_batch", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(world, cfg, tmp_path / "run", phases=(1,))
+    partial = tmp_path / "run" / "checkpoints" / "phase1.partial.pt"
+    assert partial.exists() and load_checkpoint(partial)["update"] == 2
+    monkeypatch.setattr(trainer_mod, "run_batch", real_run_batch)
+    train(world, cfg, tmp_path / "run", phases=(1,))
+    state = load_checkpoint(tmp_path / "run" / "checkpoints" / "phase1.pt")["backbone"]
+    for name, value in ref_state.items():
+        assert torch.allclose(value.float(), state[name].float(), atol=1e-6), name
+    updates = [r["update"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl") if "loss" in r]
+    assert updates == [1, 2, 3, 3, 4, 5]  # update 3 logged before the interruption, again after
+
+    # Later phases start from the saved phase 1.
+    train(world, cfg, tmp_path / "run", phases=(2, 3))
+    assert (tmp_path / "run" / "checkpoints" / "phase3.pt").exists()
+
+
+def test_config_mismatch_is_a_clear_error(tmp_path) -> None:
+    world = tiny_world()
+    cfg = tiny_config(phase1_updates=1, phase3_updates=0)
+    out = train(world, cfg, tmp_path / "run", phases=(1,))
+    other = cfg.replace(phase1_lr=5e-4, budget=5)
+    with pytest.raises(ConfigMismatchError) as err:
+        train(world, other, out)
+    assert "phase1_lr" in str(err.value) and "budget" in str(err.value)
+    assert set(err.value.differences) == {"phase1_lr", "budget"}
+    with pytest.raises(ConfigMismatchError, match="model.hidden_dim"):
+        load_checkpoint(out / "checkpoints" / "phase1.pt", cfg.replace(model=cfg.model.replace(hidden_dim=32)))
+    # Fields that only say where/how fast to run may change on resume.
+    load_checkpoint(out / "checkpoints" / "phase1.pt", cfg.replace(threads=1, log_every=7))
+    with pytest.raises(FileNotFoundError, match="phase 2"):
+        train(world, cfg, tmp_path / "fresh", phases=(3,))
+
+
+def test_checkpoint_write_is_atomic(tmp_path, monkeypatch) -> None:
+    cfg = tiny_config()
+    path = tmp_path / "c.pt"
+    save_checkpoint(path, {"phase": 1, "x": torch.ones(2)}, cfg)
+
+    def broken_save(obj, f):
+        f.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError):
+        save_checkpoint(path, {"phase": 2}, cfg)
+    monkeypatch.undo()
+    assert load_checkpoint(path)["phase"] == 1  # the old file is intact
+    assert list(tmp_path.iterdir()) == [path]
+    with pytest.raises(ValueError, match="not a coopvln"):
+        torch.save({"foo": 1}, tmp_path / "other.pt")
+        load_checkpoint(tmp_path / "other.pt")
+
+
+def test_train_config_validation_and_roundtrip(tmp_path) -> None:
+    cfg = TrainConfig.quick(seed=3)
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    cfg.save(tmp_path / "c.json")
+    assert TrainConfig.load(tmp_path / "c.json") == cfg
+    with pytest.raises(ValueError, match="phase1_mode"):
+        TrainConfig(phase1_mode="sometimes")
+    with pytest.raises(ValueError, match="unknown TrainConfig fields"):
+        TrainConfig.from_dict({"learning_rate": 1})
+    assert TrainConfig.preset("default") == TrainConfig()
+
+
+def test_episode_batches_are_stateless_passes() -> None:
+    a = np.concatenate([episode_batch(0, 1, u, 5, 12) for u in range(12)])
+    assert np.array_equal(episode_batch(0, 1, 7, 5, 12), episode_batch(0, 1, 7, 5, 12))
+    for epoch in range(5):
+        assert sorted(a[epoch * 12 : (epoch + 1) * 12].tolist()) == list(range(12))
+
+
+def _steps(cos: np.ndarray, sends: np.ndarray | None = None) -> dict:
+    p, t = cos.shape
+    send = np.zeros((p, t, 2), np.int8) if sends is None else sends
+    return {
+        "steps": {
+            "episode_index": list(range(p)),
+            "cosine": cos.tolist(),
+            "active": np.isfinite(cos)[..., None].repeat(2, -1).tolist(),
+            "send": send.tolist(),
+            "confidence": np.full((p, t, 2), 0.5).tolist(),
+            "entropy": np.ones((p, t, 2)).tolist(),
+        }
+    }
+
+
+def test_alignment_delta_and_cumulative_on_synthetic_runs() -> None:
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.2, 0.4, size=(50, 5))
+    base[:, 4] = np.nan  # episodes end after 4 steps
+    comm = base + np.array([0.0, 0.1, 0.05, 0.02, 0.0]) + rng.normal(0, 0.01, size=base.shape)
+    sends = np.zeros((50, 5, 2), np.int8)
+    sends[:, 0] = 1
+    al = hidden_state_alignment(_steps(comm, sends), _steps(base))
+    assert len(al["delta"]) == 4
+    assert al["delta"][1] == pytest.approx(0.1, abs=0.01)
+    assert al["cumulative"][-1] == pytest.approx(al["total"]) == pytest.approx(0.17, abs=0.02)
+    assert al["ttest"][1]["p"] < 1e-6 and al["messages_per_episode"] == 2.0
+    assert al["per_transmission"] == pytest.approx(al["total"] / 2)
+    # Episodes are paired by index, not by position.
+    shuffled = _steps(comm[::-1], sends)
+    shuffled["steps"]["episode_index"] = list(range(49, -1, -1))
+    assert hidden_state_alignment(shuffled, _steps(base))["total"] == pytest.approx(al["total"])
+
+
+def test_paired_ttest() -> None:
+    a = np.array([1.0, 2.0, 3.0, 4.0, np.nan])
+    b = np.array([0.5, 1.7, 2.1, 3.9, 1.0])
+    r = paired_ttest(a, b)
+    assert r["n"] == 4 and r["mean_diff"] == pytest.approx(0.45) and 0 < r["p"] < 1
+    assert np.isnan(paired_ttest(a[:1], b[:1])["p"])
+
+
+def test_fork_run_shares_phase1_across_budgets(tmp_path) -> None:
+    world = tiny_world()
+    cfg = tiny_config(phase1_updates=2, phase3_updates=1)
+    src = train(world, cfg, tmp_path / "b3", phases=(1,))
+    for budget in (1, None):
+        other = cfg.replace(budget=budget)
+        out = fork_run(src, tmp_path / f"b{budget}", other)
+        train(world, other, out, phases=(2, 3))
+        assert load_checkpoint(out / "checkpoints" / "phase3.pt", other)["config"]["budget"] == budget
+    with pytest.raises(ConfigMismatchError, match="phase1_lr"):
+        fork_run(src, tmp_path / "bad", cfg.replace(phase1_lr=0.5))
+
+
+def test_reinforce_gate_variant(tmp_path) -> None:
+    world = tiny_world()
+    cfg = tiny_config(gate_kind="reinforce", reinforce_updates=3, phase3_updates=1, message_cost=0.1)
+    out = train(world, cfg, tmp_path / "rf")
+    ckpt = load_checkpoint(out / "checkpoints" / "phase3.pt", cfg)
+    assert ckpt["talk_head"] is not None and ckpt["gate_mlp"] is None
+    res = evaluate_run(world, out, "reinforce", 2, "val_unseen", num_envs=4)
+    assert res["gate"]["messages_per_episode_by_agent"]["agent_0"] <= 2
+    with pytest.raises(ValueError, match="no learned gate"):
+        evaluate_run(world, out, "learned", 2, "val_unseen")
