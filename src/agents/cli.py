@@ -109,12 +109,40 @@ def cmd_eval(args) -> int:
             write_trajectories(res, world, args.out)
         out = {**res.to_json(), "policy": args.policy}
     else:
-        from agents.evaluation import evaluate_run
+        from agents.evaluation import POLICIES, evaluate_run
+        from agents.gating import GATE_NAMES
 
+        if args.policy != "all" and args.policy not in POLICIES:
+            raise CoopVLNError(f"unknown policy {args.policy!r}; choose one of {list(POLICIES)} or 'all'")
         world = _load_world(args, splits=None)
-        out = evaluate_run(world, args.run, policy=args.policy, budget=args.budget, split=args.split, num_envs=args.num_envs, seed=args.seed, out_dir=args.out)
+        names = list(GATE_NAMES) if args.policy == "all" else [args.policy]
+        results = {
+            name: evaluate_run(world, args.run, policy=name, budget=args.budget, split=args.split, num_envs=args.num_envs, seed=args.seed)
+            for name in names
+        }
+        if args.policy != "all":
+            out = results[args.policy]
+            _emit(out, args.json, _format_eval(out))
+            return 0
+        _emit({"split": args.split, "budget": args.budget, "policies": results}, args.json, _format_policy_table(results))
+        return 0
     _emit(out, args.json, _format_eval(out))
     return 0
+
+
+def _format_policy_table(results: dict) -> str:
+    """One row per gating policy: agent_0's navigation metrics and the gate's firing pattern."""
+    first = next(iter(results.values()))
+    lines = [f"split {first['split']}  episodes {first['episodes']}  budget {first['budget']}  (metrics of agent_0)"]
+    lines.append(f"{'policy':<10}{'SR':>7}{'SPL':>7}{'nDTW':>7}{'NE':>7}{'msg/ep':>8}{'early':>7}")
+    for name, r in results.items():
+        m = r["metrics"]["agent_0"]
+        early = r.get("gate", {}).get("share_early")
+        lines.append(
+            f"{name:<10}{m['SR']:>7.3f}{m['SPL']:>7.3f}{m['nDTW']:>7.3f}{m['NE']:>7.2f}"
+            f"{r['messages']['per_episode']['agent_0']:>8.2f}{(f'{early:.2f}' if isinstance(early, float) else '-'):>7}"
+        )
+    return "\n".join(lines)
 
 
 # ----------------------------------------------------------------------- train
@@ -171,7 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="closed-loop evaluation of a policy")
     _add_world_flags(ev)
-    ev.add_argument("--policy", default="stop", help="stop | random (model-free), or with --run: learned | random | entropy | always | none | late | reinforce")
+    ev.add_argument(
+        "--policy",
+        default="stop",
+        help="stop | random (model-free: never move / uniform random walk), or with --run a gate: "
+        "learned | random | entropy | always | none | late | reinforce, or 'all' for a table of every gate",
+    )
     ev.add_argument("--run", default=None, metavar="RUN_DIR", help="a training run directory (for the model-based policies)")
     ev.add_argument("--split", default="val_unseen")
     ev.add_argument("--budget", type=_budget, default=3, help="transmissions per agent per episode; 'none' for unlimited")
