@@ -54,7 +54,12 @@ def backbone(world, seed: int = 0) -> NavBackbone:
 def core(world, budget, num_envs=3, **kw):
     from coopvln_env.core import EnvConfig, VectorCoopVLN
 
-    return VectorCoopVLN(world, num_envs=num_envs, config=EnvConfig(split="train", budget=budget, msg_dim=MSG, max_steps=8, **kw), seed=0)
+    return VectorCoopVLN(
+        world,
+        num_envs=num_envs,
+        config=EnvConfig(split="train", budget=budget, msg_dim=MSG, max_steps=8, **kw),
+        seed=0,
+    )
 
 
 @pytest.mark.parametrize("budget", [0, 1, 3, None])
@@ -104,7 +109,13 @@ def test_finished_agents_keep_their_last_state() -> None:
     obs, _ = c.reset(seed=2)
     stop = np.full((2, 2), c.STOP)
     moves = agent.act(obs)["move"]
-    obs, *_ = c.step({"move": np.where([[True, False], [True, False]], stop, moves), "send": np.zeros((2, 2), int), "message": np.zeros((2, 2, MSG), np.float32)})
+    obs, *_ = c.step(
+        {
+            "move": np.where([[True, False], [True, False]], stop, moves),
+            "send": np.zeros((2, 2), int),
+            "message": np.zeros((2, 2, MSG), np.float32),
+        }
+    )
     h_after_stop = agent._state.hidden.reshape(2, 2, -1)[:, 0].clone()
     agent.act(obs)
     assert torch.allclose(agent._state.hidden.reshape(2, 2, -1)[:, 0], h_after_stop)
@@ -127,7 +138,9 @@ def test_parallel_env_dict_interface() -> None:
             assert set(actions) == set(observations)
             for a, act in actions.items():
                 space = env.action_space(a)
-                assert space["move"].contains(np.int64(act["move"])) and space["send"].contains(np.int64(act["send"]))
+                assert space["move"].contains(np.int64(act["move"])) and space["send"].contains(
+                    np.int64(act["send"])
+                )
                 assert space["message"].contains(act["message"])
                 assert observations[a]["move_mask"][act["move"]] == 1
                 sent[a] += act["send"]

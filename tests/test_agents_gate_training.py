@@ -24,7 +24,9 @@ def synthetic(seed: int, n: int = 3000, h: int = 16, pos_rate: float = 0.15):
 
 def test_gate_learns_separable_labels() -> None:
     hidden, budget, labels, groups = synthetic(0)
-    mlp, report = train_gate(hidden, budget, labels, groups, width=32, epochs=25, lr=3e-3, batch_size=256, seed=0)
+    mlp, report = train_gate(
+        hidden, budget, labels, groups, width=32, epochs=25, lr=3e-3, batch_size=256, seed=0
+    )
     assert report.train_loss[-1] < 0.5 * report.train_loss[0]
     assert report.val_loss[-1] < report.val_loss[0]
     val = report.val

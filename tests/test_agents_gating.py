@@ -29,10 +29,14 @@ H, K = 8, 15
 
 def build(name: str, budget: int | None, seed: int = 0):
     torch.manual_seed(seed)  # fresh learned/reinforce gates: any weights will do
-    return make_gate(name, hidden_dim=H, rate=0.5, threshold=0.5, budget=budget, max_steps=10, seed=seed, greedy=False)
+    return make_gate(
+        name, hidden_dim=H, rate=0.5, threshold=0.5, budget=budget, max_steps=10, seed=seed, greedy=False
+    )
 
 
-def random_inputs(rng: np.random.Generator, shape: tuple[int, ...], send_bit: np.ndarray, step: int | np.ndarray) -> GateInputs:
+def random_inputs(
+    rng: np.random.Generator, shape: tuple[int, ...], send_bit: np.ndarray, step: int | np.ndarray
+) -> GateInputs:
     logits = rng.normal(size=shape + (K + 1,)) * 3
     legal = rng.random(shape + (K + 1,)) < 0.4
     legal[..., K] = True
@@ -123,7 +127,9 @@ def test_entropy_gate_fires_at_high_entropy_after_calibration() -> None:
     logits[0, 0], logits[0, K] = 20.0, 0.0
     logits[1, :7] = 0.0
     logits[1, K] = 0.0
-    inp = GateInputs(send_mask=np.ones((2, 2), np.int8), budget_left=np.ones(2), step=np.zeros(2), logits=logits)
+    inp = GateInputs(
+        send_mask=np.ones((2, 2), np.int8), budget_left=np.ones(2), step=np.zeros(2), logits=logits
+    )
     assert gate(inp).tolist() == [0, 1]
     assert gate.calibrate(ent, 0.0) == math.inf
 
@@ -134,7 +140,10 @@ def test_late_gate_window_and_stop() -> None:
     logits[:, 0] = 5.0  # argmax: a move
     logits[3, K] = 10.0  # argmax: STOP
     inp = GateInputs(
-        send_mask=np.ones((4, 2), np.int8), budget_left=np.ones(4), step=np.array([0, 16, 17, 2]), logits=logits
+        send_mask=np.ones((4, 2), np.int8),
+        budget_left=np.ones(4),
+        step=np.array([0, 16, 17, 2]),
+        logits=logits,
     )
     assert gate(inp).tolist() == [0, 0, 1, 1]
     unlimited = LateGate(max_steps=20, budget=None, unlimited_window=5, stop_index=K)
@@ -147,7 +156,9 @@ def test_learned_gate_threshold() -> None:
         for p in mlp.parameters():
             p.zero_()
         mlp.net[-1].bias.fill_(math.log(0.45 / 0.55))  # p = 0.45 everywhere
-    inp = GateInputs(send_mask=np.ones((3, 2), np.int8), budget_left=np.ones(3), step=np.zeros(3), hidden=np.zeros((3, H)))
+    inp = GateInputs(
+        send_mask=np.ones((3, 2), np.int8), budget_left=np.ones(3), step=np.zeros(3), hidden=np.zeros((3, H))
+    )
     assert make_gate("learned", mlp=mlp, tau=0.4)(inp).tolist() == [1, 1, 1]
     assert make_gate("learned", mlp=mlp, tau=0.5)(inp).tolist() == [0, 0, 0]
 
@@ -158,7 +169,9 @@ def test_reinforce_talk_is_masked_without_budget() -> None:
         head.gate.bias.copy_(torch.tensor([-10.0, 10.0]))  # would always talk
     gate = ReinforceGate(head, greedy=False, seed=0)
     send_mask = np.array([[1, 0], [1, 1]] * 50, np.int8)
-    x = GateInputs(send_mask=send_mask, budget_left=np.zeros(100), step=np.zeros(100), hidden=np.zeros((100, H))).flat()
+    x = GateInputs(
+        send_mask=send_mask, budget_left=np.zeros(100), step=np.zeros(100), hidden=np.zeros((100, H))
+    ).flat()
     s = gate.sample(x)
     assert (s.send[0::2] == 0).all() and (s.send[1::2] == 1).all()
     assert torch.allclose(s.log_prob[0::2], torch.zeros(50), atol=1e-6)  # silent was certain

@@ -47,7 +47,11 @@ def test_finished_partner_zero_rule() -> None:
 
 def test_three_agents_any_partner_right_and_finished_partners() -> None:
     rows = [
-        [(1, 2, True), (3, 3, True), (0, 1, True)],  # 0 wrong (1 right) -> 1; 1 right -> 0; 2 wrong (1 right) -> 1
+        [
+            (1, 2, True),
+            (3, 3, True),
+            (0, 1, True),
+        ],  # 0 wrong (1 right) -> 1; 1 right -> 0; 2 wrong (1 right) -> 1
         [(1, 2, True), (0, 1, True), (4, 5, True)],  # all wrong -> 0 0 0
         [(1, 2, True), (S, S, False), (4, 4, True)],  # 1 finished; 0 wrong, 2 right -> y0 = 1, y2 = 0
         [(1, 2, True), (S, S, False), (S, S, False)],  # both partners finished: 0 excluded
@@ -73,12 +77,16 @@ def test_shape_errors() -> None:
     with pytest.raises(ValueError, match="shape"):
         hindsight_labels(np.zeros((2, 1, 2)), np.zeros((2, 1, 3)), np.ones((2, 1, 2), bool))
     with pytest.raises(ValueError, match="finished_partner"):
-        hindsight_labels(np.zeros((2, 1, 2)), np.zeros((2, 1, 2)), np.ones((2, 1, 2), bool), finished_partner="maybe")
+        hindsight_labels(
+            np.zeros((2, 1, 2)), np.zeros((2, 1, 2)), np.ones((2, 1, 2), bool), finished_partner="maybe"
+        )
 
 
 def test_simulated_budget_counts_ideal_sends() -> None:
     y = np.array([1, 0, 1, 1, 1, 0])[:, None, None]
     valid = np.ones_like(y, dtype=bool)
-    assert simulated_budget_left(y, valid, 3).ravel().tolist() == pytest.approx([1, 2 / 3, 2 / 3, 1 / 3, 0, 0])
+    assert simulated_budget_left(y, valid, 3).ravel().tolist() == pytest.approx(
+        [1, 2 / 3, 2 / 3, 1 / 3, 0, 0]
+    )
     assert simulated_budget_left(y, valid, None).ravel().tolist() == [1.0] * 6
     assert simulated_budget_left(y, valid, 0).ravel().tolist() == [0.0] * 6

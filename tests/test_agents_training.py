@@ -13,7 +13,15 @@ import agents.training.trainer as trainer_mod
 from agents.analysis import alignment_table, firing_patterns, hidden_state_alignment, paired_ttest
 from agents.evaluation import evaluate_run
 from agents.models import BackboneConfig
-from agents.training import ConfigMismatchError, TrainConfig, fork_run, load_checkpoint, read_metrics, save_checkpoint, train
+from agents.training import (
+    ConfigMismatchError,
+    TrainConfig,
+    fork_run,
+    load_checkpoint,
+    read_metrics,
+    save_checkpoint,
+    train,
+)
 from agents.training.rollout import episode_batch
 
 
@@ -37,7 +45,14 @@ def tiny_world():
 
 def tiny_config(**kw) -> TrainConfig:
     model = BackboneConfig(
-        hidden_dim=16, context_dim=8, msg_dim=8, text_dim=8, msg_hidden_dim=4, word_dim=8, action_dim=4, dropout=0.1
+        hidden_dim=16,
+        context_dim=8,
+        msg_dim=8,
+        text_dim=8,
+        msg_hidden_dim=4,
+        word_dim=8,
+        action_dim=4,
+        dropout=0.1,
     )
     base = dict(
         model=model,
@@ -97,6 +112,12 @@ def test_full_pipeline_writes_the_run_directory(tmp_path) -> None:
         res = evaluate_run(world, out, base, 1, "val_unseen", num_envs=4)
         assert res["metrics"]["agent_0"]["SR"] >= 0.0
     assert evaluate_run(world, out, "stop", 1, "val_unseen")["metrics"]["agent_0"]["TL"] == 0.0
+    res = evaluate_run(world, out, "learned", None, "val_unseen", out_dir=tmp_path / "eval")
+    assert (tmp_path / "eval" / "val_unseen_agent_0.json").exists()
+    assert (
+        json.loads((tmp_path / "eval" / "eval_learned_val_unseen_BNone.json").read_text())["episodes"]
+        == res["episodes"]
+    )
 
 
 def test_interrupted_run_resumes_to_the_same_weights(tmp_path, monkeypatch) -> None:
@@ -142,7 +163,9 @@ def test_config_mismatch_is_a_clear_error(tmp_path) -> None:
     assert "phase1_lr" in str(err.value) and "budget" in str(err.value)
     assert set(err.value.differences) == {"phase1_lr", "budget"}
     with pytest.raises(ConfigMismatchError, match="model.hidden_dim"):
-        load_checkpoint(out / "checkpoints" / "phase1.pt", cfg.replace(model=cfg.model.replace(hidden_dim=32)))
+        load_checkpoint(
+            out / "checkpoints" / "phase1.pt", cfg.replace(model=cfg.model.replace(hidden_dim=32))
+        )
     # Fields that only say where/how fast to run may change on resume.
     load_checkpoint(out / "checkpoints" / "phase1.pt", cfg.replace(threads=1, log_every=7))
     with pytest.raises(FileNotFoundError, match="phase 2"):
@@ -253,3 +276,11 @@ def test_reinforce_gate_variant(tmp_path) -> None:
     assert res["gate"]["messages_per_episode_by_agent"]["agent_0"] <= 2
     with pytest.raises(ValueError, match="no learned gate"):
         evaluate_run(world, out, "learned", 2, "val_unseen")
+
+
+def test_import_agents_does_not_import_torch() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, agents; assert 'torch' not in sys.modules; agents.TrainConfig; assert 'torch' in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)

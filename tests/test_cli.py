@@ -111,3 +111,18 @@ def test_bench_rows_have_the_documented_fields(line_world_obj):
     assert {(r["mode"], r["dtype"]) for r in rows if r["impl"] == "vector_core"} == {
         ("features", "float32"), ("features", "float16"), ("indices", "float32"), ("indices", "float16")
     }
+
+
+@pytest.mark.slow
+def test_train_quick_then_eval_beats_the_model_free_baselines(tmp_path):
+    """The README's main job in miniature, as a user runs it: two subprocesses on the default world."""
+    run = tmp_path / "run"
+    run_cli("train", "--quick", "--out", run)
+    assert (run / "config.json").is_file() and (run / "metrics.jsonl").is_file()
+    learned = json.loads(run_cli("eval", "--run", run, "--policy", "learned", "--budget", 3, "--split", "val_unseen", "--json").stdout)
+    assert learned["episodes"] == 900 and learned["messages"]["per_episode"]["agent_0"] <= 3
+    assert "gate" in learned
+    sr = learned["metrics"]["agent_0"]["SR"]
+    for baseline in ("random", "stop"):
+        base = json.loads(run_cli("eval", "--policy", baseline, "--split", "val_unseen", "--json").stdout)
+        assert sr >= base["metrics"]["agent_0"]["SR"] + 0.05, (baseline, sr, base["metrics"]["agent_0"]["SR"])

@@ -132,7 +132,9 @@ class CoopAgent:
         self.device = backbone.device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
         self.feature_table = (
-            None if feature_table is None else torch.as_tensor(np.asarray(feature_table, dtype=np.float32)).to(self.device)
+            None
+            if feature_table is None
+            else torch.as_tensor(np.asarray(feature_table, dtype=np.float32)).to(self.device)
         )
         self._shape: tuple[int, int] | None = None
         self._state: RecurrentState | None = None
@@ -214,7 +216,9 @@ class CoopAgent:
             cand = t("candidates").reshape(b, -1, view.shape[-1])
         else:
             if self.feature_table is None:
-                raise ValueError("observations in obs_mode='indices' need CoopAgent(feature_table=core.feature_table)")
+                raise ValueError(
+                    "observations in obs_mode='indices' need CoopAgent(feature_table=core.feature_table)"
+                )
             view = self.feature_table[t("view_row", torch.long).reshape(b)]
             cand = self.feature_table[t("candidate_rows", torch.long).reshape(b, -1)]
         k = cand.shape[1]
@@ -245,7 +249,9 @@ class CoopAgent:
         mem = self.backbone.encode_instruction(tokens, tmask)
         inv = torch.as_tensor(inverse.reshape(-1), device=self.device)
         new_mem = mem.select(inv)
-        init = self.backbone.initial_state(rows.numel(), torch.as_tensor(np.tile(np.arange(n), envs.size), device=self.device))
+        init = self.backbone.initial_state(
+            rows.numel(), torch.as_tensor(np.tile(np.arange(n), envs.size), device=self.device)
+        )
         if envs.size == e:  # everything restarts: no link to the previous episodes' graph
             self._state, self._memory = init, new_mem
         else:
@@ -277,7 +283,9 @@ class CoopAgent:
             output=out,
             active=active,
             step=torch.as_tensor(self._step.reshape(b), device=self.device),
-            budget_left=torch.as_tensor(np.asarray(obs["budget_left"]).reshape(b), device=self.device, dtype=torch.float32),
+            budget_left=torch.as_tensor(
+                np.asarray(obs["budget_left"]).reshape(b), device=self.device, dtype=torch.float32
+            ),
             send_mask=torch.as_tensor(np.asarray(obs["send_mask"]).reshape(b, 2), device=self.device).bool(),
         )
 
@@ -338,7 +346,9 @@ class CoopAgent:
                 confidence=probs.max(dim=-1).values.cpu().numpy().reshape(e, n),
                 entropy=masked_entropy(logits).cpu().numpy().reshape(e, n),
                 cosine=cos.astype(np.float32),
-                hidden=h.cpu().numpy().reshape(e, n, -1).astype(np.float32) if self.record == "full" else None,
+                hidden=h.cpu().numpy().reshape(e, n, -1).astype(np.float32)
+                if self.record == "full"
+                else None,
             )
         )
 
@@ -358,12 +368,16 @@ class CoopAgent:
             "send": sends.cpu().numpy().reshape(e, n).astype(np.int64),
         }
         if self.message_field:
-            actions["message"] = result.output.context.detach().cpu().numpy().reshape(e, n, -1).astype(np.float32)
+            actions["message"] = (
+                result.output.context.detach().cpu().numpy().reshape(e, n, -1).astype(np.float32)
+            )
         return actions
 
     __call__ = act
 
-    def _act_parallel(self, observations: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, dict[str, Any]]:
+    def _act_parallel(
+        self, observations: Mapping[str, Mapping[str, np.ndarray]]
+    ) -> dict[str, dict[str, Any]]:
         """PettingZoo form: stack the present agents into (1, N) and unstack the actions."""
         present = {agent_index(a): a for a in observations}
         if self._agent_ids is None or max(present) >= len(self._agent_ids):
@@ -417,7 +431,9 @@ def _scatter_state(old: RecurrentState, new: RecurrentState, rows: Tensor) -> Re
     )
 
 
-def _scatter_memory(old: InstructionMemory | None, new: InstructionMemory, rows: Tensor, total: int) -> InstructionMemory:
+def _scatter_memory(
+    old: InstructionMemory | None, new: InstructionMemory, rows: Tensor, total: int
+) -> InstructionMemory:
     """``old`` with ``rows`` replaced by ``new``; both are padded to a common token width."""
     if old is None:
         b, h, length, dh = new.keys.shape
@@ -426,7 +442,9 @@ def _scatter_memory(old: InstructionMemory | None, new: InstructionMemory, rows:
         mask = torch.zeros(total, length, dtype=torch.bool, device=new.mask.device)
         mask[:, 0] = True
         return InstructionMemory(
-            keys.index_copy(0, rows, new.keys), values.index_copy(0, rows, new.values), mask.index_copy(0, rows, new.mask)
+            keys.index_copy(0, rows, new.keys),
+            values.index_copy(0, rows, new.values),
+            mask.index_copy(0, rows, new.mask),
         )
     width = max(old.keys.shape[2], new.keys.shape[2])
     old, new = _pad_memory(old, width), _pad_memory(new, width)

@@ -109,7 +109,9 @@ def hidden_state_alignment(with_comm: Mapping[str, Any], no_comm: Mapping[str, A
     }
 
 
-def alignment_table(results: Mapping[str, Mapping[str, Any]], baseline: str = "none") -> dict[str, dict[str, float]]:
+def alignment_table(
+    results: Mapping[str, Mapping[str, Any]], baseline: str = "none"
+) -> dict[str, dict[str, float]]:
     """Cumulative alignment gain of every policy against ``results[baseline]`` (Table 3).
 
     Also gives each policy's per-transmission efficiency and, per policy, the paired t-test at
@@ -130,7 +132,9 @@ def alignment_table(results: Mapping[str, Mapping[str, Any]], baseline: str = "n
     return out
 
 
-def compare_policies(a: Mapping[str, Any], b: Mapping[str, Any], steps: tuple[int, ...] = (1, 2, 5)) -> dict[str, Any]:
+def compare_policies(
+    a: Mapping[str, Any], b: Mapping[str, Any], steps: tuple[int, ...] = (1, 2, 5)
+) -> dict[str, Any]:
     """Paired t-test of two policies' hidden-state cosine at the given steps (same episodes)."""
     sa, sb = _steps(a), _steps(b)
     ra, rb = _paired(sa, sb)

@@ -17,6 +17,7 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 
 from coopvln_env.errors import CoopVLNError
 
@@ -116,10 +117,12 @@ def cmd_eval(args) -> int:
             raise CoopVLNError(f"unknown policy {args.policy!r}; choose one of {list(POLICIES)} or 'all'")
         world = _load_world(args, splits=None)
         names = list(GATE_NAMES) if args.policy == "all" else [args.policy]
-        results = {
-            name: evaluate_run(world, args.run, policy=name, budget=args.budget, split=args.split, num_envs=args.num_envs, seed=args.seed)
-            for name in names
-        }
+        results = {}
+        for name in names:
+            out_dir = None if args.out is None else (Path(args.out) / name if args.policy == "all" else Path(args.out))
+            results[name] = evaluate_run(
+                world, args.run, policy=name, budget=args.budget, split=args.split, num_envs=args.num_envs, seed=args.seed, out_dir=out_dir
+            )
         if args.policy != "all":
             out = results[args.policy]
             _emit(out, args.json, _format_eval(out))
@@ -153,7 +156,12 @@ def cmd_train(args) -> int:
 
     world = _load_world(args, splits=None)
     cfg = TrainConfig.quick() if args.quick else TrainConfig()
-    cfg = dataclasses.replace(cfg, budget=args.budget, seed=args.seed)
+    changes = {"budget": args.budget, "seed": args.seed}
+    if args.phase1_mode is not None:
+        changes["phase1_mode"] = args.phase1_mode
+    if args.student_action is not None:
+        changes["student_action"] = args.student_action
+    cfg = dataclasses.replace(cfg, **changes)
     phases = tuple(int(p) for p in args.phases.split(",") if p.strip())
     bad = [p for p in phases if p not in (1, 2, 3)]
     if bad:
@@ -221,7 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--out", default="runs/default", metavar="RUN_DIR")
     tr.add_argument("--phases", default="1,2,3", help="comma list of phases to run (1 imitation, 2 gate, 3 joint fine-tuning)")
-    tr.add_argument("--quick", action="store_true", help="a small, fast configuration (about a minute on 2 CPU cores)")
+    tr.add_argument("--quick", action="store_true", help="a small, fast configuration (about 30 s on 2 CPU cores)")
+    tr.add_argument("--phase1-mode", choices=("teacher", "student", "mixed"), default=None, help="phase-1 imitation: teacher forcing (default), student forcing with the oracle's teacher action, or both alternating")
+    tr.add_argument("--student-action", choices=("argmax", "sample"), default=None, help="how student-forcing rollouts pick their move")
     tr.set_defaults(func=cmd_train)
 
     sc = sub.add_parser("score", help="score an R2R submission file offline")

@@ -59,7 +59,9 @@ def load_run(run_dir: str | Path, world=None, device: str | torch.device = "cpu"
         from agents.training.trainer import world_fingerprint
 
         if data.get("world") != world_fingerprint(world):
-            raise ValueError(f"run {run_dir} was trained on world {data.get('world')}, not {world_fingerprint(world)}")
+            raise ValueError(
+                f"run {run_dir} was trained on world {data.get('world')}, not {world_fingerprint(world)}"
+            )
     model_config = BackboneConfig.from_dict(data["model_config"])
     itos = list(world.vocab.tokens) if world is not None and world.vocab is not None else None
     backbone = NavBackbone(model_config, itos=itos, device=device)
@@ -106,7 +108,9 @@ def build_gate(run: dict[str, Any], policy: str, budget: int | None, seed: int =
         return make_gate("random", rate=float(stats["rate"]), seed=seed)
     if policy == "entropy":
         if "entropy_threshold" not in stats:
-            raise ValueError("the entropy gate needs its calibrated threshold (gate_stats.json; run phase 2/3 first)")
+            raise ValueError(
+                "the entropy gate needs its calibrated threshold (gate_stats.json; run phase 2/3 first)"
+            )
         return make_gate("entropy", threshold=float(stats["entropy_threshold"]))
     if policy == "late":
         return make_gate("late", max_steps=cfg.max_steps, budget=budget, stop_index=mc.max_candidates)
@@ -130,6 +134,7 @@ def evaluate_run(
     record_hidden: bool = False,
     rate: float | None = None,
     threshold: float | None = None,
+    out_dir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Evaluate a trained run with gate ``policy`` at ``budget`` on every episode of ``split``.
 
@@ -150,6 +155,8 @@ def evaluate_run(
             the learned gate's closed-loop rate on training episodes; see :func:`matched_gate_stats`
             to match it on the evaluated split instead).
         threshold: override the entropy gate's threshold (default: the run's calibration).
+        out_dir: also write the trajectories there (one R2R submission file per agent,
+            ``{split}_{agent}.json``) and the returned dict as ``eval_{policy}_{split}_B{budget}.json``.
 
     Returns:
         ``{"metrics": {agent_id: {TL, NE, SR, OSR, SPL, nDTW, SDTW, CLS}}, "episodes",
@@ -161,12 +168,23 @@ def evaluate_run(
         raise ValueError(f"unknown policy {policy!r}; choose one of {POLICIES}")
     run_dir = Path(run_dir)
     config = TrainConfig.load(run_dir / "config.json")
-    env_options = {"num_agents": config.num_agents, "max_steps": config.max_steps, "msg_dim": config.model.context_dim}
+    env_options = {
+        "num_agents": config.num_agents,
+        "max_steps": config.max_steps,
+        "msg_dim": config.model.context_dim,
+    }
     agent: CoopAgent | None = None
     if policy in MODEL_FREE:
         baseline = StopPolicy() if policy == "stop" else RandomPolicy(seed=seed)
         result = evaluate_policy(
-            world, baseline, split=split, budget=budget, num_envs=num_envs, seed=seed, max_episodes=max_episodes, **env_options
+            world,
+            baseline,
+            split=split,
+            budget=budget,
+            num_envs=num_envs,
+            seed=seed,
+            max_episodes=max_episodes,
+            **env_options,
         )
         checkpoint = None
     else:
@@ -179,9 +197,18 @@ def evaluate_run(
             if threshold is not None:
                 run["gate_stats"]["entropy_threshold"] = float(threshold)
             gate = build_gate(run, policy, budget, seed=seed)
-            agent = CoopAgent(run["backbone"], gate, greedy=True, seed=seed, record="full" if record_hidden else "summary")
+            agent = CoopAgent(
+                run["backbone"], gate, greedy=True, seed=seed, record="full" if record_hidden else "summary"
+            )
             result = evaluate_policy(
-                world, agent, split=split, budget=budget, num_envs=num_envs, seed=seed, max_episodes=max_episodes, **env_options
+                world,
+                agent,
+                split=split,
+                budget=budget,
+                num_envs=num_envs,
+                seed=seed,
+                max_episodes=max_episodes,
+                **env_options,
             )
         finally:
             torch.set_num_threads(old)
@@ -200,11 +227,24 @@ def evaluate_run(
     out["gate"] = firing_statistics(result, steps, config.max_steps)
     if include_steps and steps is not None:
         out["steps"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in steps.items()}
+    if out_dir is not None:
+        from agents.training.checkpoint import atomic_write_json
+        from coopvln_env.evaluation import write_trajectories
+
+        out_dir = Path(out_dir)
+        out["trajectory_files"] = [str(p) for p in write_trajectories(result, world, out_dir)]
+        atomic_write_json(out_dir / f"eval_{policy}_{split}_B{budget}.json", out)
     return out
 
 
 def matched_gate_stats(
-    world, run_dir: str | Path, budget: int | None, split: str = "val_unseen", num_envs: int = 64, seed: int = 0, **kwargs: Any
+    world,
+    run_dir: str | Path,
+    budget: int | None,
+    split: str = "val_unseen",
+    num_envs: int = 64,
+    seed: int = 0,
+    **kwargs: Any,
 ) -> dict[str, float]:
     """The learned gate's firing rate on ``split`` and the entropy threshold at that rate.
 
@@ -321,7 +361,9 @@ def firing_statistics(result, steps: dict[str, np.ndarray] | None, max_steps: in
         "share_steps_3_6": share(*MID),
         "share_steps_7_plus": share(MID[1] + 1, None),
         "messages_per_episode": float(total / max(len(result.records), 1)),
-        "messages_per_episode_by_agent": {a: float(hist[i].sum() / max(len(result.records), 1)) for i, a in enumerate(result.agents)},
+        "messages_per_episode_by_agent": {
+            a: float(hist[i].sum() / max(len(result.records), 1)) for i, a in enumerate(result.agents)
+        },
     }
     if steps is not None:
         act = steps["active"]

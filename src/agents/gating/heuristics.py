@@ -150,7 +150,9 @@ class LateGate(Gate):
     ):
         self.max_steps = int(max_steps)
         self.stop_index = int(stop_index)
-        self.window = int(window if window is not None else (budget if budget is not None else unlimited_window))
+        self.window = int(
+            window if window is not None else (budget if budget is not None else unlimited_window)
+        )
         self.on_stop = on_stop
 
     def _decide(self, x: GateInputs) -> Tensor:

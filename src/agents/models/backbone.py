@@ -170,11 +170,15 @@ class NavBackbone(nn.Module):
         self.encoder = encoder if encoder is not None else build_encoder(c, itos=itos, device=device)
         # A pretrained encoder has its own width; a learned one already outputs text_dim.
         self.text_proj: nn.Module = (
-            nn.Identity() if self.encoder.out_dim == c.text_dim else nn.Linear(self.encoder.out_dim, c.text_dim)
+            nn.Identity()
+            if self.encoder.out_dim == c.text_dim
+            else nn.Linear(self.encoder.out_dim, c.text_dim)
         )
         self.view_proj = nn.Linear(c.feature_dim, c.hidden_dim)
         query_dim = c.hidden_dim * (2 if c.query == "view+hidden" else 1)
-        self.attention = CrossModalAttention(query_dim, c.hidden_dim, c.text_dim, c.context_dim, c.attention_heads)
+        self.attention = CrossModalAttention(
+            query_dim, c.hidden_dim, c.text_dim, c.context_dim, c.attention_heads
+        )
         self.msg_proj = nn.Linear(c.msg_dim, c.msg_hidden_dim)
         self.action_proj = nn.Linear(c.feature_dim + c.angle_dim, c.action_dim)
         self.action_kind = nn.Embedding(3, c.action_dim)

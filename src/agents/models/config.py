@@ -88,13 +88,17 @@ class BackboneConfig:
                 "the message an agent broadcasts is its context c(t); set the env's msg_dim to context_dim"
             )
         if self.text_dim % self.attention_heads:
-            raise ValueError(f"attention_heads ({self.attention_heads}) must divide text_dim ({self.text_dim})")
+            raise ValueError(
+                f"attention_heads ({self.attention_heads}) must divide text_dim ({self.text_dim})"
+            )
         if self.encoder == "transformer" and self.text_dim % self.encoder_heads:
             raise ValueError(f"encoder_heads ({self.encoder_heads}) must divide text_dim ({self.text_dim})")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"BackboneConfig.dropout must be in [0, 1), got {self.dropout}")
         if self.minilm_mode not in ("tokens", "sentence"):
-            raise ValueError(f"BackboneConfig.minilm_mode must be 'tokens' or 'sentence', got {self.minilm_mode!r}")
+            raise ValueError(
+                f"BackboneConfig.minilm_mode must be 'tokens' or 'sentence', got {self.minilm_mode!r}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready copy (for ``config.json`` and checkpoints)."""
@@ -112,4 +116,3 @@ class BackboneConfig:
     def replace(self, **changes: Any) -> BackboneConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
-

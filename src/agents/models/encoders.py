@@ -73,7 +73,9 @@ class GRUInstructionEncoder(InstructionEncoder):
         dropout: dropout on the embeddings.
     """
 
-    def __init__(self, vocab_size: int, word_dim: int, out_dim: int, num_layers: int = 1, dropout: float = 0.0):
+    def __init__(
+        self, vocab_size: int, word_dim: int, out_dim: int, num_layers: int = 1, dropout: float = 0.0
+    ):
         super().__init__()
         if out_dim % 2:
             raise ValueError(f"a bidirectional GRU needs an even out_dim, got {out_dim}")
@@ -110,7 +112,12 @@ class TransformerInstructionEncoder(InstructionEncoder):
         self.embedding = nn.Embedding(vocab_size, out_dim, padding_idx=0)
         self.position = nn.Embedding(max_len, out_dim)
         layer = nn.TransformerEncoderLayer(
-            out_dim, num_heads, dim_feedforward=2 * out_dim, dropout=dropout, batch_first=True, norm_first=True
+            out_dim,
+            num_heads,
+            dim_feedforward=2 * out_dim,
+            dropout=dropout,
+            batch_first=True,
+            norm_first=True,
         )
         self.encoder = nn.TransformerEncoder(layer, num_layers=num_layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(out_dim)
@@ -190,7 +197,9 @@ class MiniLMEncoder(InstructionEncoder):
 
     def _encode_texts(self, texts: list[str]) -> list[Tensor]:
         if self.mode == "sentence":
-            emb = self._model.encode(texts, convert_to_tensor=True, normalize_embeddings=True, show_progress_bar=False)
+            emb = self._model.encode(
+                texts, convert_to_tensor=True, normalize_embeddings=True, show_progress_bar=False
+            )
             return [e.detach().float().cpu()[None] for e in emb]
         outs = self._model.encode(texts, output_value="token_embeddings", show_progress_bar=False)
         return [torch.as_tensor(o).detach().float().cpu() for o in outs]
@@ -239,7 +248,9 @@ def load_minilm(device: str = "cpu") -> object:
     return package.load_model(device=device)
 
 
-def build_encoder(config, itos: Sequence[str] | None = None, device: str | torch.device = "cpu") -> InstructionEncoder:
+def build_encoder(
+    config, itos: Sequence[str] | None = None, device: str | torch.device = "cpu"
+) -> InstructionEncoder:
     """The instruction encoder a :class:`BackboneConfig` asks for.
 
     Args:
@@ -249,7 +260,11 @@ def build_encoder(config, itos: Sequence[str] | None = None, device: str | torch
     """
     if config.encoder == "gru":
         return GRUInstructionEncoder(
-            config.vocab_size, config.word_dim, config.text_dim, num_layers=config.encoder_layers, dropout=config.dropout
+            config.vocab_size,
+            config.word_dim,
+            config.text_dim,
+            num_layers=config.encoder_layers,
+            dropout=config.dropout,
         )
     if config.encoder == "transformer":
         return TransformerInstructionEncoder(
@@ -262,6 +277,8 @@ def build_encoder(config, itos: Sequence[str] | None = None, device: str | torch
         )
     if config.encoder == "minilm":
         if itos is None:
-            raise ValueError("encoder='minilm' needs the vocabulary's id -> word list (itos) to decode token ids")
+            raise ValueError(
+                "encoder='minilm' needs the vocabulary's id -> word list (itos) to decode token ids"
+            )
         return MiniLMEncoder(itos, mode=config.minilm_mode, device=device)
     raise ValueError(f"unknown encoder {config.encoder!r}")

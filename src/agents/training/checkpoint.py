@@ -12,9 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
-from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -23,6 +20,7 @@ import numpy as np
 import torch
 
 from agents.training.config import ConfigMismatchError, TrainConfig
+from coopvln_env.io import atomic_write, atomic_write_text
 
 logger = logging.getLogger(__name__)
 
@@ -31,27 +29,6 @@ CHECKPOINT_FORMAT = 1
 RESUME_NEUTRAL_FIELDS = frozenset({"device", "threads", "log_every", "checkpoint_every"})
 """Config fields that may change between an interrupted run and its resumption (they change
 where and how fast it runs, not what it computes)."""
-
-
-def _atomic_write(path: Path, write: Callable[[Any], None], mode: str) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def atomic_write_text(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temp file and ``os.replace``."""
-    return _atomic_write(path, lambda f: f.write(text.encode("utf-8")), "wb")
 
 
 def atomic_write_json(path: Path, data: Any) -> Path:
@@ -90,7 +67,7 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any], config: TrainConf
         "versions": package_versions(),
         **payload,
     }
-    return _atomic_write(Path(path), lambda f: torch.save(full, f), "wb")
+    return atomic_write(Path(path), lambda f: torch.save(full, f), "wb")
 
 
 def config_differences(saved: dict[str, Any], config: TrainConfig) -> dict[str, tuple[Any, Any]]:
@@ -99,7 +76,9 @@ def config_differences(saved: dict[str, Any], config: TrainConfig) -> dict[str, 
     return {k: v for k, v in diff.items() if k not in RESUME_NEUTRAL_FIELDS}
 
 
-def load_checkpoint(path: str | Path, config: TrainConfig | None = None, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+def load_checkpoint(
+    path: str | Path, config: TrainConfig | None = None, map_location: str | torch.device = "cpu"
+) -> dict[str, Any]:
     """Load a checkpoint; with ``config``, check that it was made with the same config.
 
     Raises:

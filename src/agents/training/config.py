@@ -26,7 +26,9 @@ class ConfigMismatchError(ValueError):
 
     def __init__(self, where: str, differences: dict[str, tuple[Any, Any]]):
         self.differences = differences
-        lines = ", ".join(f"{k}: saved {a!r} != requested {b!r}" for k, a, b in ((k, *v) for k, v in differences.items()))
+        lines = ", ".join(
+            f"{k}: saved {a!r} != requested {b!r}" for k, a, b in ((k, *v) for k, v in differences.items())
+        )
         super().__init__(
             f"{where} was made with a different config ({len(differences)} field(s) differ: {lines}); "
             "use another output directory, or the saved config"
@@ -131,10 +133,24 @@ class TrainConfig:
 
         if self.budget is not None and (isinstance(self.budget, bool) or self.budget < 0):
             raise bad("budget", "must be an int >= 0 or None (unlimited)")
-        for name in ("num_agents", "max_steps", "num_envs", "threads", "gate_epochs", "gate_batch", "gate_width"):
+        for name in (
+            "num_agents",
+            "max_steps",
+            "num_envs",
+            "threads",
+            "gate_epochs",
+            "gate_batch",
+            "gate_width",
+        ):
             if getattr(self, name) < 1:
                 raise bad(name, "must be >= 1")
-        for name in ("phase1_updates", "phase2_episodes", "phase3_updates", "reinforce_updates", "calibration_episodes"):
+        for name in (
+            "phase1_updates",
+            "phase2_episodes",
+            "phase3_updates",
+            "reinforce_updates",
+            "calibration_episodes",
+        ):
             if getattr(self, name) < 0:
                 raise bad(name, "must be >= 0")
         if self.checkpoint_every < 1 or self.log_every < 1:
@@ -159,13 +175,22 @@ class TrainConfig:
     # ------------------------------------------------------------ presets
     @classmethod
     def quick(cls, **overrides: Any) -> TrainConfig:
-        """A run that finishes in about a minute on 2 CPU cores (smoke tests, CI, demos).
+        """A run that finishes in well under a minute on 2 CPU cores (smoke tests, CI, demos).
 
         Smaller model (hidden 128), fewer updates; still well above the random and stop
-        baselines on the default world.
+        baselines on the default world (measured: agent_0 SR 16% on val_unseen vs 1% and 0%).
+        Its short phase 3 fine-tunes with teacher forcing: 20 updates of a 150-update model
+        cannot absorb student forcing (measured: SR 16% -> 11% with ``"mixed"``), whereas the
+        full run's 100 ``"mixed"`` updates raise SR.
         """
         model = BackboneConfig(
-            hidden_dim=128, context_dim=128, msg_dim=128, text_dim=128, msg_hidden_dim=64, word_dim=64, action_dim=32
+            hidden_dim=128,
+            context_dim=128,
+            msg_dim=128,
+            text_dim=128,
+            msg_hidden_dim=64,
+            word_dim=64,
+            action_dim=32,
         )
         base: dict[str, Any] = dict(
             model=model,
@@ -176,6 +201,7 @@ class TrainConfig:
             gate_batch=256,
             gate_width=64,
             phase3_updates=20,
+            phase3_mode="teacher",
             checkpoint_every=20,
             calibration_episodes=256,
             log_every=10,
@@ -213,7 +239,7 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
     def save(self, path: str | Path) -> None:
-        from agents.training.checkpoint import atomic_write_text
+        from coopvln_env.io import atomic_write_text
 
         atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n")
 

@@ -28,8 +28,10 @@ class GateReport:
     Attributes:
         train_loss: mean weighted BCE per epoch on the training part.
         val_loss: the same on the held-out part after each epoch.
-        dev_loss: the same on a dev part of the training episodes, which picks the epoch
-            whose weights are kept (early stopping; the held-out part plays no role in it).
+        dev_loss: the same on a dev part of the training episodes. The kept weights are those
+            of the epoch with the best dev *balanced accuracy* at tau (early stopping on the
+            quantity reported; the weighted BCE bottoms out within a few epochs while the
+            ranking keeps improving). The held-out part plays no role in the choice.
         best_epoch: the kept epoch (1-based).
         val: held-out metrics at the threshold tau: accuracy, balanced accuracy, precision,
             recall, firing rate (share of steps with p > tau), and the chance levels
@@ -168,7 +170,7 @@ def train_gate(
     y_va = torch.as_tensor(labels[va], device=dev)
     report = GateReport(pos_weight=pos_weight)
     rng = np.random.default_rng([seed, 11])
-    best = (float("inf"), -1, None)
+    best = (-float("inf"), -1, None)
     for epoch in range(epochs):
         mlp.train()
         order = torch.as_tensor(rng.permutation(len(y_tr)), device=dev)
@@ -184,9 +186,14 @@ def train_gate(
         mlp.eval()
         with torch.no_grad():
             val_loss = float(loss_fn(mlp(x_va, b_va), y_va))
-            dev_loss = float(loss_fn(mlp(x_dv, b_dv), y_dv))
-        if dev_loss < best[0]:
-            best = (dev_loss, epoch, {k: v.detach().clone() for k, v in mlp.state_dict().items()})
+            dev_logit = mlp(x_dv, b_dv)
+            dev_loss = float(loss_fn(dev_logit, y_dv))
+            dev_bacc = classification_metrics(torch.sigmoid(dev_logit).cpu().numpy(), labels[hold], tau)[
+                "balanced_accuracy"
+            ]
+        score = dev_bacc if np.isfinite(dev_bacc) else -dev_loss
+        if score > best[0]:
+            best = (score, epoch, {k: v.detach().clone() for k, v in mlp.state_dict().items()})
         report.train_loss.append(total / max(seen, 1))
         report.val_loss.append(val_loss)
         report.dev_loss.append(dev_loss)
@@ -200,7 +207,9 @@ def train_gate(
         p_va = torch.sigmoid(mlp(x_va, b_va)).cpu().numpy()
         p_tr = torch.sigmoid(mlp(x_tr, b_tr)).cpu().numpy()
     report.val = classification_metrics(p_va, labels[va], tau)
-    report.val["train_balanced_accuracy"] = classification_metrics(p_tr, labels[fit], tau)["balanced_accuracy"]
+    report.val["train_balanced_accuracy"] = classification_metrics(p_tr, labels[fit], tau)[
+        "balanced_accuracy"
+    ]
     report.counts = {
         "train_samples": int(fit.sum()),
         "dev_samples": int(hold.sum()),

@@ -60,6 +60,8 @@ class BatchResult:
             graph when gradients were on), or None when not asked.
         steps: number of active agent-steps.
         success: (E, N) bool, agents that stopped within the success radius.
+        final_distance: (E, N) geodesic distance to the goal where each agent ended (its stop,
+            or its position at the step cap; the evaluator's NE).
         arrays: per-step arrays stacked to (T, E, N, ...) for the names asked in ``collect``:
             ``predicted`` (argmax), ``teacher``, ``active``, ``hidden``, ``entropy``,
             ``confidence``, ``send``, ``budget_left``, ``reward``, ``move``.
@@ -71,6 +73,7 @@ class BatchResult:
     loss: Tensor | None
     steps: int
     success: np.ndarray
+    final_distance: np.ndarray | None = None
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     tensors: dict[str, Tensor] = field(default_factory=dict)
     episode_indices: np.ndarray | None = None
@@ -194,13 +197,16 @@ def run_batch(
         loss=total / max(count, 1) if loss else None,
         steps=count,
         success=np.asarray(infos["success"]).copy(),
+        final_distance=np.asarray(infos["distance_to_goal"]).copy(),
         arrays=arrays,
         tensors=tensors,
         episode_indices=np.asarray(episode_indices),
     )
 
 
-def _keep(kept: dict[str, list[np.ndarray]], res, moves: Tensor, sends: Tensor, teacher: np.ndarray, e: int, n: int) -> None:
+def _keep(
+    kept: dict[str, list[np.ndarray]], res, moves: Tensor, sends: Tensor, teacher: np.ndarray, e: int, n: int
+) -> None:
     logits = res.output.logits.detach()
     for name in kept:
         if name == "predicted":

@@ -33,9 +33,23 @@ import torch
 from tqdm.auto import tqdm
 
 from agents.agent import CoopAgent
-from agents.gating import GateMLP, LearnedGate, NoneGate, ReinforceGate, TalkHead, discounted_returns, reinforce_loss
+from agents.gating import (
+    GateMLP,
+    LearnedGate,
+    NoneGate,
+    ReinforceGate,
+    TalkHead,
+    discounted_returns,
+    reinforce_loss,
+)
 from agents.models import BackboneConfig, NavBackbone
-from agents.training.checkpoint import MetricsLog, atomic_write_json, check_run_dir, load_checkpoint, save_checkpoint
+from agents.training.checkpoint import (
+    MetricsLog,
+    atomic_write_json,
+    check_run_dir,
+    load_checkpoint,
+    save_checkpoint,
+)
 from agents.training.config import ConfigMismatchError, TrainConfig
 from agents.training.gate_training import train_gate
 from agents.training.labels import hindsight_labels, simulated_budget_left
@@ -72,7 +86,9 @@ def resolve_model_config(world, config: TrainConfig) -> BackboneConfig:
     )
 
 
-def build_backbone(model_config: BackboneConfig, world=None, device: str | torch.device = "cpu") -> NavBackbone:
+def build_backbone(
+    model_config: BackboneConfig, world=None, device: str | torch.device = "cpu"
+) -> NavBackbone:
     """A fresh backbone (the vocabulary is passed for the MiniLM encoder)."""
     itos = list(world.vocab.tokens) if (world is not None and world.vocab is not None) else None
     return NavBackbone(model_config, itos=itos, device=device)
@@ -167,7 +183,9 @@ class Trainer:
     def _load(self, path: Path) -> dict[str, Any]:
         data = load_checkpoint(path, self.config, map_location=self.device)
         if data.get("world") != self.fingerprint:
-            raise ValueError(f"checkpoint {path} was trained on world {data.get('world')}, not {self.fingerprint}")
+            raise ValueError(
+                f"checkpoint {path} was trained on world {data.get('world')}, not {self.fingerprint}"
+            )
         self.backbone.load_state_dict(data["backbone"])
         if data.get("gate_mlp") is not None:
             self.gate_mlp = GateMLP(self.model_config.hidden_dim, self.config.gate_width).to(self.device)
@@ -193,7 +211,8 @@ class Trainer:
         old_threads = torch.get_num_threads()
         torch.set_num_threads(self.config.threads)
         try:
-            with torch.random.fork_rng(devices=[self.device] if self.device.type == "cuda" else []):
+            cuda = [self.device.index or 0] if self.device.type == "cuda" else []
+            with torch.random.fork_rng(devices=cuda):
                 torch.manual_seed(self.config.seed)
                 self._run(phases)
         finally:
@@ -210,7 +229,9 @@ class Trainer:
                 self._load(path)
                 break
             if p == first - 1:
-                raise FileNotFoundError(f"phase {first} needs the checkpoint of phase {p}: {path} does not exist")
+                raise FileNotFoundError(
+                    f"phase {first} needs the checkpoint of phase {p}: {path} does not exist"
+                )
         ran = False
         for p in phases:
             done = self.ckpt_dir / f"phase{p}.pt"
@@ -219,6 +240,9 @@ class Trainer:
                 self._load(done)
                 continue
             ran = True
+            # Each phase draws from its own stream, so a phase restarted from scratch after an
+            # interruption draws what it would have drawn in an uninterrupted run.
+            torch.manual_seed(self.config.seed * 1000 + p)
             t0 = time.perf_counter()
             {1: self.phase1, 2: self.phase2, 3: self.phase3}[p]()
             self.summary.setdefault("seconds", {})[f"phase{p}"] = time.perf_counter() - t0
@@ -242,8 +266,8 @@ class Trainer:
             data = self._load(partial)
             opt.load_state_dict(data["optimizer"])
             start = int(data["update"])
-            torch.set_rng_state(data["torch_rng"])
-            agent.generator.set_state(data["agent_rng"])
+            torch.set_rng_state(data["torch_rng"].cpu())
+            agent.generator.set_state(data["agent_rng"].cpu())
             logger.info("resuming phase %d at update %d", phase, start)
         timer = PhaseTimer()
         stream = STREAM_PHASE1 if phase == 1 else STREAM_PHASE3
@@ -317,7 +341,9 @@ class Trainer:
         for p in (self.gate_mlp, self.talk_head):
             if p is not None:
                 p.requires_grad_(False)
-        self._imitation(3, cfg.phase3_updates, cfg.phase3_lr, cfg.budget, gate, self._mode_of(cfg.phase3_mode))
+        self._imitation(
+            3, cfg.phase3_updates, cfg.phase3_lr, cfg.budget, gate, self._mode_of(cfg.phase3_mode)
+        )
 
     # ------------------------------------------------------------ phase 2
     def collect_labels(self, episodes: int) -> dict[str, np.ndarray]:
@@ -333,7 +359,11 @@ class Trainer:
             for u in range(batches):
                 idx = episode_batch(cfg.seed, STREAM_PHASE2, u, core.num_envs, len(core.episodes))
                 res = run_batch(
-                    core, agent, idx, move_source="argmax", collect=("predicted", "teacher", "active", "hidden")
+                    core,
+                    agent,
+                    idx,
+                    move_source="argmax",
+                    collect=("predicted", "teacher", "active", "hidden"),
                 )
                 a = res.arrays
                 y, valid = hindsight_labels(a["predicted"], a["teacher"], a["active"], cfg.finished_partner)
@@ -410,7 +440,14 @@ class Trainer:
         e, n = core.num_envs, core.num_agents
         for u in range(cfg.reinforce_updates):
             idx = episode_batch(cfg.seed, STREAM_REINFORCE, u, e, len(core.episodes))
-            res = run_batch(core, agent, idx, move_source="argmax", reinforce_gate=gate, collect=("active", "reward", "send"))
+            res = run_batch(
+                core,
+                agent,
+                idx,
+                move_source="argmax",
+                reinforce_gate=gate,
+                collect=("active", "reward", "send"),
+            )
             active = torch.as_tensor(res.arrays["active"].reshape(-1, e * n), device=self.device)
             rewards = torch.as_tensor(res.arrays["reward"], device=self.device)  # (T, E, N)
             team = rewards.mean(dim=-1, keepdim=True).expand_as(rewards).reshape(-1, e * n)
@@ -423,7 +460,13 @@ class Trainer:
             opt.step()
             bar.update(1)
             if (u + 1) % cfg.log_every == 0:
-                self.log.log(phase=2, update=u + 1, gate="reinforce", sends_per_agent=float(sends.sum() / (e * n)), **stats)
+                self.log.log(
+                    phase=2,
+                    update=u + 1,
+                    gate="reinforce",
+                    sends_per_agent=float(sends.sum() / (e * n)),
+                    **stats,
+                )
         bar.close()
         for p in self.backbone.parameters():
             p.requires_grad_(True)
@@ -454,7 +497,14 @@ class Trainer:
         with torch.no_grad():
             for u in range(batches):
                 idx = episode_batch(cfg.seed, STREAM_CALIBRATION, u, core.num_envs, len(core.episodes))
-                res = run_batch(core, agent, idx, move_source="argmax", gate=True, collect=("send", "send_allowed", "entropy"))
+                res = run_batch(
+                    core,
+                    agent,
+                    idx,
+                    move_source="argmax",
+                    gate=True,
+                    collect=("send", "send_allowed", "entropy"),
+                )
                 ok = res.arrays["send_allowed"]
                 sends.append(res.arrays["send"][ok])
                 ent.append(res.arrays["entropy"][ok])
@@ -479,21 +529,42 @@ class Trainer:
 
 
 def closed_loop_sr(core, agent: CoopAgent, total: int) -> dict[str, float]:
-    """SR of every agent over the first ``total`` episodes of the core's split (greedy)."""
+    """SR of every agent over the first ``total`` episodes of the core's split (greedy).
+
+    As the evaluator: success is ending within the success radius of the goal, at a STOP or
+    at the step cap (VLN-CONVENTIONS section 4 (d)); ``stop_SR`` counts STOPs only.
+    """
+    from coopvln_env.metrics import SUCCESS_RADIUS_M
+
     agent.backbone.eval()
-    succ = []
+    succ, stops = [], []
     with torch.no_grad():
         for start in range(0, total, core.num_envs):
             idx = np.arange(start, start + core.num_envs) % len(core.episodes)
             res = run_batch(core, agent, idx, move_source="argmax", gate=not isinstance(agent.gate, NoneGate))
             keep = min(core.num_envs, total - start)
-            succ.append(res.success[:keep])
+            succ.append(res.final_distance[:keep] < SUCCESS_RADIUS_M)
+            stops.append(res.success[:keep])
     s = np.concatenate(succ).astype(np.float64)
-    return {f"SR_agent_{i}": float(s[:, i].mean()) for i in range(s.shape[1])} | {"episodes": int(len(s))}
+    st = np.concatenate(stops).astype(np.float64)
+    out = {f"SR_agent_{i}": float(s[:, i].mean()) for i in range(s.shape[1])}
+    out |= {f"stop_SR_agent_{i}": float(st[:, i].mean()) for i in range(st.shape[1])}
+    return out | {"episodes": int(len(s))}
 
 
 PHASE1_FIELDS = frozenset(
-    {"seed", "num_agents", "max_steps", "num_envs", "obs_mode", "phase1_mode", "student_action", "phase1_updates", "phase1_lr", "grad_clip"}
+    {
+        "seed",
+        "num_agents",
+        "max_steps",
+        "num_envs",
+        "obs_mode",
+        "phase1_mode",
+        "student_action",
+        "phase1_updates",
+        "phase1_lr",
+        "grad_clip",
+    }
 )
 """TrainConfig fields that phase 1 depends on (``model.*`` too): runs that agree on them can share it."""
 
