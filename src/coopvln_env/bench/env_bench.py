@@ -31,6 +31,7 @@ def default_shared_data() -> Path:
 BATCHES = (1, 64, 1024)
 MODES = ("features", "indices")
 DTYPES = ("float32", "float16")
+WINDOWS = 4  # timing windows per row; the best counts
 
 
 def _actions(rng: np.random.Generator, shape: tuple[int, int], k: int, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -71,12 +72,24 @@ def _time_vector(world, batch: int, mode: str, dtype: str, seconds: float) -> tu
     core.reset(seed=0)
     for i in range(3):  # warm-up
         core.step({"move": moves[i], "send": sends[i], "message": msg})
-    done, steps, t0 = 0, 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds or steps < 5:
-        done += int(np.count_nonzero(core.active))
-        core.step({"move": moves[steps % 64], "send": sends[steps % 64], "message": msg})
-        steps += 1
-    return done / (time.perf_counter() - t0), obs_bytes_per_agent(core)
+    steps = 0
+
+    def window(length: float) -> float:
+        nonlocal steps
+        done, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < length or done == 0:
+            done += int(np.count_nonzero(core.active))
+            core.step({"move": moves[steps % 64], "send": sends[steps % 64], "message": msg})
+            steps += 1
+        return done / (time.perf_counter() - t0)
+
+    return best_of_windows(window, seconds), obs_bytes_per_agent(core)
+
+
+def best_of_windows(window, seconds: float, count: int = WINDOWS) -> float:
+    """The best rate over ``count`` windows: the same best-of rule as the memcpy yardstick, so that
+    interruptions by other processes on a shared machine bias neither side."""
+    return max(window(seconds / count) for _ in range(count))
 
 
 def _time_parallel(world, mode: str, dtype: str, seconds: float) -> tuple[float, int]:
@@ -100,22 +113,28 @@ def _drive_per_agent(env, seconds: float) -> float:
     ]
     naive = isinstance(env, NaiveCoopVLN)
     env.reset(seed=0)
-    done, steps, t0 = 0, 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds or steps < 50:
-        acts = table[steps % 4096]
-        if naive:
-            done += sum(not st["done"] for st in env.state.values())
-            env.step(acts)
-            if env.all_done:
-                env.reset()
-        else:
-            live = env.agents
-            done += len(live)
-            env.step({a: acts[a] for a in live})
-            if not env.agents:
-                env.reset()
-        steps += 1
-    return done / (time.perf_counter() - t0)
+    steps = 0
+
+    def window(length: float) -> float:
+        nonlocal steps
+        done, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < length or done == 0:
+            acts = table[steps % 4096]
+            if naive:
+                done += sum(not st["done"] for st in env.state.values())
+                env.step(acts)
+                if env.all_done:
+                    env.reset()
+            else:
+                live = env.agents
+                done += len(live)
+                env.step({a: acts[a] for a in live})
+                if not env.agents:
+                    env.reset()
+            steps += 1
+        return done / (time.perf_counter() - t0)
+
+    return best_of_windows(window, seconds)
 
 
 def bench_world(world, label: str, seconds: float, batches=BATCHES) -> list[dict]:

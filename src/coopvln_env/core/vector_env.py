@@ -21,6 +21,7 @@ from coopvln_env.metrics import SUCCESS_RADIUS_M
 from coopvln_env.world.geometry import NUM_HEADINGS, NUM_VIEWS
 
 _TABLE_CACHE_ATTR = "_coopvln_graph_tables"
+CANDIDATE_BLOCK_LIMIT_BYTES = 256 << 20  # per-node candidate feature blocks are kept up to this size
 
 
 def graph_tables_for(world, max_candidates: int):
@@ -164,6 +165,10 @@ class VectorCoopVLN:
         self._pid_flat = t.point_ids.reshape(-1)
         self._row_base = t.block_offset + t.local * t.scan_size
         self._cand_rows = np.where(t.move_mask[:, :k] == 1, self._feature_row[:, None] + t.point_ids, self.pad_row)
+        # A node's candidate features do not depend on the agent's heading: when it fits, keep them as
+        # one (K, D) block per node, so a step gathers one contiguous block per agent instead of K rows.
+        block_bytes = t.num_nodes * k * self.feature_table.shape[1] * self.feature_table.itemsize
+        self._cand_block = self.feature_table[self._cand_rows] if block_bytes <= CANDIDATE_BLOCK_LIMIT_BYTES else None
         self._inactive_mask = np.zeros(k + 1, dtype=np.int8)
         self._inactive_mask[k] = 1
         self._send_rows = np.array([[1, 0], [1, 1]], dtype=np.int8)  # indexed by "may send now"
@@ -361,7 +366,10 @@ class VectorCoopVLN:
         obs: dict[str, np.ndarray] = {}
         if cfg.obs_mode == "features":
             obs["view"] = _gather(self.feature_table, base + view).reshape(e, n, -1)
-            obs["candidates"] = _gather(self.feature_table, self._cand_rows[node]).reshape(e, n, k, -1)
+            if self._cand_block is not None:
+                obs["candidates"] = _gather(self._cand_block, node).reshape(e, n, k, -1)
+            else:
+                obs["candidates"] = _gather(self.feature_table, self._cand_rows[node]).reshape(e, n, k, -1)
         else:
             obs["view_row"] = (base + view).reshape(e, n, 1)
             obs["candidate_rows"] = self._cand_rows[node].reshape(e, n, k)
@@ -374,14 +382,14 @@ class VectorCoopVLN:
             mm[~active] = self._inactive_mask  # a finished agent can only STOP (a no-op)
         obs["move_mask"] = mm.reshape(e, n, k + 1)
         can_send = active if self._budget < 0 else active & (self.used < self._budget)
-        obs["send_mask"] = self._send_rows[can_send.view(np.int8)].reshape(e, n, 2)
+        obs["send_mask"] = self._send_rows.take(can_send.view(np.int8), axis=0).reshape(e, n, 2)
         obs["instruction"] = _gather(self.ep.tokens, self.agent_episode).reshape(e, n, -1)
         obs["instruction_mask"] = _gather(self.ep.token_mask, self.agent_episode).reshape(e, n, -1)
         obs["message"] = self.inbox
         obs["message_from"] = self.inbox_from
-        left = self._budget_left[self.used] if self._budget > 0 else np.repeat(self._budget_left, e * n, axis=0)
+        left = _gather(self._budget_left, self.used) if self._budget > 0 else np.repeat(self._budget_left, e * n, axis=0)
         obs["budget_left"] = left.reshape(e, n, 1)
-        obs["step_fraction"] = self._step_fraction[self.steps].reshape(e, n, 1)
+        obs["step_fraction"] = _gather(self._step_fraction, self.steps).reshape(e, n, 1)
         if cfg.include_panorama:
             pano_rows = base[:, None] + np.arange(NUM_VIEWS)
             if cfg.obs_mode == "features":
