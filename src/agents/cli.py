@@ -116,12 +116,20 @@ def cmd_eval(args) -> int:
         if args.policy != "all" and args.policy not in POLICIES:
             raise CoopVLNError(f"unknown policy {args.policy!r}; choose one of {list(POLICIES)} or 'all'")
         world = _load_world(args, splits=None)
-        names = list(GATE_NAMES) if args.policy == "all" else [args.policy]
+        if args.policy == "all":
+            # Every heuristic gate, plus the trained gate this run has (hindsight MLP or REINFORCE head).
+            from agents.training import TrainConfig
+
+            trained = TrainConfig.load(Path(args.run) / "config.json").gate_kind
+            names = [g for g in GATE_NAMES if g not in ("learned", "reinforce") or g == trained]
+        else:
+            names = [args.policy]
         results = {}
         for name in names:
             out_dir = None if args.out is None else (Path(args.out) / name if args.policy == "all" else Path(args.out))
             results[name] = evaluate_run(
-                world, args.run, policy=name, budget=args.budget, split=args.split, num_envs=args.num_envs, seed=args.seed, out_dir=out_dir
+                world, args.run, policy=name, budget=args.budget, split=args.split, num_envs=args.num_envs, seed=args.seed, out_dir=out_dir,
+                device=args.device,
             )
         if args.policy != "all":
             out = results[args.policy]
@@ -133,17 +141,22 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def _num(x) -> str:
+    return f"{x:.3f}" if isinstance(x, (int, float)) and x == x else "-"
+
+
 def _format_policy_table(results: dict) -> str:
     """One row per gating policy: agent_0's navigation metrics and the gate's firing pattern."""
     first = next(iter(results.values()))
     lines = [f"split {first['split']}  episodes {first['episodes']}  budget {first['budget']}  (metrics of agent_0)"]
-    lines.append(f"{'policy':<10}{'SR':>7}{'SPL':>7}{'nDTW':>7}{'NE':>7}{'msg/ep':>8}{'early':>7}")
+    lines.append(f"{'policy':<10}{'SR':>7}{'SPL':>7}{'nDTW':>7}{'NE':>7}{'msg/ep':>8}{'sent@0-2':>9}{'conf send/silent':>18}")
     for name, r in results.items():
-        m = r["metrics"]["agent_0"]
-        early = r.get("gate", {}).get("share_early")
+        m, g = r["metrics"]["agent_0"], r.get("gate", {})
+        early = g.get("share_steps_0_2")
+        conf = (g.get("confidence_send"), g.get("confidence_no_send"))
         lines.append(
             f"{name:<10}{m['SR']:>7.3f}{m['SPL']:>7.3f}{m['nDTW']:>7.3f}{m['NE']:>7.2f}"
-            f"{r['messages']['per_episode']['agent_0']:>8.2f}{(f'{early:.2f}' if isinstance(early, float) else '-'):>7}"
+            f"{r['messages']['per_episode']['agent_0']:>8.2f}{_num(early):>9}{_num(conf[0]) + ' / ' + _num(conf[1]):>18}"
         )
     return "\n".join(lines)
 
@@ -156,7 +169,7 @@ def cmd_train(args) -> int:
 
     world = _load_world(args, splits=None)
     cfg = TrainConfig.quick() if args.quick else TrainConfig()
-    changes = {"budget": args.budget, "seed": args.seed}
+    changes = {"budget": args.budget, "seed": args.seed, "gate_kind": args.gate, "device": args.device}
     if args.phase1_mode is not None:
         changes["phase1_mode"] = args.phase1_mode
     if args.student_action is not None:
@@ -220,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--num-envs", type=int, default=64, help="episodes stepped together")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--out", default=None, metavar="DIR", help="write per-agent trajectories in the R2R submission format")
+    ev.add_argument("--device", default="cpu", help="torch device for --run models, e.g. cpu or cuda")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.set_defaults(func=cmd_eval)
 
@@ -230,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default="runs/default", metavar="RUN_DIR")
     tr.add_argument("--phases", default="1,2,3", help="comma list of phases to run (1 imitation, 2 gate, 3 joint fine-tuning)")
     tr.add_argument("--quick", action="store_true", help="a small, fast configuration (about 30 s on 2 CPU cores)")
+    tr.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    tr.add_argument("--gate", choices=("learned", "reinforce"), default="learned", help="the trained gate: hindsight BCE (the paper) or IC3Net-style REINFORCE")
     tr.add_argument("--phase1-mode", choices=("teacher", "student", "mixed"), default=None, help="phase-1 imitation: teacher forcing (default), student forcing with the oracle's teacher action, or both alternating")
     tr.add_argument("--student-action", choices=("argmax", "sample"), default=None, help="how student-forcing rollouts pick their move")
     tr.set_defaults(func=cmd_train)
@@ -258,7 +274,10 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except CoopVLNError as e:
+    except (CoopVLNError, ValueError, FileNotFoundError) as e:
+        # Bad input or a run directory that does not fit the request; -v shows the traceback.
+        if args.verbose:
+            logging.exception("coopvln failed")
         print(f"coopvln: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
