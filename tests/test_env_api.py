@@ -241,3 +241,14 @@ def test_vector_core_rejects_bad_batched_actions(line_world_obj):
         core.step({**ok, "message": bad})
     with pytest.raises(ActionError, match="agent_1 \\(env 0\\): action field 'send'"):
         core.step({**ok, "send": np.array([[0, 3], [0, 0]])})
+
+
+def test_huge_but_finite_messages_are_legal(line_world_obj):
+    """The fast finiteness test overflows on huge payloads; the exact test must then accept them."""
+    from coopvln_env.core import EnvConfig, VectorCoopVLN
+
+    core = VectorCoopVLN(line_world_obj, num_envs=2, config=EnvConfig(split="val_unseen", budget=None))
+    core.reset(seed=0)
+    big = np.full((2, 2, 512), 3e38, np.float32)
+    obs, *_ = core.step({"move": np.zeros((2, 2), int), "send": np.ones((2, 2), int), "message": big})
+    assert np.all(obs["message"] == np.float32(3e38))

@@ -276,8 +276,13 @@ class VectorCoopVLN:
                 raise ActionError(f"action field 'message' must have shape {shape + (self.msg_dim,)}, got {msg.shape}")
             if msg.dtype.kind != "f":
                 raise ActionError(f"action field 'message' must be floating point, got dtype {msg.dtype}")
-            if not np.isfinite(msg).all():
-                raise self._bad_action("message", ~np.isfinite(msg).all(axis=-1), "holds NaN or inf")
+            # One streaming read: the sum of squares is finite unless an entry is NaN or inf (or so large
+            # that the sum overflows, in which case the exact test decides).
+            flat = msg.reshape(-1)
+            if not np.isfinite(np.dot(flat, flat)):
+                bad = ~np.isfinite(msg).all(axis=-1)
+                if bad.any():
+                    raise self._bad_action("message", bad, "holds NaN or inf")
         return out[0], out[1], msg
 
     def step(self, actions: Mapping):
