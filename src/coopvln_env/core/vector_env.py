@@ -279,7 +279,9 @@ class VectorCoopVLN:
             # One streaming read: the sum of squares is finite unless an entry is NaN or inf (or so large
             # that the sum overflows, in which case the exact test decides).
             flat = msg.reshape(-1)
-            if not np.isfinite(np.dot(flat, flat)):
+            with np.errstate(over="ignore", invalid="ignore"):
+                energy = np.dot(flat, flat)
+            if not np.isfinite(energy):
                 bad = ~np.isfinite(msg).all(axis=-1)
                 if bad.any():
                     raise self._bad_action("message", bad, "holds NaN or inf")
