@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -67,3 +68,22 @@ def write_npz_features(path: Path, keys: list[tuple[str, str]], dim: int = 8, se
     path.parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, keys=np.array([f"{s}_{v}" for s, v in keys]), features=rng.standard_normal((len(keys), 36, dim)).astype(np.float32))
     return path
+
+
+@functools.lru_cache(maxsize=1)
+def tiny_world():
+    """A small procedural world (3 houses, one floor) for the agents' tests; built once per process."""
+    from coopvln_env import load_world
+    from coopvln_env.procedural import ProceduralConfig
+
+    cfg = ProceduralConfig(
+        seed=3,
+        train_houses=2,
+        unseen_houses=1,
+        paths_per_house=12,
+        val_seen_paths_per_house=2,
+        unseen_paths_per_house=6,
+        instructions_per_path=1,
+        max_floors=1,
+    )
+    return load_world(procedural_config=cfg)

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 import pytest
 import torch
@@ -11,26 +9,9 @@ import torch
 from agents.agent import CoopAgent
 from agents.gating import make_gate
 from agents.models import BackboneConfig, NavBackbone
+from tests.helpers import tiny_world
 
 MSG = 16
-
-
-@functools.lru_cache(maxsize=1)
-def tiny_world():
-    from coopvln_env import load_world
-    from coopvln_env.procedural import ProceduralConfig
-
-    cfg = ProceduralConfig(
-        seed=3,
-        train_houses=2,
-        unseen_houses=1,
-        paths_per_house=12,
-        val_seen_paths_per_house=2,
-        unseen_paths_per_house=6,
-        instructions_per_path=1,
-        max_floors=1,
-    )
-    return load_world(procedural_config=cfg)
 
 
 def backbone(world, seed: int = 0) -> NavBackbone:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 
 import numpy as np
@@ -23,24 +22,7 @@ from agents.training import (
     train,
 )
 from agents.training.rollout import episode_batch
-
-
-@functools.lru_cache(maxsize=1)
-def tiny_world():
-    from coopvln_env import load_world
-    from coopvln_env.procedural import ProceduralConfig
-
-    cfg = ProceduralConfig(
-        seed=3,
-        train_houses=2,
-        unseen_houses=1,
-        paths_per_house=12,
-        val_seen_paths_per_house=2,
-        unseen_paths_per_house=6,
-        instructions_per_path=1,
-        max_floors=1,
-    )
-    return load_world(procedural_config=cfg)
+from tests.helpers import tiny_world
 
 
 def tiny_config(**kw) -> TrainConfig:
