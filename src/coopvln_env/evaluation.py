@@ -18,7 +18,8 @@ import numpy as np
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.data.episodes import Episode, agent_start_indices
-from coopvln_env.metrics import METRIC_KEYS, aggregate, episode_metrics, write_submission
+from coopvln_env.metrics import aggregate, episode_metrics, write_submission
+from coopvln_env.world.geometry import VIEW_ELEVATIONS, VIEW_HEADINGS
 
 
 class BatchedPolicy(Protocol):
@@ -198,7 +199,6 @@ def _score(world, core: VectorCoopVLN, records: list[EpisodeRecord], split: str,
         "per_step": {a: float(sent[:, i].sum() / max(steps[:, i].sum(), 1)) for i, a in enumerate(core.agents)},
         "blocked": int(sum(sum(r.blocked) for r in records)),
     }
-    assert set(METRIC_KEYS) <= set(next(iter(metrics.values())))
     return EvaluationResult(
         split=split,
         agents=list(core.agents),
@@ -221,9 +221,7 @@ def write_trajectories(result: EvaluationResult, world, out_dir: str | Path) -> 
         for rec in result.records:
             traj = []
             for node, view in zip(rec.trajectories[a], rec.view_indices[a]):
-                h = (view % 12) * np.pi / 6
-                el = (view // 12 - 1) * np.pi / 6
-                traj.append([world.viewpoint_names[node], float(h), float(el)])
+                traj.append([world.viewpoint_names[node], float(VIEW_HEADINGS[view]), float(VIEW_ELEVATIONS[view])])
             entries.append({"instr_id": rec.instr_id, "trajectory": traj})
         paths.append(write_submission(out_dir / f"{result.split}_{agent}.json", entries))
     return paths

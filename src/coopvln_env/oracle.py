@@ -22,15 +22,10 @@ class Oracle:
         Finished agents get STOP, the only move their mask allows.
         """
         c, t = self._core, self._core.tables
-        move = t.teacher_move[c._row_base[c.node] + c.goal_local].astype(np.int64)
+        move = t.teacher_move[t.row_base[c.node] + c.goal_local].astype(np.int64)
         return np.where(c.active, move, c.STOP).reshape(c.num_envs, c.num_agents)
 
     def distance_to_goal(self) -> np.ndarray:
         """(E, N) float64 geodesic distance (metres) from each agent to the goal."""
         c = self._core
         return c.dist.reshape(c.num_envs, c.num_agents).copy()
-
-    def reference_paths(self) -> list[np.ndarray]:
-        """The reference path (global node ids) of each env's episode."""
-        c = self._core
-        return [c.ep.path_nodes[int(i)] for i in c.episode_index]

@@ -21,7 +21,7 @@ from coopvln_env.data.episodes import (
     validate_item_on_graphs,
 )
 from coopvln_env.data.tokenizer import Vocab
-from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.errors import ConfigError
 from coopvln_env.features import FeatureTable, load_features
 from coopvln_env.world.navgraph import NavGraph, load_connectivity_dir
 
@@ -87,7 +87,6 @@ def load_world(
     features: str | Path | None = None,
     feature_dtype: str = "float32",
     splits: list[str] | None = None,
-    load_features_: bool = True,
 ) -> World:
     """Load a world from the world flags shared by every CLI command and env constructor.
 
@@ -102,7 +101,6 @@ def load_world(
             world's default (the procedural world's own features; geometric for real data).
         feature_dtype: storage dtype of the feature table, ``"float32"`` or ``"float16"``.
         splits: split names to load (default: every split found).
-        load_features_: False to skip features (statistics only).
     """
     if world is None:
         world = "r2r" if (connectivity_dir is not None or r2r_dir is not None) else "procedural"
@@ -144,11 +142,9 @@ def load_world(
     else:
         logger.warning("%s has no R2R_train.json: no vocabulary can be built", r2r_dir)
 
-    table = None
-    if load_features_:
-        used = sorted({e.scan for eps in episodes.values() for e in eps}) or list(graphs)
-        spec = default_features if features is None else features
-        table = load_features(spec, _feature_keys(graphs, used), connectivity_dir=connectivity_dir, dtype=feature_dtype)
+    used = sorted({e.scan for eps in episodes.values() for e in eps}) or list(graphs)
+    spec = default_features if features is None else features
+    table = load_features(spec, _feature_keys(graphs, used), connectivity_dir=connectivity_dir, dtype=feature_dtype)
     return World(
         name=name,
         graphs=graphs,
@@ -157,9 +153,3 @@ def load_world(
         vocab=vocab,
         source={"connectivity_dir": str(connectivity_dir), "r2r_dir": str(r2r_dir), "features": str(features or default_features)},
     )
-
-
-def require_features(world: World) -> FeatureTable:
-    if world.features is None:
-        raise DataError(f"world {world.name} was loaded without features")
-    return world.features

@@ -2,7 +2,7 @@
 
 Global node ids run over all scans (``World.node_offset``). Per-scan square tables (geodesic
 distances, teacher moves) are stored flat, one block per scan, and addressed as
-``block_offset[node] + local[node] * scan_size[node] + local[goal]``.
+``row_base[node] + local[goal]``.
 """
 
 from __future__ import annotations
@@ -37,15 +37,9 @@ class GraphTables:
     pano_angles: np.ndarray  # (12, 36, 4) float32 angle features of the 36 views per agent heading
     feature_row: np.ndarray  # (G,) int64 first row of the node's 36 views in the flat feature table; -1 when none
     local: np.ndarray  # (G,) int64 node index inside its scan
-    block_offset: np.ndarray  # (G,) int64 start of the node's scan block in the flat square tables
-    scan_size: np.ndarray  # (G,) int64
+    row_base: np.ndarray  # (G,) int64 start of the node's row in the flat square tables
     distances: np.ndarray  # flat float64 geodesic distances, one n*n block per scan
     teacher_move: np.ndarray  # flat int8: move index of the next hop toward the goal; K at the goal
-    positions: np.ndarray  # (G, 3) float64
-
-    def pair_index(self, node: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Flat index of (node, goal) pairs of the same scan in the square tables."""
-        return self.block_offset[node] + self.local[node] * self.scan_size[node] + self.local[goal]
 
 
 def build_graph_tables(world, max_candidates: int) -> GraphTables:
@@ -58,9 +52,7 @@ def build_graph_tables(world, max_candidates: int) -> GraphTables:
     headings = np.zeros((g_total, k))
     elevations = np.zeros((g_total, k))
     local = np.zeros(g_total, dtype=np.int64)
-    block_offset = np.zeros(g_total, dtype=np.int64)
-    scan_size = np.zeros(g_total, dtype=np.int64)
-    positions = np.zeros((g_total, 3))
+    row_base = np.zeros(g_total, dtype=np.int64)
     dist_blocks, move_blocks = [], []
     block = 0
     for scan in world.scans:
@@ -83,9 +75,7 @@ def build_graph_tables(world, max_candidates: int) -> GraphTables:
         headings[sl, :w] = g.headings
         elevations[sl, :w] = g.elevations
         local[sl] = np.arange(n)
-        block_offset[sl] = block
-        scan_size[sl] = n
-        positions[sl] = g.positions
+        row_base[sl] = block + np.arange(n) * n
         dist_blocks.append(g.distances.ravel())
         # Teacher move: the candidate slot of next_hop[u, goal] in u's list; STOP (K) at the goal.
         slot = np.full((n, n), k, dtype=np.int8)
@@ -131,11 +121,9 @@ def build_graph_tables(world, max_candidates: int) -> GraphTables:
         pano_angles=np.ascontiguousarray(pano),
         feature_row=feature_row,
         local=local,
-        block_offset=block_offset,
-        scan_size=scan_size,
+        row_base=row_base,
         distances=np.concatenate(dist_blocks),
         teacher_move=np.concatenate(move_blocks),
-        positions=positions,
     )
 
 

@@ -6,7 +6,6 @@ at E = 1. Observation and info semantics are documented in docs/architecture.md.
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Mapping
 
@@ -18,7 +17,7 @@ from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.tables import build_episode_tables, build_graph_tables
 from coopvln_env.errors import ActionError, ConfigError, DataError
 from coopvln_env.metrics import SUCCESS_RADIUS_M
-from coopvln_env.world.geometry import NUM_HEADINGS, NUM_VIEWS
+from coopvln_env.world.geometry import NUM_HEADINGS, NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS
 
 _TABLE_CACHE_ATTR = "_coopvln_graph_tables"
 CANDIDATE_BLOCK_LIMIT_BYTES = 256 << 20  # per-node candidate feature blocks are kept up to this size
@@ -153,17 +152,14 @@ class VectorCoopVLN:
         self.goal_local = np.zeros(b, dtype=np.int64)
         self.dist = np.zeros(b)
         self.episode_index = np.zeros(e, dtype=np.int64)
-        self.inbox = np.zeros((e, n, self.msg_dim), dtype=np.float32)
-        self.inbox_from = np.zeros((e, n, max(n - 1, 0)), dtype=np.int8)
         self.agent_episode = np.zeros(b, dtype=np.int64)
         self.needs_reset = np.zeros(e, dtype=bool)
         self._any_reset = False
         self._false = np.zeros(b, dtype=bool)
-        # Static gathers: flat neighbour/point tables, and each node's row base in the square tables.
+        # Static gathers: flat neighbour and view-index tables per candidate slot.
         k = self.K
         self._nbr_flat = t.neighbors.reshape(-1)
         self._pid_flat = t.point_ids.reshape(-1)
-        self._row_base = t.block_offset + t.local * t.scan_size
         self._cand_rows = np.where(t.move_mask[:, :k] == 1, self._feature_row[:, None] + t.point_ids, self.pad_row)
         # A node's candidate features do not depend on the agent's heading: when it fits, keep them as
         # one (K, D) block per node, so a step gathers one contiguous block per agent instead of K rows.
@@ -181,6 +177,7 @@ class VectorCoopVLN:
         self._step_fraction = (np.arange(self.config.max_steps + 1) / self.config.max_steps).astype(np.float32)[:, None]
         self._silent_inbox = _frozen(np.zeros((e, n, self.msg_dim), dtype=np.float32))
         self._silent_from = _frozen(np.zeros((e, n, max(n - 1, 0)), dtype=np.int8))
+        self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
 
     def _draw_episodes(self, count: int) -> np.ndarray:
         p = len(self.episodes)
@@ -210,7 +207,7 @@ class VectorCoopVLN:
             setattr(self, name, arr)
         self.goal_local = t.local[self.goal]
         self.dist = self.dist.copy()
-        self.dist[ag] = t.distances[self._row_base[self.node[ag]] + self.goal_local[ag]]
+        self.dist[ag] = t.distances[t.row_base[self.node[ag]] + self.goal_local[ag]]
         # No inbox to clear: a step delivers into a fresh inbox, and agents of an env that is being
         # reset were inactive in that step, so nothing reached them.
         self.agent_episode = np.repeat(self.episode_index, n)
@@ -321,7 +318,7 @@ class VectorCoopVLN:
         self.node = new_node = np.where(is_move, self._nbr_flat[flat], node)
         self.view = np.where(is_move, self._pid_flat[flat], self.view)
         self.steps = steps = self.steps + active
-        new_dist = t.distances[self._row_base[new_node] + self.goal_local]
+        new_dist = t.distances[t.row_base[new_node] + self.goal_local]
         success = is_stop & (new_dist < SUCCESS_RADIUS_M)
         r = cfg.rewards
         rewards = (self.dist - new_dist) * (r.progress * active)
@@ -431,11 +428,6 @@ class VectorCoopVLN:
         """The Episode env ``env`` is running."""
         return self.episodes[int(self.episode_index[env])]
 
-    def viewpoint_ids(self, env: int = 0) -> list[str]:
-        """Current viewpoint id of each agent of env ``env``."""
-        n = self.num_agents
-        return [self.world.viewpoint_names[int(g)] for g in self.node[env * n : (env + 1) * n]]
-
     def heading_of(self, view_index: int) -> tuple[float, float]:
         """(heading, elevation) in radians of a view index, for trajectory records."""
-        return (view_index % NUM_HEADINGS) * math.pi / 6, (view_index // NUM_HEADINGS - 1) * math.pi / 6
+        return float(VIEW_HEADINGS[view_index]), float(VIEW_ELEVATIONS[view_index])
