@@ -41,7 +41,9 @@ def write_connectivity(directory: Path, scan: str, positions, edges, included=No
 def line_world(root: Path, n: int = 8, spacing: float = 2.0) -> tuple[Path, Path]:
     """A corridor scan ``line`` of ``n`` viewpoints along +y and R2R splits walking it."""
     conn, r2r = root / "connectivity", root / "r2r"
-    write_connectivity(conn, "line", [(0.0, spacing * i, 1.5) for i in range(n)], [(i, i + 1) for i in range(n - 1)])
+    write_connectivity(
+        conn, "line", [(0.0, spacing * i, 1.5) for i in range(n)], [(i, i + 1) for i in range(n - 1)]
+    )
     r2r.mkdir(parents=True, exist_ok=True)
     words = "walk straight down the hall and stop at the end . go forward past the door then wait"
     for split, paths in {
@@ -66,7 +68,11 @@ def line_world(root: Path, n: int = 8, spacing: float = 2.0) -> tuple[Path, Path
 def write_npz_features(path: Path, keys: list[tuple[str, str]], dim: int = 8, seed: int = 0) -> Path:
     rng = np.random.default_rng(seed)
     path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, keys=np.array([f"{s}_{v}" for s, v in keys]), features=rng.standard_normal((len(keys), 36, dim)).astype(np.float32))
+    np.savez(
+        path,
+        keys=np.array([f"{s}_{v}" for s, v in keys]),
+        features=rng.standard_normal((len(keys), 36, dim)).astype(np.float32),
+    )
     return path
 
 

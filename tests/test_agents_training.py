@@ -75,7 +75,7 @@ def test_full_pipeline_writes_the_run_directory(tmp_path) -> None:
     assert "phase1" in summary["validation"] and "phase1" in summary["time_share"]
     assert {"balanced_accuracy", "chance_balanced_accuracy"} <= set(summary["gate"]["val"])
 
-    # Evaluation of every policy through coopvln_env.evaluation.evaluate_policy.
+    # Evaluation of every policy through coopvln_env.closed_loop.evaluate_policy.
     world = tiny_world()
     results = {}
     for policy in ("none", "learned", "random", "entropy", "always", "late"):

@@ -11,14 +11,22 @@ import pytest
 
 
 def run_cli(*args, check=True, env=None):
-    proc = subprocess.run([sys.executable, "-m", "agents.cli", *map(str, args)], capture_output=True, text=True, env=env, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "agents.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
     if check and proc.returncode != 0:
         raise AssertionError(f"coopvln {' '.join(map(str, args))} failed ({proc.returncode}):\n{proc.stderr}")
     return proc
 
 
 def test_data_stats_on_real_data(connectivity_dir, r2r_dir):
-    d = json.loads(run_cli("data", "stats", "--connectivity", connectivity_dir, "--r2r", r2r_dir, "--json").stdout)
+    d = json.loads(
+        run_cli("data", "stats", "--connectivity", connectivity_dir, "--r2r", r2r_dir, "--json").stdout
+    )
     assert (d["scans"], d["nodes"], d["edges"], d["max_degree"]) == (72, 8589, 17563, 13)
     got = {s: (v["paths"], v["instructions"], v["scans"]) for s, v in d["splits"].items()}
     assert got == {"train": (4675, 14039, 61), "val_seen": (340, 1021, 56), "val_unseen": (783, 2349, 11)}
@@ -54,7 +62,11 @@ def test_broken_copies_of_real_files_fail_with_the_file_named(tmp_path, connecti
     r2r.mkdir()
     (r2r / "R2R_val_unseen.json").write_text(json.dumps(items))
     proc = run_cli("data", "stats", "--connectivity", conn, "--r2r", r2r, check=False)
-    assert proc.returncode == 2 and "not adjacent" in proc.stderr and f"path_id {items[1]['path_id']}" in proc.stderr
+    assert (
+        proc.returncode == 2
+        and "not adjacent" in proc.stderr
+        and f"path_id {items[1]['path_id']}" in proc.stderr
+    )
     items[1]["scan"] = "XXXXXXXXXXX"
     (r2r / "R2R_val_unseen.json").write_text(json.dumps(items))
     proc = run_cli("data", "stats", "--connectivity", conn, "--r2r", r2r, check=False)
@@ -63,18 +75,47 @@ def test_broken_copies_of_real_files_fail_with_the_file_named(tmp_path, connecti
 
 def test_missing_directory_is_a_clear_error(tmp_path):
     proc = run_cli("data", "stats", "--connectivity", tmp_path / "absent", check=False)
-    assert proc.returncode == 2 and "connectivity directory not found" in proc.stderr and "Traceback" not in proc.stderr
+    assert (
+        proc.returncode == 2
+        and "connectivity directory not found" in proc.stderr
+        and "Traceback" not in proc.stderr
+    )
 
 
 def test_eval_stop_baseline_matches_the_standard_evaluator(connectivity_dir, r2r_dir):
-    for split, (ne, ndtw, cls) in {"val_seen": (10.18, 0.209, 0.178), "val_unseen": (9.48, 0.225, 0.182)}.items():
+    for split, (ne, ndtw, cls) in {
+        "val_seen": (10.18, 0.209, 0.178),
+        "val_unseen": (9.48, 0.225, 0.182),
+    }.items():
         out = json.loads(
-            run_cli("eval", "--policy", "stop", "--world", "r2r", "--connectivity", connectivity_dir, "--r2r", r2r_dir, "--features", "geometric", "--split", split, "--json").stdout
+            run_cli(
+                "eval",
+                "--policy",
+                "stop",
+                "--world",
+                "r2r",
+                "--connectivity",
+                connectivity_dir,
+                "--r2r",
+                r2r_dir,
+                "--features",
+                "geometric",
+                "--split",
+                split,
+                "--json",
+            ).stdout
         )
         m = out["metrics"]["agent_0"]
         assert set(m) == {"TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS"}
-        assert abs(m["NE"] - ne) < 0.01 and abs(m["nDTW"] - ndtw) < 0.002 and abs(m["CLS"] - cls) < 0.002 and m["SR"] == 0
-        assert out["episodes"] == {"val_seen": 1021, "val_unseen": 2349}[split] and out["messages"]["total"] == 0
+        assert (
+            abs(m["NE"] - ne) < 0.01
+            and abs(m["nDTW"] - ndtw) < 0.002
+            and abs(m["CLS"] - cls) < 0.002
+            and m["SR"] == 0
+        )
+        assert (
+            out["episodes"] == {"val_seen": 1021, "val_unseen": 2349}[split] and out["messages"]["total"] == 0
+        )
 
 
 def test_eval_random_writes_trajectories_that_score_offline(tmp_path, line_world_dirs):
@@ -94,7 +135,9 @@ def test_eval_random_writes_trajectories_that_score_offline(tmp_path, line_world
 
 def test_unknown_policy_without_run_and_bad_world_flags(line_world_dirs):
     conn, r2r, feats = line_world_dirs
-    proc = run_cli("eval", "--policy", "learned", "--connectivity", conn, "--r2r", r2r, "--features", feats, check=False)
+    proc = run_cli(
+        "eval", "--policy", "learned", "--connectivity", conn, "--r2r", r2r, "--features", feats, check=False
+    )
     assert proc.returncode == 2 and "--run" in proc.stderr
     proc = run_cli("eval", "--world", "procedural", "--connectivity", conn, check=False)
     assert proc.returncode == 2 and "cannot be combined" in proc.stderr
@@ -109,7 +152,10 @@ def test_bench_rows_have_the_documented_fields(line_world_obj):
         assert {"impl", "batch", "mode", "dtype", "agent_steps_per_s", "vs_naive", "vs_memcpy"} <= set(r)
         assert r["agent_steps_per_s"] > 0 and r["vs_memcpy"] > 0
     assert {(r["mode"], r["dtype"]) for r in rows if r["impl"] == "vector_core"} == {
-        ("features", "float32"), ("features", "float16"), ("indices", "float32"), ("indices", "float16")
+        ("features", "float32"),
+        ("features", "float16"),
+        ("indices", "float32"),
+        ("indices", "float16"),
     }
 
 
@@ -119,7 +165,11 @@ def test_train_quick_then_eval_beats_the_model_free_baselines(tmp_path):
     run = tmp_path / "run"
     run_cli("train", "--quick", "--out", run)
     assert (run / "config.json").is_file() and (run / "metrics.jsonl").is_file()
-    learned = json.loads(run_cli("eval", "--run", run, "--policy", "learned", "--budget", 3, "--split", "val_unseen", "--json").stdout)
+    learned = json.loads(
+        run_cli(
+            "eval", "--run", run, "--policy", "learned", "--budget", 3, "--split", "val_unseen", "--json"
+        ).stdout
+    )
     assert learned["episodes"] == 900 and learned["messages"]["per_episode"]["agent_0"] <= 3
     assert "gate" in learned
     sr = learned["metrics"]["agent_0"]["SR"]

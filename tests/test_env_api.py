@@ -33,7 +33,12 @@ def _split(world):
 
 @pytest.mark.parametrize(
     "options",
-    [{}, {"absorbing": True}, {"num_agents": 3, "budget": None}, {"message_source": "observation", "obs_mode": "indices", "include_panorama": True}],
+    [
+        {},
+        {"absorbing": True},
+        {"num_agents": 3, "budget": None},
+        {"message_source": "observation", "obs_mode": "indices", "include_panorama": True},
+    ],
 )
 def test_pettingzoo_api(world, options):
     with warnings.catch_warnings():
@@ -151,7 +156,9 @@ def test_masked_move_stays_or_raises(line_world_obj):
     masked = int(np.flatnonzero(obs["agent_0"]["move_mask"] == 0)[0])
     before = infos["agent_0"]["viewpoint"]
     _, rew, term, _, infos = env.step(_act(env, agent_0={"move": masked}, agent_1={"move": 0}))
-    assert infos["agent_0"]["illegal_move"] and infos["agent_0"]["viewpoint"] == before and rew["agent_0"] == 0.0
+    assert (
+        infos["agent_0"]["illegal_move"] and infos["agent_0"]["viewpoint"] == before and rew["agent_0"] == 0.0
+    )
     assert not infos["agent_1"]["illegal_move"] and not term["agent_0"]
     strict = CoopVLNParallelEnv(line_world_obj, split="val_unseen", illegal_move="raise")
     strict.reset(seed=0)
@@ -164,12 +171,18 @@ def test_messages_arrive_next_step_with_sender_and_budget_is_enforced(line_world
     obs, _ = env.reset(seed=0, options={"episode_index": 0})
     assert obs["agent_1"]["message_from"].tolist() == [0] and not obs["agent_1"]["message"].any()
     payload = np.arange(512, dtype=np.float32)
-    obs, _, _, _, infos = env.step(_act(env, agent_0={"move": 0, "send": 1, "message": payload}, agent_1={"move": 0}))
+    obs, _, _, _, infos = env.step(
+        _act(env, agent_0={"move": 0, "send": 1, "message": payload}, agent_1={"move": 0})
+    )
     assert infos["agent_0"]["transmitted"] and infos["agent_0"]["transmissions_used"] == 1
-    assert obs["agent_1"]["message_from"].tolist() == [1] and np.array_equal(obs["agent_1"]["message"], payload)
+    assert obs["agent_1"]["message_from"].tolist() == [1] and np.array_equal(
+        obs["agent_1"]["message"], payload
+    )
     assert not obs["agent_0"]["message"].any()  # a sender does not hear itself
     assert obs["agent_0"]["send_mask"].tolist() == [1, 0] and obs["agent_0"]["budget_left"][0] == 0.0
-    obs, _, _, _, infos = env.step(_act(env, agent_0={"move": 0, "send": 1, "message": payload}, agent_1={"move": 0}))
+    obs, _, _, _, infos = env.step(
+        _act(env, agent_0={"move": 0, "send": 1, "message": payload}, agent_1={"move": 0})
+    )
     assert infos["agent_0"]["send_blocked"] and not infos["agent_0"]["transmitted"]
     assert obs["agent_1"]["message_from"].tolist() == [0] and not obs["agent_1"]["message"].any()
 
@@ -178,7 +191,14 @@ def test_three_agents_average_messages(line_world_obj):
     env = CoopVLNParallelEnv(line_world_obj, split="val_unseen", num_agents=3, budget=None)
     env.reset(seed=0, options={"episode_index": 0})
     m0, m1 = np.full(512, 2.0, np.float32), np.full(512, 4.0, np.float32)
-    obs, *_ = env.step(_act(env, agent_0={"move": 0, "send": 1, "message": m0}, agent_1={"move": 0, "send": 1, "message": m1}, agent_2={"move": 0}))
+    obs, *_ = env.step(
+        _act(
+            env,
+            agent_0={"move": 0, "send": 1, "message": m0},
+            agent_1={"move": 0, "send": 1, "message": m1},
+            agent_2={"move": 0},
+        )
+    )
     assert obs["agent_2"]["message_from"].tolist() == [1, 1] and np.allclose(obs["agent_2"]["message"], 3.0)
     assert obs["agent_0"]["message_from"].tolist() == [1, 0] and np.allclose(obs["agent_0"]["message"], 4.0)
 
@@ -191,16 +211,28 @@ def test_pairing_starts_and_teacher_reaches_the_goal(line_world_obj):
     total = {a: 0.0 for a in env.agents}
     last, ended = {}, {}
     while env.agents:
-        acts = {a: {"move": env.oracle.teacher_action(a), "send": 0, "message": np.zeros(512, np.float32)} for a in env.agents}
+        acts = {
+            a: {"move": env.oracle.teacher_action(a), "send": 0, "message": np.zeros(512, np.float32)}
+            for a in env.agents
+        }
         _, rew, term, trunc, infos = env.step(acts)
         for a, r in rew.items():
             total[a] += r
         last.update(infos)
         ended.update({a: t for a, t in term.items() if t})
-    assert last["agent_0"]["success"] and last["agent_1"]["success"] and ended == {"agent_0": True, "agent_1": True}
+    assert (
+        last["agent_0"]["success"]
+        and last["agent_1"]["success"]
+        and ended == {"agent_0": True, "agent_1": True}
+    )
     assert total["agent_0"] == pytest.approx(10.0 + 2.0) and total["agent_1"] == pytest.approx(6.0 + 2.0)
     trajs = {t["agent"]: [v for v, _, _ in t["trajectory"]] for t in env.trajectories()}
-    assert trajs["agent_0"] == [f"vp{i}" for i in range(6)] and trajs["agent_1"] == ["vp2", "vp3", "vp4", "vp5"]
+    assert trajs["agent_0"] == [f"vp{i}" for i in range(6)] and trajs["agent_1"] == [
+        "vp2",
+        "vp3",
+        "vp4",
+        "vp5",
+    ]
 
 
 def test_truncation_and_absorbing(line_world_obj):
@@ -218,10 +250,20 @@ def test_real_teacher_succeeds_on_every_val_episode(real_world):
     """The oracle's next hop is valid everywhere: following it gives SR 1 for both agents."""
     from coopvln_env.core import EnvConfig, VectorCoopVLN
 
-    core = VectorCoopVLN(real_world, num_envs=len(real_world.episodes("val_unseen")), config=EnvConfig(split="val_unseen", autoreset=False))
+    core = VectorCoopVLN(
+        real_world,
+        num_envs=len(real_world.episodes("val_unseen")),
+        config=EnvConfig(split="val_unseen", autoreset=False),
+    )
     core.reset(options={"episode_indices": np.arange(core.num_envs)})
     while core.active.any():
-        _, _, _, _, info = core.step({"move": core.oracle.teacher_moves(), "send": np.zeros((core.num_envs, 2), int), "message": np.zeros((core.num_envs, 2, 512), np.float32)})
+        _, _, _, _, info = core.step(
+            {
+                "move": core.oracle.teacher_moves(),
+                "send": np.zeros((core.num_envs, 2), int),
+                "message": np.zeros((core.num_envs, 2, 512), np.float32),
+            }
+        )
     assert info["success"].all() and (info["step"] <= 8).all()
 
 
@@ -230,7 +272,11 @@ def test_vector_core_rejects_bad_batched_actions(line_world_obj):
 
     core = VectorCoopVLN(line_world_obj, num_envs=2, config=EnvConfig(split="val_unseen"))
     core.reset(seed=0)
-    ok = {"move": np.zeros((2, 2), int), "send": np.zeros((2, 2), int), "message": np.zeros((2, 2, 512), np.float32)}
+    ok = {
+        "move": np.zeros((2, 2), int),
+        "send": np.zeros((2, 2), int),
+        "message": np.zeros((2, 2, 512), np.float32),
+    }
     with pytest.raises(ActionError, match="missing \\['message'\\], unexpected \\['msg'\\]"):
         core.step({"move": ok["move"], "send": ok["send"], "msg": ok["message"]})
     with pytest.raises(ActionError, match="'move' must have shape \\(2, 2\\)"):

@@ -15,14 +15,25 @@ PRIVILEGED = ("goal", "distance", "path", "target", "teacher", "oracle", "succes
 slow = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 steps_strategy = st.lists(
-    st.lists(st.tuples(st.integers(0, 15), st.integers(0, 1)), min_size=3, max_size=3), min_size=1, max_size=40
+    st.lists(st.tuples(st.integers(0, 15), st.integers(0, 1)), min_size=3, max_size=3),
+    min_size=1,
+    max_size=40,
 )
 
 
 @slow
-@given(budget=st.one_of(st.none(), st.integers(0, 4)), steps=steps_strategy, num_agents=st.integers(1, 3), seed=st.integers(0, 9))
-def test_budget_never_exceeded_and_messages_arrive_exactly_when_sent(line_world_obj, budget, steps, num_agents, seed):
-    env = CoopVLNParallelEnv(line_world_obj, split="val_unseen", budget=budget, num_agents=num_agents, max_steps=12)
+@given(
+    budget=st.one_of(st.none(), st.integers(0, 4)),
+    steps=steps_strategy,
+    num_agents=st.integers(1, 3),
+    seed=st.integers(0, 9),
+)
+def test_budget_never_exceeded_and_messages_arrive_exactly_when_sent(
+    line_world_obj, budget, steps, num_agents, seed
+):
+    env = CoopVLNParallelEnv(
+        line_world_obj, split="val_unseen", budget=budget, num_agents=num_agents, max_steps=12
+    )
     obs, _ = env.reset(seed=seed)
     space = env.observation_space("agent_0")
     sent_total = {a: 0 for a in env.possible_agents}
@@ -51,17 +62,33 @@ def test_budget_never_exceeded_and_messages_arrive_exactly_when_sent(line_world_
             assert not any(w in k for k in obs[a] for w in PRIVILEGED)
             others = [p for p in env.possible_agents if p != a]
             assert obs[a]["message_from"].tolist() == [int(p in senders) for p in others]
-            expected = np.mean([payload[p] for p in senders if p != a], axis=0) if any(p != a for p in senders) else np.zeros(512)
+            expected = (
+                np.mean([payload[p] for p in senders if p != a], axis=0)
+                if any(p != a for p in senders)
+                else np.zeros(512)
+            )
             np.testing.assert_allclose(obs[a]["message"], expected)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(moves=st.lists(st.integers(0, 15), min_size=4, max_size=80), seed=st.integers(0, 5), budget=st.integers(0, 3))
+@given(
+    moves=st.lists(st.integers(0, 15), min_size=4, max_size=80),
+    seed=st.integers(0, 5),
+    budget=st.integers(0, 3),
+)
 def test_vector_core_equals_parallel_env_step_for_step(line_world_obj, moves, seed, budget):
     """E episodes in the core == E ParallelEnvs on the same episodes (absorbing, so shapes match)."""
     e = 3
-    core = VectorCoopVLN(line_world_obj, num_envs=e, config=EnvConfig(split="val_unseen", budget=budget, autoreset=False), seed=seed)
-    envs = [CoopVLNParallelEnv(line_world_obj, split="val_unseen", budget=budget, absorbing=True) for _ in range(e)]
+    core = VectorCoopVLN(
+        line_world_obj,
+        num_envs=e,
+        config=EnvConfig(split="val_unseen", budget=budget, autoreset=False),
+        seed=seed,
+    )
+    envs = [
+        CoopVLNParallelEnv(line_world_obj, split="val_unseen", budget=budget, absorbing=True)
+        for _ in range(e)
+    ]
     idx = np.arange(e) % len(core.episodes)
     cobs, _ = core.reset(options={"episode_indices": idx})
     pobs = [env.reset(options={"episode_index": int(i)})[0] for env, i in zip(envs, idx)]
@@ -74,7 +101,9 @@ def test_vector_core_equals_parallel_env_step_for_step(line_world_obj, moves, se
         for i in live:
             for j, a in enumerate(envs[i].possible_agents):
                 for key, value in cobs.items():
-                    np.testing.assert_array_equal(value[i, j], pobs[i][a][key], err_msg=f"step {t} env {i} {a} {key}")
+                    np.testing.assert_array_equal(
+                        value[i, j], pobs[i][a][key], err_msg=f"step {t} env {i} {a} {key}"
+                    )
         live = {i for i in live if envs[i].agents}
         if not live:
             break
@@ -82,7 +111,11 @@ def test_vector_core_equals_parallel_env_step_for_step(line_world_obj, moves, se
         for i, env in enumerate(envs):
             if i not in live:
                 continue
-            acts = {a: {"move": int(move[i, j]), "send": int(send[i, j]), "message": msg[i, j]} for j, a in enumerate(env.possible_agents) if a in env.agents}
+            acts = {
+                a: {"move": int(move[i, j]), "send": int(send[i, j]), "message": msg[i, j]}
+                for j, a in enumerate(env.possible_agents)
+                if a in env.agents
+            }
             pobs[i], prew, _, _, pinfo = env.step(acts)
             for j, a in enumerate(env.possible_agents):
                 if a in prew:
@@ -104,7 +137,14 @@ def test_naive_reference_has_the_same_semantics(line_world_obj):
             for a in env.agents:
                 for key in nobs[a]:
                     np.testing.assert_allclose(nobs[a][key], pobs[a][key], atol=1e-6, err_msg=key)
-            acts = {a: {"move": int(rng.integers(0, 16)), "send": int(rng.integers(0, 2)), "message": rng.standard_normal(512).astype(np.float32)} for a in env.agents}
+            acts = {
+                a: {
+                    "move": int(rng.integers(0, 16)),
+                    "send": int(rng.integers(0, 2)),
+                    "message": rng.standard_normal(512).astype(np.float32),
+                }
+                for a in env.agents
+            }
             nobs, nrew, *_ = naive.step(acts)
             pobs, prew, *_ = env.step(acts)
             for a in prew:

@@ -8,7 +8,7 @@ import pytest
 
 from coopvln_env.data.episodes import agent_start_indices, load_r2r_split
 from coopvln_env.errors import DataError
-from coopvln_env.world import load_connectivity_dir
+from coopvln_env.graph import load_connectivity_dir
 from tests.helpers import line_world
 
 

@@ -21,7 +21,9 @@ def test_torchrl_wrapper_specs_and_rollout(line_world_obj):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        env = PettingZooWrapper(CoopVLNParallelEnv(line_world_obj, split="val_unseen", absorbing=True), use_mask=True, seed=0)
+        env = PettingZooWrapper(
+            CoopVLNParallelEnv(line_world_obj, split="val_unseen", absorbing=True), use_mask=True, seed=0
+        )
         check_env_specs(env)
         td = env.rollout(10)
     assert td["agent", "observation", "candidates"].shape[1:] == (2, 15, 8)
@@ -35,7 +37,11 @@ def test_supersuit_vector_env_with_absorbing_agents(line_world_obj):
     obs, _ = venv.reset(seed=0)
     assert obs["candidates"].shape == (2, 15, 8)
     for _ in range(30):
-        acts = {"move": np.full(2, 15), "send": np.zeros(2, dtype=np.int64), "message": np.zeros((2, 512), np.float32)}
+        acts = {
+            "move": np.full(2, 15),
+            "send": np.zeros(2, dtype=np.int64),
+            "message": np.zeros((2, 512), np.float32),
+        }
         obs, rew, term, trunc, _ = venv.step(acts)
         assert rew.shape == (2,)
 

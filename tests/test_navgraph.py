@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from coopvln_env.errors import DataError
-from coopvln_env.world import load_connectivity, load_connectivity_dir
-from coopvln_env.world.geometry import angle_features, candidate_order, start_view_index, view_of_direction
+from coopvln_env.graph import load_connectivity, load_connectivity_dir
+from coopvln_env.graph.geometry import angle_features, candidate_order, start_view_index, view_of_direction
 from tests.helpers import write_connectivity
 
 
@@ -72,7 +72,11 @@ def test_networkx_view_and_geodesics(connectivity_dir):
 def test_excluded_and_isolated_viewpoints_are_not_nodes(tmp_path):
     # vp3 is excluded (its edges are dropped); vp4 is included but its only neighbour is excluded.
     path = write_connectivity(
-        tmp_path, "tiny", [(0, 0, 0), (0, 2, 0), (2, 2, 0), (4, 2, 0), (6, 2, 0)], [(0, 1), (1, 2), (2, 3), (3, 4)], included=[True, True, True, False, True]
+        tmp_path,
+        "tiny",
+        [(0, 0, 0), (0, 2, 0), (2, 2, 0), (4, 2, 0), (6, 2, 0)],
+        [(0, 1), (1, 2), (2, 3), (3, 4)],
+        included=[True, True, True, False, True],
     )
     g = load_connectivity(path)
     assert g.viewpoints == ("vp0", "vp1", "vp2")

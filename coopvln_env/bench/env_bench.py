@@ -21,6 +21,7 @@ from coopvln_env.core.vector_env import VectorCoopVLN
 
 logger = logging.getLogger(__name__)
 
+
 def default_shared_data() -> Path:
     """``../shared/data`` beside the project root (or beside the working directory)."""
     for root in (Path.cwd(), Path(__file__).resolve().parents[3]):
@@ -28,13 +29,17 @@ def default_shared_data() -> Path:
         if cand.is_dir():
             return cand
     return Path.cwd().parent / "shared" / "data"
+
+
 BATCHES = (1, 64, 1024)
 MODES = ("features", "indices")
 DTYPES = ("float32", "float16")
 WINDOWS = 4  # timing windows per row; the best counts
 
 
-def _actions(rng: np.random.Generator, shape: tuple[int, int], k: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+def _actions(
+    rng: np.random.Generator, shape: tuple[int, int], k: int, count: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Uniform samples of the whole move space (masked moves stay in place) and of the send bit."""
     return rng.integers(0, k + 1, size=(count, *shape)), rng.integers(0, 2, size=(count, *shape))
 
@@ -64,7 +69,9 @@ def memcpy_bandwidth(nbytes: int, min_time: float = 0.3) -> float:
 
 
 def _time_vector(world, batch: int, mode: str, dtype: str, seconds: float) -> tuple[float, int]:
-    cfg = EnvConfig(split="val_unseen" if "val_unseen" in world.splits else "train", obs_mode=mode, feature_dtype=dtype)
+    cfg = EnvConfig(
+        split="val_unseen" if "val_unseen" in world.splits else "train", obs_mode=mode, feature_dtype=dtype
+    )
     core = VectorCoopVLN(world, num_envs=batch, config=cfg, seed=0)
     rng = np.random.default_rng(0)
     moves, sends = _actions(rng, (batch, core.num_agents), core.K, 64)
@@ -108,7 +115,10 @@ def _drive_per_agent(env, seconds: float) -> float:
     moves, sends = _actions(rng, (1, len(agents)), k, 4096)
     msg = np.zeros(env.config.msg_dim, dtype=np.float32)
     table = [
-        {a: {"move": int(moves[i, 0, j]), "send": int(sends[i, 0, j]), "message": msg} for j, a in enumerate(agents)}
+        {
+            a: {"move": int(moves[i, 0, j]), "send": int(sends[i, 0, j]), "message": msg}
+            for j, a in enumerate(agents)
+        }
         for i in range(4096)
     ]
     naive = isinstance(env, NaiveCoopVLN)
@@ -145,14 +155,44 @@ def bench_world(world, label: str, seconds: float, batches=BATCHES) -> list[dict
     world_agents = len(naive_env.agents)
     naive_rate = _drive_per_agent(naive_env, seconds)
     ref_core = VectorCoopVLN(world, num_envs=1, config=EnvConfig(split=split))
-    rows.append({"world": label, "impl": "naive", "batch": 1, "mode": "features", "dtype": "float32", "agent_steps_per_s": naive_rate, "bytes_per_agent_step": obs_bytes_per_agent(ref_core)})
+    rows.append(
+        {
+            "world": label,
+            "impl": "naive",
+            "batch": 1,
+            "mode": "features",
+            "dtype": "float32",
+            "agent_steps_per_s": naive_rate,
+            "bytes_per_agent_step": obs_bytes_per_agent(ref_core),
+        }
+    )
     for mode in MODES:
         for dtype in DTYPES:
             rate, nbytes = _time_parallel(world, mode, dtype, seconds)
-            rows.append({"world": label, "impl": "parallel_env", "batch": 1, "mode": mode, "dtype": dtype, "agent_steps_per_s": rate, "bytes_per_agent_step": nbytes})
+            rows.append(
+                {
+                    "world": label,
+                    "impl": "parallel_env",
+                    "batch": 1,
+                    "mode": mode,
+                    "dtype": dtype,
+                    "agent_steps_per_s": rate,
+                    "bytes_per_agent_step": nbytes,
+                }
+            )
             for b in batches:
                 rate, nbytes = _time_vector(world, b, mode, dtype, seconds)
-                rows.append({"world": label, "impl": "vector_core", "batch": b, "mode": mode, "dtype": dtype, "agent_steps_per_s": rate, "bytes_per_agent_step": nbytes})
+                rows.append(
+                    {
+                        "world": label,
+                        "impl": "vector_core",
+                        "batch": b,
+                        "mode": mode,
+                        "dtype": dtype,
+                        "agent_steps_per_s": rate,
+                        "bytes_per_agent_step": nbytes,
+                    }
+                )
     # The memcpy bound of each row: copying its observation bytes for one full batch of agents.
     for r in rows:
         nbytes = r["bytes_per_agent_step"] * r["batch"] * world_agents
@@ -173,7 +213,9 @@ def run_env_bench(quick: bool = False, connectivity_dir=None, r2r_dir=None) -> l
     conn = Path(connectivity_dir) if connectivity_dir else shared / "matterport" / "connectivity"
     r2r = Path(r2r_dir) if r2r_dir else shared / "r2r"
     if conn.is_dir() and r2r.is_dir():
-        world = load_world("r2r", connectivity_dir=conn, r2r_dir=r2r, features="geometric", splits=["train", "val_unseen"])
+        world = load_world(
+            "r2r", connectivity_dir=conn, r2r_dir=r2r, features="geometric", splits=["train", "val_unseen"]
+        )
         rows += bench_world(world, "r2r_val_unseen_geometric", seconds)
     else:
         logger.warning("real data not found at %s / %s: benchmarking the procedural world only", conn, r2r)

@@ -85,7 +85,9 @@ class EnvConfig:
 
         if not isinstance(self.num_agents, int) or self.num_agents < 1:
             raise bad("num_agents", "must be an int >= 1")
-        if self.budget is not None and (not isinstance(self.budget, int) or isinstance(self.budget, bool) or self.budget < 0):
+        if self.budget is not None and (
+            not isinstance(self.budget, int) or isinstance(self.budget, bool) or self.budget < 0
+        ):
             raise bad("budget", "must be an int >= 0 or None (unlimited)")
         for name in ("max_steps", "max_candidates", "msg_dim", "instruction_len"):
             v = getattr(self, name)

@@ -26,12 +26,27 @@ MODEL_FREE = ("stop", "random")
 
 def _add_world_flags(p: argparse.ArgumentParser, features: bool = True) -> None:
     g = p.add_argument_group("world")
-    g.add_argument("--world", choices=("procedural", "r2r"), default=None, help="embedded procedural houses (default) or real R2R data")
+    g.add_argument(
+        "--world",
+        choices=("procedural", "r2r"),
+        default=None,
+        help="embedded procedural houses (default) or real R2R data",
+    )
     g.add_argument("--world-seed", type=int, default=0, help="seed of the procedural world (default 0)")
-    g.add_argument("--connectivity", default=None, metavar="DIR", help="directory of {scan}_connectivity.json (real data)")
+    g.add_argument(
+        "--connectivity",
+        default=None,
+        metavar="DIR",
+        help="directory of {scan}_connectivity.json (real data)",
+    )
     g.add_argument("--r2r", default=None, metavar="DIR", help="directory of R2R_{split}.json (real data)")
     if features:
-        g.add_argument("--features", default=None, metavar="geometric|FILE", help="per-view features: 'geometric' or a .tsv/.h5/.npz file")
+        g.add_argument(
+            "--features",
+            default=None,
+            metavar="geometric|FILE",
+            help="per-view features: 'geometric' or a .tsv/.h5/.npz file",
+        )
         g.add_argument("--feature-dtype", choices=("float32", "float16"), default="float32")
 
 
@@ -100,12 +115,26 @@ def _format_eval(result: dict) -> str:
 def cmd_eval(args) -> int:
     if args.run is None:
         if args.policy not in MODEL_FREE:
-            raise CoopVLNError(f"--policy {args.policy} needs a trained model: pass --run RUN_DIR (model-free policies: {MODEL_FREE})")
-        from coopvln_env.evaluation import MODEL_FREE_POLICIES, evaluate_policy, write_trajectories
+            raise CoopVLNError(
+                f"--policy {args.policy} needs a trained model: pass --run RUN_DIR (model-free policies: {MODEL_FREE})"
+            )
+        from coopvln_env.closed_loop import MODEL_FREE_POLICIES, evaluate_policy, write_trajectories
 
         world = _load_world(args, splits=None)
-        policy = MODEL_FREE_POLICIES[args.policy]() if args.policy == "stop" else MODEL_FREE_POLICIES[args.policy](args.seed)
-        res = evaluate_policy(world, policy, split=args.split, budget=args.budget, num_envs=args.num_envs, seed=args.seed, num_agents=args.num_agents)
+        policy = (
+            MODEL_FREE_POLICIES[args.policy]()
+            if args.policy == "stop"
+            else MODEL_FREE_POLICIES[args.policy](args.seed)
+        )
+        res = evaluate_policy(
+            world,
+            policy,
+            split=args.split,
+            budget=args.budget,
+            num_envs=args.num_envs,
+            seed=args.seed,
+            num_agents=args.num_agents,
+        )
         if args.out:
             write_trajectories(res, world, args.out)
         out = {**res.to_json(), "policy": args.policy}
@@ -126,16 +155,31 @@ def cmd_eval(args) -> int:
             names = [args.policy]
         results = {}
         for name in names:
-            out_dir = None if args.out is None else (Path(args.out) / name if args.policy == "all" else Path(args.out))
+            out_dir = (
+                None
+                if args.out is None
+                else (Path(args.out) / name if args.policy == "all" else Path(args.out))
+            )
             results[name] = evaluate_run(
-                world, args.run, policy=name, budget=args.budget, split=args.split, num_envs=args.num_envs, seed=args.seed, out_dir=out_dir,
+                world,
+                args.run,
+                policy=name,
+                budget=args.budget,
+                split=args.split,
+                num_envs=args.num_envs,
+                seed=args.seed,
+                out_dir=out_dir,
                 device=args.device,
             )
         if args.policy != "all":
             out = results[args.policy]
             _emit(out, args.json, _format_eval(out))
             return 0
-        _emit({"split": args.split, "budget": args.budget, "policies": results}, args.json, _format_policy_table(results))
+        _emit(
+            {"split": args.split, "budget": args.budget, "policies": results},
+            args.json,
+            _format_policy_table(results),
+        )
         return 0
     _emit(out, args.json, _format_eval(out))
     return 0
@@ -148,8 +192,12 @@ def _num(x) -> str:
 def _format_policy_table(results: dict) -> str:
     """One row per gating policy: agent_0's navigation metrics and the gate's firing pattern."""
     first = next(iter(results.values()))
-    lines = [f"split {first['split']}  episodes {first['episodes']}  budget {first['budget']}  (metrics of agent_0)"]
-    lines.append(f"{'policy':<10}{'SR':>7}{'SPL':>7}{'nDTW':>7}{'NE':>7}{'msg/ep':>8}{'sent@0-2':>9}{'conf send/silent':>18}")
+    lines = [
+        f"split {first['split']}  episodes {first['episodes']}  budget {first['budget']}  (metrics of agent_0)"
+    ]
+    lines.append(
+        f"{'policy':<10}{'SR':>7}{'SPL':>7}{'nDTW':>7}{'NE':>7}{'msg/ep':>8}{'sent@0-2':>9}{'conf send/silent':>18}"
+    )
     for name, r in results.items():
         m, g = r["metrics"]["agent_0"], r.get("gate", {})
         early = g.get("share_steps_0_2")
@@ -186,14 +234,16 @@ def cmd_train(args) -> int:
 
 # ----------------------------------------------------------------------- score
 def cmd_score(args) -> int:
-    from coopvln_env.evaluation import agent_episodes
+    from coopvln_env.closed_loop import agent_episodes
     from coopvln_env.metrics import score_submission
 
     world = _load_world(args, splits=[args.split])
     k = int(args.agent.rsplit("_", 1)[-1]) if args.agent.startswith("agent_") else None
     if k is None or not 0 <= k < args.num_agents:
         raise CoopVLNError(f"--agent must be one of agent_0..agent_{args.num_agents - 1}, got {args.agent!r}")
-    scores = score_submission(args.submission, agent_episodes(world, args.split, k, args.num_agents), world.graphs)
+    scores = score_submission(
+        args.submission, agent_episodes(world, args.split, k, args.num_agents), world.graphs
+    )
     _emit(scores, args.json, "  ".join(f"{key} {v:.3f}" for key, v in scores.items()))
     return 0
 
@@ -226,13 +276,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="stop | random (model-free: never move / uniform random walk), or with --run a gate: "
         "learned | random | entropy | always | none | late | reinforce, or 'all' for a table of every gate",
     )
-    ev.add_argument("--run", default=None, metavar="RUN_DIR", help="a training run directory (for the model-based policies)")
+    ev.add_argument(
+        "--run",
+        default=None,
+        metavar="RUN_DIR",
+        help="a training run directory (for the model-based policies)",
+    )
     ev.add_argument("--split", default="val_unseen")
-    ev.add_argument("--budget", type=_budget, default=3, help="transmissions per agent per episode; 'none' for unlimited")
+    ev.add_argument(
+        "--budget", type=_budget, default=3, help="transmissions per agent per episode; 'none' for unlimited"
+    )
     ev.add_argument("--num-agents", type=int, default=2)
     ev.add_argument("--num-envs", type=int, default=64, help="episodes stepped together")
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--out", default=None, metavar="DIR", help="write per-agent trajectories in the R2R submission format")
+    ev.add_argument(
+        "--out", default=None, metavar="DIR", help="write per-agent trajectories in the R2R submission format"
+    )
     ev.add_argument("--device", default="cpu", help="torch device for --run models, e.g. cpu or cuda")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.set_defaults(func=cmd_eval)
@@ -242,12 +301,33 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--budget", type=_budget, default=3)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--out", default="runs/default", metavar="RUN_DIR")
-    tr.add_argument("--phases", default="1,2,3", help="comma list of phases to run (1 imitation, 2 gate, 3 joint fine-tuning)")
-    tr.add_argument("--quick", action="store_true", help="a small, fast configuration (about 30 s on 2 CPU cores)")
+    tr.add_argument(
+        "--phases",
+        default="1,2,3",
+        help="comma list of phases to run (1 imitation, 2 gate, 3 joint fine-tuning)",
+    )
+    tr.add_argument(
+        "--quick", action="store_true", help="a small, fast configuration (about 30 s on 2 CPU cores)"
+    )
     tr.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
-    tr.add_argument("--gate", choices=("learned", "reinforce"), default="learned", help="the trained gate: hindsight BCE (the paper) or IC3Net-style REINFORCE")
-    tr.add_argument("--phase1-mode", choices=("teacher", "student", "mixed"), default=None, help="phase-1 imitation: teacher forcing (default), student forcing with the oracle's teacher action, or both alternating")
-    tr.add_argument("--student-action", choices=("argmax", "sample"), default=None, help="how student-forcing rollouts pick their move")
+    tr.add_argument(
+        "--gate",
+        choices=("learned", "reinforce"),
+        default="learned",
+        help="the trained gate: hindsight BCE (the paper) or IC3Net-style REINFORCE",
+    )
+    tr.add_argument(
+        "--phase1-mode",
+        choices=("teacher", "student", "mixed"),
+        default=None,
+        help="phase-1 imitation: teacher forcing (default), student forcing with the oracle's teacher action, or both alternating",
+    )
+    tr.add_argument(
+        "--student-action",
+        choices=("argmax", "sample"),
+        default=None,
+        help="how student-forcing rollouts pick their move",
+    )
     tr.set_defaults(func=cmd_train)
 
     sc = sub.add_parser("score", help="score an R2R submission file offline")
@@ -263,15 +343,21 @@ def build_parser() -> argparse.ArgumentParser:
     be = bench.add_parser("env", help="environment throughput against a naive reference and memcpy")
     be.add_argument("--json", action="store_true", help="print a JSON list of rows")
     be.add_argument("--quick", action="store_true", help="fewer steps per row (smoke test)")
-    be.add_argument("--connectivity", default=None, metavar="DIR", help="real graphs (default: ../shared/data if present)")
-    be.add_argument("--r2r", default=None, metavar="DIR", help="real R2R splits (default: ../shared/data if present)")
+    be.add_argument(
+        "--connectivity", default=None, metavar="DIR", help="real graphs (default: ../shared/data if present)"
+    )
+    be.add_argument(
+        "--r2r", default=None, metavar="DIR", help="real R2R splits (default: ../shared/data if present)"
+    )
     be.set_defaults(func=cmd_bench_env)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
     try:
         return int(args.func(args) or 0)
     except (CoopVLNError, ValueError, FileNotFoundError) as e:

@@ -16,7 +16,7 @@ import numpy as np
 
 from coopvln_env.data.episodes import agent_start_indices
 from coopvln_env.metrics import SUCCESS_RADIUS_M
-from coopvln_env.world.geometry import candidate_order, start_view_index, view_of_direction
+from coopvln_env.graph.geometry import candidate_order, start_view_index, view_of_direction
 
 
 class NaiveCoopVLN:
@@ -53,7 +53,9 @@ class NaiveCoopVLN:
     def _candidates(self, scan: str, vp: str) -> list[dict]:
         """Neighbours from networkx at every call, in the candidate order of the conventions."""
         cands = [self._edge(scan, vp, nb) for nb in self.graphs[scan].neighbors(vp)]
-        order = candidate_order(np.array([c["heading"] for c in cands]), np.array([c["elevation"] for c in cands]))
+        order = candidate_order(
+            np.array([c["heading"] for c in cands]), np.array([c["elevation"] for c in cands])
+        )
         return [cands[int(j)] for j in order]
 
     def reset(self, seed: int | None = None):
@@ -67,7 +69,11 @@ class NaiveCoopVLN:
             if s == 0:
                 view = start_view_index(ep.heading)
             else:
-                view = next(c["point_id"] for c in self._candidates(ep.scan, ep.path[s - 1]) if c["viewpoint"] == ep.path[s])
+                view = next(
+                    c["point_id"]
+                    for c in self._candidates(ep.scan, ep.path[s - 1])
+                    if c["viewpoint"] == ep.path[s]
+                )
             self.state[a] = {"vp": ep.path[s], "view": view, "steps": 0, "used": 0, "done": False}
         tokens, mask = self.world.vocab.encode(ep.instruction, self.config.instruction_len)
         self.tokens, self.mask = tokens, mask
@@ -89,7 +95,11 @@ class NaiveCoopVLN:
             mask[j] = 0 if st["done"] else 1
         mask[k] = 1
         received = self.inbox[a]
-        message = np.mean([m for _, m in received], axis=0).astype(np.float32) if received else np.zeros(cfg.msg_dim, np.float32)
+        message = (
+            np.mean([m for _, m in received], axis=0).astype(np.float32)
+            if received
+            else np.zeros(cfg.msg_dim, np.float32)
+        )
         senders = {s for s, _ in received}
         budget = cfg.budget
         left = 1.0 if budget is None else (0.0 if budget == 0 else (budget - st["used"]) / budget)

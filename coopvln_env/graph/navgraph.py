@@ -20,7 +20,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from coopvln_env.errors import DataError
-from coopvln_env.world.geometry import candidate_order, heading_elevation, view_of_direction
+from coopvln_env.graph.geometry import candidate_order, heading_elevation, view_of_direction
 
 logger = logging.getLogger(__name__)
 
@@ -153,12 +153,16 @@ def parse_connectivity(entries: object, scan: str, path: Path | str = "<memory>"
     if len(asym):
         i, j = asym[0]
         raise DataError(
-            f"unobstructed is not symmetric between included viewpoints {ids[i]} and {ids[j]}", path=path, item=ids[i]
+            f"unobstructed is not symmetric between included viewpoints {ids[i]} and {ids[j]}",
+            path=path,
+            item=ids[i],
         )
     in_graph = adj.any(axis=1)
     dropped = int((included & ~in_graph).sum())
     if dropped:
-        logger.info("%s: %d included viewpoint(s) have no included neighbour and are not graph nodes", scan, dropped)
+        logger.info(
+            "%s: %d included viewpoint(s) have no included neighbour and are not graph nodes", scan, dropped
+        )
     keep = np.flatnonzero(in_graph)
     if len(keep) == 0:
         raise DataError("no navigable edges between included viewpoints", path=path)
@@ -190,7 +194,9 @@ def parse_connectivity(entries: object, scan: str, path: Path | str = "<memory>"
     rows = np.repeat(np.arange(m), degree)
     cols = neighbors[neighbors >= 0]
     w = np.maximum(lengths[neighbors >= 0], 1e-12)  # a zero weight would vanish from the sparse matrix
-    dist, pred = dijkstra(csr_matrix((w, (rows, cols)), shape=(m, m)), directed=False, return_predecessors=True)
+    dist, pred = dijkstra(
+        csr_matrix((w, (rows, cols)), shape=(m, m)), directed=False, return_predecessors=True
+    )
     if not np.all(np.isfinite(dist)):
         logger.warning("%s: the navigation graph has more than one connected component", scan)
     # On an undirected graph the predecessor of u on the path g -> u is u's next hop toward g.

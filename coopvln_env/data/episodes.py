@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from coopvln_env.errors import DataError
-from coopvln_env.world.navgraph import NavGraph
+from coopvln_env.graph.navgraph import NavGraph
 
 R2R_PREFIX = "R2R_"
 _ITEM_FIELDS = ("scan", "path_id", "path", "heading", "instructions")
@@ -62,22 +62,36 @@ def read_r2r_items(path: str | Path) -> list[dict]:
         raise DataError("expected a JSON list of R2R items", path=path)
     seen: set[int] = set()
     for k, item in enumerate(items):
-        where = f"item {k}" if not isinstance(item, dict) else f"path_id {item.get('path_id', '?')} (item {k})"
+        where = (
+            f"item {k}" if not isinstance(item, dict) else f"path_id {item.get('path_id', '?')} (item {k})"
+        )
         if not isinstance(item, dict):
             raise DataError("R2R item is not an object", path=path, item=where)
         missing = [f for f in _ITEM_FIELDS if f not in item]
         if missing:
             raise DataError(f"R2R item lacks {missing}", path=path, item=where)
-        if not isinstance(item["path"], list) or len(item["path"]) < 2 or not all(isinstance(v, str) for v in item["path"]):
+        if (
+            not isinstance(item["path"], list)
+            or len(item["path"]) < 2
+            or not all(isinstance(v, str) for v in item["path"])
+        ):
             raise DataError("path must be a list of at least two viewpoint ids", path=path, item=where)
         instr = item["instructions"]
-        if not isinstance(instr, list) or not instr or not all(isinstance(s, str) and s.strip() for s in instr):
-            raise DataError("instructions must be a non-empty list of non-empty strings", path=path, item=where)
+        if (
+            not isinstance(instr, list)
+            or not instr
+            or not all(isinstance(s, str) and s.strip() for s in instr)
+        ):
+            raise DataError(
+                "instructions must be a non-empty list of non-empty strings", path=path, item=where
+            )
         try:
             heading = float(item["heading"])
             pid = int(item["path_id"])
         except (TypeError, ValueError):
-            raise DataError("heading must be a number and path_id an integer", path=path, item=where) from None
+            raise DataError(
+                "heading must be a number and path_id an integer", path=path, item=where
+            ) from None
         if not math.isfinite(heading):
             raise DataError("heading is not finite", path=path, item=where)
         if pid in seen:
@@ -126,7 +140,9 @@ def episodes_from_items(items: list[dict], split: str) -> list[Episode]:
     return out
 
 
-def load_r2r_split(path: str | Path, graphs: Mapping[str, NavGraph], split: str | None = None) -> list[Episode]:
+def load_r2r_split(
+    path: str | Path, graphs: Mapping[str, NavGraph], split: str | None = None
+) -> list[Episode]:
     """Load and validate one R2R split file against the loaded graphs."""
     path = Path(path)
     if split is None:

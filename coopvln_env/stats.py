@@ -12,7 +12,7 @@ import numpy as np
 
 from coopvln_env.data.episodes import find_splits, read_r2r_items, validate_item_on_graphs
 from coopvln_env.data.tokenizer import tokenize
-from coopvln_env.world.navgraph import NavGraph, load_connectivity_dir
+from coopvln_env.graph.navgraph import NavGraph, load_connectivity_dir
 
 
 def _summary(values: np.ndarray) -> dict[str, float]:
@@ -28,7 +28,9 @@ def _summary(values: np.ndarray) -> dict[str, float]:
 
 def graph_stats(graphs: dict[str, NavGraph]) -> dict:
     deg = np.concatenate([g.degree for g in graphs.values()])
-    lengths = np.concatenate([g.edge_lengths[g.neighbors >= 0] for g in graphs.values()]) if graphs else np.zeros(0)
+    lengths = (
+        np.concatenate([g.edge_lengths[g.neighbors >= 0] for g in graphs.values()]) if graphs else np.zeros(0)
+    )
     sizes = np.array([g.num_nodes for g in graphs.values()])
     return {
         "scans": len(graphs),
@@ -48,7 +50,9 @@ def split_stats(items: list[dict], graphs: dict[str, NavGraph] | None) -> dict:
         "instructions": sum(len(i["instructions"]) for i in items),
         "scans": len({i["scan"] for i in items}),
         "path_viewpoints": _summary(np.array([len(i["path"]) for i in items], dtype=float)),
-        "instruction_tokens": _summary(np.array([len(tokenize(s)) for i in items for s in i["instructions"]], dtype=float)),
+        "instruction_tokens": _summary(
+            np.array([len(tokenize(s)) for i in items for s in i["instructions"]], dtype=float)
+        ),
     }
     if graphs is not None:
         d = [graphs[i["scan"]].distance(i["path"][0], i["path"][-1]) for i in items]
@@ -56,7 +60,9 @@ def split_stats(items: list[dict], graphs: dict[str, NavGraph] | None) -> dict:
     return out
 
 
-def world_stats(connectivity_dir: str | Path | None = None, r2r_dir: str | Path | None = None, name: str = "r2r") -> dict:
+def world_stats(
+    connectivity_dir: str | Path | None = None, r2r_dir: str | Path | None = None, name: str = "r2r"
+) -> dict:
     """Statistics of the graphs in ``connectivity_dir`` and/or the splits in ``r2r_dir``."""
     graphs = load_connectivity_dir(connectivity_dir) if connectivity_dir is not None else None
     stats: dict = {"world": name}
@@ -82,10 +88,16 @@ def format_stats(stats: dict) -> str:
             f"degree mean {stats['mean_degree']:.2f} max {stats['max_degree']}"
         )
         nps, el = stats["nodes_per_scan"], stats["edge_length_m"]
-        lines.append(f"  nodes per scan: min {nps['min']:.0f} / mean {nps['mean']:.1f} / max {nps['max']:.0f}")
-        lines.append(f"  edge length (m): min {el['min']:.4f} / median {el['median']:.2f} / mean {el['mean']:.2f} / max {el['max']:.2f}")
+        lines.append(
+            f"  nodes per scan: min {nps['min']:.0f} / mean {nps['mean']:.1f} / max {nps['max']:.0f}"
+        )
+        lines.append(
+            f"  edge length (m): min {el['min']:.4f} / median {el['median']:.2f} / mean {el['mean']:.2f} / max {el['max']:.2f}"
+        )
     if stats["splits"]:
-        lines.append(f"{'split':<12} {'paths':>7} {'instr':>7} {'scans':>6} {'path len':>9} {'dist (m)':>9} {'tokens':>7}")
+        lines.append(
+            f"{'split':<12} {'paths':>7} {'instr':>7} {'scans':>6} {'path len':>9} {'dist (m)':>9} {'tokens':>7}"
+        )
         for split, s in stats["splits"].items():
             dist = s.get("start_goal_distance_m", {}).get("mean")
             lines.append(

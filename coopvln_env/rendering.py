@@ -15,10 +15,16 @@ def render_ansi(env) -> str:
     """One line per agent: where it is, how far it walked, messages used, whether it finished."""
     core = env.core
     ep = core.episode(0)
-    lines = [f"{ep.instr_id} scan {ep.scan}  step {int(core.steps.max())}/{core.config.max_steps}  {ep.instruction[:70]}"]
+    lines = [
+        f"{ep.instr_id} scan {ep.scan}  step {int(core.steps.max())}/{core.config.max_steps}  {ep.instruction[:70]}"
+    ]
     for i, agent in enumerate(env.possible_agents):
         traj = env._traj.get(agent, [])
-        state = "active" if core.active[i] else ("stopped" if agent in env._finished_flags and env._finished_flags[agent][0] else "done")
+        state = (
+            "active"
+            if core.active[i]
+            else ("stopped" if agent in env._finished_flags and env._finished_flags[agent][0] else "done")
+        )
         budget = "inf" if core.config.budget is None else core.config.budget
         lines.append(
             f"  {agent}: at {traj[-1][0][:8] if traj else '?'}  moves {max(len(traj) - 1, 0)}  "
@@ -27,7 +33,14 @@ def render_ansi(env) -> str:
     return "\n".join(lines)
 
 
-def plan_figure(world, scan: str, trajectories: dict[str, list[str]], reference: list[str], sent_at: dict[str, list[int]], title: str = ""):
+def plan_figure(
+    world,
+    scan: str,
+    trajectories: dict[str, list[str]],
+    reference: list[str],
+    sent_at: dict[str, list[int]],
+    title: str = "",
+):
     """A matplotlib Figure: graph edges, the reference path, each agent's walk and its send points."""
     import matplotlib
 
@@ -77,7 +90,9 @@ def render_rgb(env) -> np.ndarray:
     trajs = {a: [v for v, _, _ in t] for a, t in env._traj.items()}
     # Sends are marked at the viewpoint the sender stood on when it sent (its trajectory entry at that step).
     sent = {a: [_entry_at_step(env, a, s) for s in steps] for a, steps in env._sent_steps.items()}
-    return figure_to_array(plan_figure(env.world, ep.scan, trajs, list(ep.path), sent, title=ep.instruction[:90]))
+    return figure_to_array(
+        plan_figure(env.world, ep.scan, trajs, list(ep.path), sent, title=ep.instruction[:90])
+    )
 
 
 def _entry_at_step(env, agent: str, step: int) -> int:

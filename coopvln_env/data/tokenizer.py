@@ -94,8 +94,6 @@ def tokenize(text: str) -> list[str]:
     return tokens
 
 
-
-
 class Vocab:
     """Token <-> id mapping with the R2R special tokens, and the EnvDrop encoder.
 

@@ -2,7 +2,7 @@
 
 :func:`evaluate_run` loads a run directory (its last checkpoint and ``gate_stats.json``),
 builds the CoopAgent with the asked gate, runs every episode of a split once with
-``coopvln_env.evaluation.evaluate_policy`` and returns JSON-ready metrics plus the gate's
+``coopvln_env.closed_loop.evaluate_policy`` and returns JSON-ready metrics plus the gate's
 firing statistics (the paper's Table 2 quantities). With ``include_steps=True`` it also
 returns the per-episode, per-step records (hidden-state cosine, sends, confidence, entropy)
 that :mod:`agents.analysis` turns into the alignment analysis.
@@ -162,7 +162,7 @@ def evaluate_run(
         ``{"metrics": {agent_id: {TL, NE, SR, OSR, SPL, nDTW, SDTW, CLS}}, "episodes",
         "messages", "gate": firing statistics, "policy", "budget", "split"}`` (+ ``"steps"``).
     """
-    from coopvln_env.evaluation import RandomPolicy, StopPolicy, evaluate_policy
+    from coopvln_env.closed_loop import RandomPolicy, StopPolicy, evaluate_policy
 
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; choose one of {POLICIES}")
@@ -229,7 +229,7 @@ def evaluate_run(
         out["steps"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in steps.items()}
     if out_dir is not None:
         from agents.training.checkpoint import atomic_write_json
-        from coopvln_env.evaluation import write_trajectories
+        from coopvln_env.closed_loop import write_trajectories
 
         out_dir = Path(out_dir)
         out["trajectory_files"] = [str(p) for p in write_trajectories(result, world, out_dir)]

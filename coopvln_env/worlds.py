@@ -23,7 +23,7 @@ from coopvln_env.data.episodes import (
 from coopvln_env.data.tokenizer import Vocab
 from coopvln_env.errors import ConfigError
 from coopvln_env.features import FeatureTable, load_features
-from coopvln_env.world.navgraph import NavGraph, load_connectivity_dir
+from coopvln_env.graph.navgraph import NavGraph, load_connectivity_dir
 
 logger = logging.getLogger(__name__)
 
@@ -108,7 +108,9 @@ def load_world(
         raise ConfigError(f"unknown world {world!r}; choose one of {WORLD_KINDS}")
     if world == "procedural":
         if connectivity_dir is not None or r2r_dir is not None:
-            raise ConfigError("--connectivity/--r2r select real data; they cannot be combined with world='procedural'")
+            raise ConfigError(
+                "--connectivity/--r2r select real data; they cannot be combined with world='procedural'"
+            )
         from coopvln_env.procedural import ProceduralConfig, ensure_procedural_world
 
         cfg = procedural_config if procedural_config is not None else ProceduralConfig(seed=world_seed)
@@ -137,19 +139,29 @@ def load_world(
 
     vocab = None
     if "train" in split_files:
-        train = episodes["train"] if "train" in episodes else episodes_from_items(read_r2r_items(split_files["train"]), "train")
+        train = (
+            episodes["train"]
+            if "train" in episodes
+            else episodes_from_items(read_r2r_items(split_files["train"]), "train")
+        )
         vocab = Vocab.build([e.instruction for e in train])
     else:
         logger.warning("%s has no R2R_train.json: no vocabulary can be built", r2r_dir)
 
     used = sorted({e.scan for eps in episodes.values() for e in eps}) or list(graphs)
     spec = default_features if features is None else features
-    table = load_features(spec, _feature_keys(graphs, used), connectivity_dir=connectivity_dir, dtype=feature_dtype)
+    table = load_features(
+        spec, _feature_keys(graphs, used), connectivity_dir=connectivity_dir, dtype=feature_dtype
+    )
     return World(
         name=name,
         graphs=graphs,
         splits=episodes,
         features=table,
         vocab=vocab,
-        source={"connectivity_dir": str(connectivity_dir), "r2r_dir": str(r2r_dir), "features": str(features or default_features)},
+        source={
+            "connectivity_dir": str(connectivity_dir),
+            "r2r_dir": str(r2r_dir),
+            "features": str(features or default_features),
+        },
     )

@@ -40,7 +40,10 @@ def world_from_flags(feature_dtype: str = "float32", **flags):
     unknown = set(flags) - set(WORLD_KEYS)
     if unknown:
         raise ConfigError(f"unknown world option(s) {sorted(unknown)}; known: {list(WORLD_KEYS)}")
-    norm = {k: (str(Path(v).resolve()) if k in ("connectivity_dir", "r2r_dir") and v is not None else v) for k, v in flags.items()}
+    norm = {
+        k: (str(Path(v).resolve()) if k in ("connectivity_dir", "r2r_dir") and v is not None else v)
+        for k, v in flags.items()
+    }
     if norm.get("features") is not None and norm["features"] != "geometric":
         norm["features"] = str(Path(norm["features"]).resolve())
     return _cached_world(
@@ -63,7 +66,12 @@ class CoopVLNParallelEnv(ParallelEnv):
             ``features``) and every :class:`EnvConfig` field. Unknown keys are a ConfigError.
     """
 
-    metadata = {"name": "coopvln_v0", "render_modes": ["rgb_array", "ansi"], "is_parallelizable": True, "render_fps": 2}
+    metadata = {
+        "name": "coopvln_v0",
+        "render_modes": ["rgb_array", "ansi"],
+        "is_parallelizable": True,
+        "render_fps": 2,
+    }
 
     def __init__(self, world_obj=None, render_mode: str | None = None, **options):
         world_flags = {k: options.pop(k) for k in WORLD_KEYS if k in options}
@@ -162,7 +170,17 @@ class CoopVLNParallelEnv(ParallelEnv):
             }
         return out
 
-    _info_keys = ("viewpoint", "step", "transmitted", "send_blocked", "transmissions_used", "illegal_move", "success", "active", "distance_to_goal")
+    _info_keys = (
+        "viewpoint",
+        "step",
+        "transmitted",
+        "send_blocked",
+        "transmissions_used",
+        "illegal_move",
+        "success",
+        "active",
+        "distance_to_goal",
+    )
 
     def step(self, actions: Mapping[str, Mapping]):
         if not self.agents:
@@ -186,7 +204,9 @@ class CoopVLNParallelEnv(ParallelEnv):
                 if sent[i]:
                     self._sent_steps[a].append(int(info["step"][0, i]) - 1)
                     # Index of the trajectory entry the sender stood on when it sent (for rendering).
-                    self._moves_before[a][int(info["step"][0, i]) - 1] = len(self._traj[a]) - 1 - int(moved[i])
+                    self._moves_before[a][int(info["step"][0, i]) - 1] = (
+                        len(self._traj[a]) - 1 - int(moved[i])
+                    )
         rew_l, term_l, trunc_l = rew[0].tolist(), term[0].tolist(), trunc[0].tolist()
         rewards, terminations, truncations = {}, {}, {}
         hold = self.config.absorbing and bool(c.active.any())
@@ -222,7 +242,9 @@ class CoopVLNParallelEnv(ParallelEnv):
             if a not in self.agents:
                 continue  # PettingZoo lets callers pass actions for agents that are gone
             if type(act) is not dict and not isinstance(act, Mapping):
-                raise ActionError(f"{a}: action must be a dict with keys {sorted(fields)}, got {type(act).__name__}")
+                raise ActionError(
+                    f"{a}: action must be a dict with keys {sorted(fields)}, got {type(act).__name__}"
+                )
             if act.keys() != fields:
                 raise ActionError(
                     f"{a}: action needs fields {sorted(fields)}; missing {sorted(fields - set(act))}, "
@@ -241,7 +263,9 @@ class CoopVLNParallelEnv(ParallelEnv):
                     if v.dtype.kind not in "fiu":
                         raise ActionError(f"{a}: action field 'message' must be numeric, got dtype {v.dtype}")
                 if v.shape != (c.msg_dim,):
-                    raise ActionError(f"{a}: action field 'message' must have shape ({c.msg_dim},), got {v.shape}")
+                    raise ActionError(
+                        f"{a}: action field 'message' must have shape ({c.msg_dim},), got {v.shape}"
+                    )
                 msg[0, i] = v
         if msg is not None and not np.isfinite(msg).all():
             bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(msg[0]).all(axis=1))[0])]

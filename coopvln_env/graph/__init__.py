@@ -2,6 +2,6 @@
 
 from __future__ import annotations
 
-from coopvln_env.world.navgraph import NavGraph, list_scans, load_connectivity, load_connectivity_dir
+from coopvln_env.graph.navgraph import NavGraph, list_scans, load_connectivity, load_connectivity_dir
 
 __all__ = ["NavGraph", "list_scans", "load_connectivity", "load_connectivity_dir"]

@@ -19,7 +19,7 @@ from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.data.episodes import Episode, agent_start_indices
 from coopvln_env.metrics import aggregate, episode_metrics, write_submission
-from coopvln_env.world.geometry import VIEW_ELEVATIONS, VIEW_HEADINGS
+from coopvln_env.graph.geometry import VIEW_ELEVATIONS, VIEW_HEADINGS
 
 
 class BatchedPolicy(Protocol):
@@ -96,7 +96,13 @@ class EvaluationResult:
 
     def to_json(self) -> dict:
         """The JSON layout printed by ``coopvln eval --json``."""
-        return {"split": self.split, "budget": self.budget, "episodes": self.episodes, "metrics": self.metrics, "messages": self.messages}
+        return {
+            "split": self.split,
+            "budget": self.budget,
+            "episodes": self.episodes,
+            "metrics": self.metrics,
+            "messages": self.messages,
+        }
 
 
 def evaluate_policy(
@@ -122,7 +128,13 @@ def evaluate_policy(
         max_episodes: evaluate only the first ``max_episodes`` episodes (smoke tests).
         **env_options: further :class:`EnvConfig` fields (num_agents, max_steps, ...).
     """
-    opts = {**env_options, "split": split, "budget": budget, "autoreset": False, "episode_order": "sequential"}
+    opts = {
+        **env_options,
+        "split": split,
+        "budget": budget,
+        "autoreset": False,
+        "episode_order": "sequential",
+    }
     cfg = EnvConfig.from_kwargs(**opts)
     episodes = world.episodes(split)
     total = len(episodes) if max_episodes is None else min(max_episodes, len(episodes))
@@ -176,7 +188,9 @@ def agent_reference(episode: Episode, agent: int, num_agents: int) -> tuple[str,
     return episode.path[agent_start_indices(len(episode.path), num_agents)[agent] :]
 
 
-def _score(world, core: VectorCoopVLN, records: list[EpisodeRecord], split: str, budget: int | None) -> EvaluationResult:
+def _score(
+    world, core: VectorCoopVLN, records: list[EpisodeRecord], split: str, budget: int | None
+) -> EvaluationResult:
     n = core.num_agents
     episodes = core.episodes
     per_episode = []
@@ -196,7 +210,9 @@ def _score(world, core: VectorCoopVLN, records: list[EpisodeRecord], split: str,
     messages = {
         "total": int(sent.sum()),
         "per_episode": {a: float(sent[:, i].mean()) if len(sent) else 0.0 for i, a in enumerate(core.agents)},
-        "per_step": {a: float(sent[:, i].sum() / max(steps[:, i].sum(), 1)) for i, a in enumerate(core.agents)},
+        "per_step": {
+            a: float(sent[:, i].sum() / max(steps[:, i].sum(), 1)) for i, a in enumerate(core.agents)
+        },
         "blocked": int(sum(sum(r.blocked) for r in records)),
     }
     return EvaluationResult(
@@ -221,7 +237,9 @@ def write_trajectories(result: EvaluationResult, world, out_dir: str | Path) -> 
         for rec in result.records:
             traj = []
             for node, view in zip(rec.trajectories[a], rec.view_indices[a]):
-                traj.append([world.viewpoint_names[node], float(VIEW_HEADINGS[view]), float(VIEW_ELEVATIONS[view])])
+                traj.append(
+                    [world.viewpoint_names[node], float(VIEW_HEADINGS[view]), float(VIEW_ELEVATIONS[view])]
+                )
             entries.append({"instr_id": rec.instr_id, "trajectory": traj})
         paths.append(write_submission(out_dir / f"{result.split}_{agent}.json", entries))
     return paths
@@ -229,4 +247,6 @@ def write_trajectories(result: EvaluationResult, world, out_dir: str | Path) -> 
 
 def agent_episodes(world, split: str, agent: int, num_agents: int) -> list[Episode]:
     """The split's episodes with each path cut to ``agent``'s sub-path, for offline scoring."""
-    return [dataclasses.replace(ep, path=agent_reference(ep, agent, num_agents)) for ep in world.episodes(split)]
+    return [
+        dataclasses.replace(ep, path=agent_reference(ep, agent, num_agents)) for ep in world.episodes(split)
+    ]

@@ -17,7 +17,7 @@ from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.tables import build_episode_tables, build_graph_tables
 from coopvln_env.errors import ActionError, ConfigError, DataError
 from coopvln_env.metrics import SUCCESS_RADIUS_M
-from coopvln_env.world.geometry import NUM_HEADINGS, NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS
+from coopvln_env.graph.geometry import NUM_HEADINGS, NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS
 
 _TABLE_CACHE_ATTR = "_coopvln_graph_tables"
 CANDIDATE_BLOCK_LIMIT_BYTES = 256 << 20  # per-node candidate feature blocks are kept up to this size
@@ -89,7 +89,9 @@ class VectorCoopVLN:
         self.A = cfg.angle_feat_size
         self._budget = -1 if cfg.budget is None else cfg.budget
         self._partner_mask = ~np.eye(n, dtype=bool)
-        self._partner_index = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
+        self._partner_index = np.array(
+            [[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64
+        ).reshape(n, n - 1)
         self.single_observation_space = self._make_observation_space()
         self.single_action_space = self._make_action_space()
         self.np_random, self._seed = seeding.np_random(seed)
@@ -160,11 +162,15 @@ class VectorCoopVLN:
         k = self.K
         self._nbr_flat = t.neighbors.reshape(-1)
         self._pid_flat = t.point_ids.reshape(-1)
-        self._cand_rows = np.where(t.move_mask[:, :k] == 1, self._feature_row[:, None] + t.point_ids, self.pad_row)
+        self._cand_rows = np.where(
+            t.move_mask[:, :k] == 1, self._feature_row[:, None] + t.point_ids, self.pad_row
+        )
         # A node's candidate features do not depend on the agent's heading: when it fits, keep them as
         # one (K, D) block per node, so a step gathers one contiguous block per agent instead of K rows.
         block_bytes = t.num_nodes * k * self.feature_table.shape[1] * self.feature_table.itemsize
-        self._cand_block = self.feature_table[self._cand_rows] if block_bytes <= CANDIDATE_BLOCK_LIMIT_BYTES else None
+        self._cand_block = (
+            self.feature_table[self._cand_rows] if block_bytes <= CANDIDATE_BLOCK_LIMIT_BYTES else None
+        )
         self._inactive_mask = np.zeros(k + 1, dtype=np.int8)
         self._inactive_mask[k] = 1
         self._send_rows = np.array([[1, 0], [1, 1]], dtype=np.int8)  # indexed by "may send now"
@@ -174,7 +180,9 @@ class VectorCoopVLN:
             self._budget_left = ((budget - np.arange(budget + 1)) / budget).astype(np.float32)[:, None]
         else:
             self._budget_left = np.full((1, 1), 1.0 if self._budget < 0 else 0.0, dtype=np.float32)
-        self._step_fraction = (np.arange(self.config.max_steps + 1) / self.config.max_steps).astype(np.float32)[:, None]
+        self._step_fraction = (np.arange(self.config.max_steps + 1) / self.config.max_steps).astype(
+            np.float32
+        )[:, None]
         self._silent_inbox = _frozen(np.zeros((e, n, self.msg_dim), dtype=np.float32))
         self._silent_from = _frozen(np.zeros((e, n, max(n - 1, 0)), dtype=np.int8))
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
@@ -224,7 +232,10 @@ class VectorCoopVLN:
         idx = options.pop("episode_indices", None)
         if options:
             # Gymnasium callers pass free-form options (PettingZoo's own tests do); say which we ignore.
-            warnings.warn(f"ignoring unknown reset option(s) {sorted(options)}; known: ['episode_indices']", stacklevel=2)
+            warnings.warn(
+                f"ignoring unknown reset option(s) {sorted(options)}; known: ['episode_indices']",
+                stacklevel=2,
+            )
         if idx is None:
             idx = self._draw_episodes(self.num_envs)
         else:
@@ -232,7 +243,9 @@ class VectorCoopVLN:
             if idx.shape != (self.num_envs,):
                 raise ConfigError(f"episode_indices must hold {self.num_envs} indices, got shape {idx.shape}")
             if idx.min() < 0 or idx.max() >= len(self.episodes):
-                raise ConfigError(f"episode_indices must lie in [0, {len(self.episodes)}) for split {self.config.split!r}")
+                raise ConfigError(
+                    f"episode_indices must lie in [0, {len(self.episodes)}) for split {self.config.split!r}"
+                )
         self._start(np.arange(self.num_envs), idx)
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
         f = self._false
@@ -247,7 +260,9 @@ class VectorCoopVLN:
         shape = (self.num_envs, self.num_agents)
         fields = self.single_action_space.spaces.keys()
         if not isinstance(actions, Mapping):
-            raise ActionError(f"actions must be a mapping with fields {sorted(fields)}, got {type(actions).__name__}")
+            raise ActionError(
+                f"actions must be a mapping with fields {sorted(fields)}, got {type(actions).__name__}"
+            )
         if actions.keys() != fields:
             missing, extra = sorted(set(fields) - set(actions)), sorted(set(actions) - set(fields))
             raise ActionError(f"actions need fields {sorted(fields)}; missing {missing}, unexpected {extra}")
@@ -270,7 +285,9 @@ class VectorCoopVLN:
         if self.config.message_source == "action":
             msg = np.asarray(actions["message"])
             if msg.shape != shape + (self.msg_dim,):
-                raise ActionError(f"action field 'message' must have shape {shape + (self.msg_dim,)}, got {msg.shape}")
+                raise ActionError(
+                    f"action field 'message' must have shape {shape + (self.msg_dim,)}, got {msg.shape}"
+                )
             if msg.dtype.kind != "f":
                 raise ActionError(f"action field 'message' must be floating point, got dtype {msg.dtype}")
             # One streaming read: the sum of squares is finite unless an entry is NaN or inf (or so large
@@ -310,7 +327,11 @@ class VectorCoopVLN:
         transmitted = wants if self._budget < 0 else wants & (self.used < self._budget)
         self.used = self.used + transmitted
         if cfg.message_source == "observation":
-            msg = self.feature_table[self._feature_row[node] + self.view].astype(np.float32).reshape(self.num_envs, n, -1)
+            msg = (
+                self.feature_table[self._feature_row[node] + self.view]
+                .astype(np.float32)
+                .reshape(self.num_envs, n, -1)
+            )
         if n > 1:
             self._deliver(transmitted.reshape(self.num_envs, n), msg)
         # Moves.
@@ -338,7 +359,13 @@ class VectorCoopVLN:
         shape = (self.num_envs, n)
         obs = self._observe()
         infos = self._infos(transmitted, wants & ~transmitted, illegal, resetting)
-        return obs, rewards.astype(np.float32).reshape(shape), is_stop.reshape(shape), timed_out.reshape(shape), infos
+        return (
+            obs,
+            rewards.astype(np.float32).reshape(shape),
+            is_stop.reshape(shape),
+            timed_out.reshape(shape),
+            infos,
+        )
 
     def _deliver(self, transmitted: np.ndarray, msg: np.ndarray) -> None:
         """Put this step's transmissions in every receiver's inbox for its next observation."""
@@ -356,7 +383,9 @@ class VectorCoopVLN:
             return
         # Receivers average the messages that reached them (self excluded).
         w = (transmitted[:, None, :] & self._partner_mask[None]).astype(np.float32)  # (E, recv, send)
-        self.inbox_from = np.take_along_axis(w, np.broadcast_to(self._partner_index, w.shape[:2] + (n - 1,)), 2).astype(np.int8)
+        self.inbox_from = np.take_along_axis(
+            w, np.broadcast_to(self._partner_index, w.shape[:2] + (n - 1,)), 2
+        ).astype(np.int8)
         count = w.sum(axis=2, keepdims=True)
         self.inbox = np.matmul(w / np.maximum(count, 1.0), msg.astype(np.float32, copy=False))
 
@@ -391,7 +420,11 @@ class VectorCoopVLN:
         obs["instruction_mask"] = _gather(self.ep.token_mask, self.agent_episode).reshape(e, n, -1)
         obs["message"] = self.inbox
         obs["message_from"] = self.inbox_from
-        left = _gather(self._budget_left, self.used) if self._budget > 0 else np.repeat(self._budget_left, e * n, axis=0)
+        left = (
+            _gather(self._budget_left, self.used)
+            if self._budget > 0
+            else np.repeat(self._budget_left, e * n, axis=0)
+        )
         obs["budget_left"] = left.reshape(e, n, 1)
         obs["step_fraction"] = _gather(self._step_fraction, self.steps).reshape(e, n, 1)
         if cfg.include_panorama:

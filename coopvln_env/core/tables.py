@@ -13,7 +13,7 @@ import numpy as np
 
 from coopvln_env.data.episodes import Episode, agent_start_indices
 from coopvln_env.errors import ConfigError, DataError
-from coopvln_env.world.geometry import (
+from coopvln_env.graph.geometry import (
     NUM_HEADINGS,
     NUM_VIEWS,
     VIEW_ELEVATIONS,
@@ -35,7 +35,9 @@ class GraphTables:
     move_mask: np.ndarray  # (G, K+1) int8: real candidates and STOP
     cand_angles: np.ndarray  # (G*12, K, 4) float32 angle features per (node, agent heading); 0 when padded
     pano_angles: np.ndarray  # (12, 36, 4) float32 angle features of the 36 views per agent heading
-    feature_row: np.ndarray  # (G,) int64 first row of the node's 36 views in the flat feature table; -1 when none
+    feature_row: (
+        np.ndarray
+    )  # (G,) int64 first row of the node's 36 views in the flat feature table; -1 when none
     local: np.ndarray  # (G,) int64 node index inside its scan
     row_base: np.ndarray  # (G,) int64 start of the node's row in the flat square tables
     distances: np.ndarray  # flat float64 geodesic distances, one n*n block per scan
@@ -99,7 +101,11 @@ def build_graph_tables(world, max_candidates: int) -> GraphTables:
     rel = headings[:, None, :] - theta[None, :, None]  # (G, 12, K)
     ang = angle_features(rel, np.broadcast_to(elevations[:, None, :], rel.shape), 4)
     ang[~np.broadcast_to(cand_valid[:, None, :], rel.shape)] = 0.0
-    pano = angle_features(VIEW_HEADINGS[None, :] - theta[:, None], np.broadcast_to(VIEW_ELEVATIONS, (NUM_HEADINGS, NUM_VIEWS)), 4)
+    pano = angle_features(
+        VIEW_HEADINGS[None, :] - theta[:, None],
+        np.broadcast_to(VIEW_ELEVATIONS, (NUM_HEADINGS, NUM_VIEWS)),
+        4,
+    )
 
     feature_row = np.full(g_total, -1, dtype=np.int64)
     if world.features is not None:
@@ -140,7 +146,9 @@ class EpisodeTables:
     token_mask: np.ndarray  # (P, L) int8
 
 
-def build_episode_tables(world, tables: GraphTables, episodes: list[Episode], num_agents: int, instruction_len: int) -> EpisodeTables:
+def build_episode_tables(
+    world, tables: GraphTables, episodes: list[Episode], num_agents: int, instruction_len: int
+) -> EpisodeTables:
     """Starts (asymmetric pairing), goals and encoded instructions of every episode."""
     if not episodes:
         raise DataError("the split holds no episodes")

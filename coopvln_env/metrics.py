@@ -486,8 +486,6 @@ def trajectory_metrics(
 # --------------------------------------------------------------------------------------------
 
 
-
-
 def _check_entry(entry: Any, k: int, path: object | None) -> tuple[str, list[str]]:
     """Validate one submission entry; return its instr_id and viewpoint ids."""
     if not isinstance(entry, Mapping):
