@@ -31,3 +31,11 @@ class ConfigError(CoopVLNError, ValueError):
 
 class ActionError(CoopVLNError, ValueError):
     """An action lies outside the action space; the message names the agent and the field."""
+
+
+class RunDirectoryError(CoopVLNError, ValueError):
+    """A run or benchmark directory does not fit the request (other config, missing files, locked)."""
+
+
+class MetricsInputError(CoopVLNError, ValueError):
+    """Inputs to a metric or a statistic are malformed (wrong lengths, NaN, unknown viewpoints)."""
