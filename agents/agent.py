@@ -16,6 +16,15 @@ last real one.
 
 Training uses the same object through :meth:`CoopAgent.forward` (gradients enabled, moves
 chosen by the caller: the teacher's, a sample, or the argmax) and :meth:`CoopAgent.advance`.
+
+Records are labelled at the source: a caller hands the env's infos to :meth:`CoopAgent.observe`
+after every reset and step (``coopvln_env.closed_loop.evaluate_policy`` does), and each
+:class:`StepRecord` then carries the env's own ``episode_index`` and ``transmitted``.
+
+Message controls (``message_control``): ``"shuffled"`` replaces every message the agent sends by
+a real message produced in an unrelated episode, ``"noise"`` by Gaussian noise with the
+per-dimension mean and standard deviation of real messages. Sends are unchanged, so the env
+still enforces the budget; only contents change.
 """
 
 from __future__ import annotations
@@ -30,7 +39,9 @@ import torch
 from torch import Tensor
 
 from agents.gating.base import Gate, GateInputs
-from agents.gating.heuristics import NoneGate
+from agents.gating.heuristics import NoneGate, RandomGate
+from agents.gating.learned import LearnedGate
+from agents.gating.reinforce import ReinforceGate
 from agents.models.backbone import (
     InstructionMemory,
     NavBackbone,
@@ -40,14 +51,14 @@ from agents.models.backbone import (
     masked_entropy,
     merge_state,
 )
+from coopvln_env.agent_ids import agent_ids, agent_index
+from coopvln_env.errors import ConfigError
 
+MESSAGE_CONTROLS = ("shuffled", "noise")
+"""Message contents that carry no information about the sender's episode (None = real)."""
 
-def agent_index(agent_id: str) -> int:
-    """``"agent_3"`` -> 3."""
-    try:
-        return int(str(agent_id).rsplit("_", 1)[1])
-    except (IndexError, ValueError):
-        raise ValueError(f"agent ids must look like 'agent_<k>', got {agent_id!r}") from None
+POOL_SIZE = 4096
+"""Real messages kept for the controls (the most recent ones, over all episodes)."""
 
 
 @dataclass
@@ -67,8 +78,10 @@ class StepRecord:
     """One step of what the analyses need, as numpy arrays with shape (E, N) unless noted.
 
     ``slot`` (E,) counts the episodes each env has started (0 for the first), so that
-    ``(env, slot)`` names an episode within one run; ``episode_index`` (E,) is the split's
-    episode index when the caller told the agent (:meth:`CoopAgent.set_episode_indices`), else -1.
+    ``(env, slot)`` names an episode within one run; ``episode_index`` (E,) is the env's own
+    episode index (``infos["episode_index"]`` via :meth:`CoopAgent.observe`), else -1.
+    ``transmitted`` is the env's ``infos["transmitted"]`` of this step once observed (None
+    until then); ``eligible`` is "active and budget left" from the observation's send mask.
     """
 
     slot: np.ndarray
@@ -81,7 +94,10 @@ class StepRecord:
     confidence: np.ndarray
     entropy: np.ndarray
     cosine: np.ndarray  # (E,) cos(h_agent0, h_agent1) after this step (nan for N = 1)
+    eligible: np.ndarray  # (E, N) bool: active with budget left before this step's send
+    gate_probability: np.ndarray  # (E, N) p_send of gates that have one, else nan
     hidden: np.ndarray | None = None  # (E, N, H) with record="full"
+    transmitted: np.ndarray | None = None  # (E, N) the env's transmissions, once observed
 
 
 @dataclass
@@ -89,7 +105,6 @@ class _Book:
     """Per-env bookkeeping of the recorder."""
 
     slot: np.ndarray
-    episode_index: np.ndarray
     records: list[StepRecord] = field(default_factory=list)
 
 
@@ -108,6 +123,9 @@ class CoopAgent:
             ``message_source="observation"``).
         feature_table: the core's ``feature_table`` (R*36+1, D), needed only for observations in
             ``obs_mode="indices"``; kept on the backbone's device.
+        message_control: None (real messages), ``"shuffled"`` or ``"noise"`` (see the module
+            docstring); both need the episode labels of :meth:`observe`.
+        control_seed: seed of the control's generator (default: ``seed``).
     """
 
     def __init__(
@@ -120,9 +138,16 @@ class CoopAgent:
         record: str | None = None,
         message_field: bool = True,
         feature_table: np.ndarray | None = None,
+        message_control: str | None = None,
+        control_seed: int | None = None,
     ):
         if record not in (None, "summary", "full"):
-            raise ValueError(f"record must be None, 'summary' or 'full', got {record!r}")
+            raise ConfigError(f"record must be None, 'summary' or 'full', got {record!r}")
+        self.control = (
+            None
+            if message_control is None
+            else MessageControl(message_control, seed if control_seed is None else control_seed)
+        )
         self.backbone = backbone
         self.gate = gate if gate is not None else NoneGate()
         self.greedy = greedy
@@ -145,6 +170,8 @@ class CoopAgent:
         self._env_step = np.zeros(0, dtype=np.int64)
         self._started = np.zeros(0, dtype=bool)
         self._book: _Book | None = None
+        self._episode_index = np.zeros(0, dtype=np.int64)
+        self._awaiting_env = False
         self._agent_ids: list[str] | None = None
         self.input_seconds = 0.0
         """Wall time spent turning observations into tensors (the "data" share of a step)."""
@@ -164,14 +191,31 @@ class CoopAgent:
         self._needs_start |= mask
         if self._book is not None:
             self._book.slot[mask & self._started] += 1
-            self._book.episode_index[mask] = -1
+        self._episode_index[mask & self._started] = -1  # unknown until the env's infos say
         self._started[mask] = False  # counted once, even if reset twice before the next act
         self.gate.reset(mask)
 
     def set_episode_indices(self, episode_index: np.ndarray) -> None:
-        """Tell the recorder which split episode each env is running (e.g. from ``infos``)."""
-        if self._book is not None:
-            self._book.episode_index[:] = np.asarray(episode_index).reshape(-1)
+        """Tell the agent which episode of the split each env (E,) is running."""
+        idx = np.asarray(episode_index, dtype=np.int64).reshape(-1)
+        if self._shape is None or self._episode_index.shape != idx.shape:
+            self._episode_index = idx.copy()  # before the first act: kept for _allocate
+        else:
+            self._episode_index[:] = idx
+
+    def observe(self, infos: Mapping[str, np.ndarray]) -> None:
+        """Take the env's infos after a reset or a step: the labels of the records.
+
+        Envs flagged in ``infos["reset"]`` start new episodes (as :meth:`reset`; calling both is
+        harmless), every env gets ``infos["episode_index"]``, and the step just taken gets the
+        env's ``infos["transmitted"]``, so records name the episode and the sends the env made.
+        """
+        if self._awaiting_env and self.records:
+            self.records[-1].transmitted = np.asarray(infos["transmitted"], dtype=bool).copy()
+        self._awaiting_env = False
+        if "reset" in infos and np.asarray(infos["reset"]).any():
+            self.reset(np.asarray(infos["reset"], dtype=bool))
+        self.set_episode_indices(infos["episode_index"])
 
     @property
     def records(self) -> list[StepRecord]:
@@ -197,12 +241,14 @@ class CoopAgent:
         self._done = np.zeros((e, n), dtype=bool)
         self._step = np.zeros((e, n), dtype=np.int64)
         self._env_step = np.zeros(e, dtype=np.int64)
+        if self._episode_index.shape != (e,):
+            self._episode_index = np.full(e, -1, dtype=np.int64)
         b = e * n
         idx = torch.arange(n, device=self.device).repeat(e)
         self._state = self.backbone.initial_state(b, idx)
         self._memory = None
         if self.record is not None:
-            self._book = _Book(slot=np.zeros(e, dtype=np.int64), episode_index=np.full(e, -1, dtype=np.int64))
+            self._book = _Book(slot=np.zeros(e, dtype=np.int64))
 
     # ------------------------------------------------------------- inputs
     def _to_inputs(self, obs: Mapping[str, np.ndarray], b: int) -> StepInputs:
@@ -298,16 +344,18 @@ class CoopAgent:
 
     def decide_send(self, result: StepResult, moves: Tensor) -> Tensor:
         """(B,) sends from the gate, within budget and send mask."""
-        return self.gate(
-            GateInputs(
-                send_mask=result.send_mask,
-                budget_left=result.budget_left,
-                step=result.step,
-                hidden=result.output.hidden.detach(),
-                logits=result.output.logits.detach(),
-                moves=moves,
-                active=result.active,
-            )
+        return self.gate(self._gate_inputs(result, moves))
+
+    @staticmethod
+    def _gate_inputs(result: StepResult, moves: Tensor) -> GateInputs:
+        return GateInputs(
+            send_mask=result.send_mask,
+            budget_left=result.budget_left,
+            step=result.step,
+            hidden=result.output.hidden.detach(),
+            logits=result.output.logits.detach(),
+            moves=moves,
+            active=result.active,
         )
 
     def advance(self, result: StepResult, moves: Tensor, sends: Tensor | None = None) -> None:
@@ -319,6 +367,7 @@ class CoopAgent:
         stop = (moves.cpu().numpy().reshape(e, n) >= result.inputs.move_mask.shape[1] - 1) & active
         if self._book is not None:
             self._record(result, moves, sends, active)
+            self._awaiting_env = True
         self._step += active
         self._env_step += 1
         self._done |= stop
@@ -334,10 +383,12 @@ class CoopAgent:
         else:
             cos = np.full(e, np.nan, dtype=np.float32)
         send = np.zeros((e, n), dtype=np.int64) if sends is None else sends.cpu().numpy().reshape(e, n)
+        may_send = result.send_mask[:, 1].cpu().numpy().reshape(e, n) & active
+        p_send = gate_probability(self.gate, self._gate_inputs(result, moves))
         self._book.records.append(
             StepRecord(
                 slot=self._book.slot.copy(),
-                episode_index=self._book.episode_index.copy(),
+                episode_index=self._episode_index.copy(),
                 env_step=self._env_step.copy(),
                 step=self._step.copy(),
                 active=active.copy(),
@@ -346,6 +397,10 @@ class CoopAgent:
                 confidence=probs.max(dim=-1).values.cpu().numpy().reshape(e, n),
                 entropy=masked_entropy(logits).cpu().numpy().reshape(e, n),
                 cosine=cos.astype(np.float32),
+                eligible=may_send,
+                gate_probability=np.full((e, n), np.nan, dtype=np.float32)
+                if p_send is None
+                else p_send.cpu().numpy().reshape(e, n).astype(np.float32),
                 hidden=h.cpu().numpy().reshape(e, n, -1).astype(np.float32)
                 if self.record == "full"
                 else None,
@@ -368,10 +423,17 @@ class CoopAgent:
             "send": sends.cpu().numpy().reshape(e, n).astype(np.int64),
         }
         if self.message_field:
-            actions["message"] = (
-                result.output.context.detach().cpu().numpy().reshape(e, n, -1).astype(np.float32)
-            )
+            actions["message"] = self.messages(result, actions["send"])
         return actions
+
+    def messages(self, result: StepResult, sends: np.ndarray) -> np.ndarray:
+        """(E, N, M) message contents: the contexts c(t), or the control's replacements."""
+        e, n = self._shape
+        msg = result.output.context.detach().cpu().numpy().reshape(e, n, -1).astype(np.float32)
+        if self.control is None:
+            return msg
+        active = result.active.cpu().numpy().reshape(e, n)
+        return self.control.apply(msg, np.asarray(sends).reshape(e, n), active, self._episode_index)
 
     __call__ = act
 
@@ -382,7 +444,7 @@ class CoopAgent:
         present = {agent_index(a): a for a in observations}
         if self._agent_ids is None or max(present) >= len(self._agent_ids):
             n = max(present) + 1 if self._shape is None else max(max(present) + 1, self._shape[1])
-            self._agent_ids = [f"agent_{i}" for i in range(n)]
+            self._agent_ids = agent_ids(n)
         n = len(self._agent_ids)
         template = next(iter(observations.values()))
         batch: dict[str, np.ndarray] = {}
@@ -405,6 +467,95 @@ class CoopAgent:
                 a["message"] = actions["message"][0, i]
             out[aid] = a
         return out
+
+
+def gate_probability(gate: Gate, inputs: GateInputs) -> Tensor | None:
+    """p_send of the gates that have one (learned, reinforce, random), else None.
+
+    The learned gate's is before its threshold; the reinforce head's is 0 where talk is not
+    allowed; the random gate's is its rate.
+    """
+    if isinstance(gate, LearnedGate):
+        return gate.probability(inputs)
+    flat = inputs.flat(device=gate.device)
+    if isinstance(gate, ReinforceGate):
+        with torch.no_grad():
+            logp, _ = gate.head(flat.hidden, flat.may_send())
+        return logp[:, 1].exp()
+    if isinstance(gate, RandomGate):
+        return torch.full(flat.budget_left.shape, gate.rate)
+    return None
+
+
+class MessageControl:
+    """Replaces the contents of sent messages by ones that carry no information (seeded).
+
+    Every call first adds the real messages of active agents to a pool (the last
+    :data:`POOL_SIZE`, each tagged with its episode index), then replaces each sent message:
+    ``"shuffled"`` by a pooled message from a different episode, drawn uniformly; ``"noise"`` by
+    a draw of N(mean_d, std_d) per dimension d, the running moments of all real messages seen.
+
+    Args:
+        kind: one of :data:`MESSAGE_CONTROLS`.
+        seed: seed of the control's own generator.
+    """
+
+    def __init__(self, kind: str, seed: int = 0) -> None:
+        if kind not in MESSAGE_CONTROLS:
+            raise ConfigError(f"message_control must be None or one of {MESSAGE_CONTROLS}, got {kind!r}")
+        self.kind = kind
+        self.rng = np.random.default_rng(seed)
+        self._pool: np.ndarray | None = None
+        self._tags = np.full(POOL_SIZE, -1, dtype=np.int64)
+        self._filled = 0
+        self._next = 0
+        self._count = 0
+        self._sum: np.ndarray | None = None
+        self._sumsq: np.ndarray | None = None
+
+    def apply(
+        self, messages: np.ndarray, sends: np.ndarray, active: np.ndarray, episode_index: np.ndarray
+    ) -> np.ndarray:
+        """(E, N, M) messages with every sent one (``sends`` (E, N)) replaced."""
+        env_i, agent_i = np.nonzero(active)
+        if (episode_index[env_i] < 0).any():
+            raise ConfigError(
+                "message controls need the env's episode indices: call CoopAgent.observe(infos) "
+                "after every reset and step"
+            )
+        self._add(messages[env_i, agent_i], episode_index[env_i])
+        out = messages.copy()
+        for e, a in zip(*np.nonzero(np.asarray(sends).astype(bool) & active)):
+            out[e, a] = self._replacement(int(episode_index[e]))
+        return out
+
+    def _add(self, rows: np.ndarray, tags: np.ndarray) -> None:
+        rows = rows.astype(np.float64)
+        if self._pool is None:
+            self._pool = np.zeros((POOL_SIZE, rows.shape[1]), dtype=np.float32)
+            self._sum = np.zeros(rows.shape[1])
+            self._sumsq = np.zeros(rows.shape[1])
+        self._count += len(rows)
+        self._sum += rows.sum(axis=0)
+        self._sumsq += (rows**2).sum(axis=0)
+        for row, tag in zip(rows, tags):
+            self._pool[self._next] = row
+            self._tags[self._next] = tag
+            self._next = (self._next + 1) % POOL_SIZE
+            self._filled = min(self._filled + 1, POOL_SIZE)
+
+    def _replacement(self, episode: int) -> np.ndarray:
+        if self.kind == "noise":
+            mean = self._sum / self._count
+            std = np.sqrt(np.maximum(self._sumsq / self._count - mean**2, 0.0))
+            return self.rng.normal(mean, std).astype(np.float32)
+        others = np.flatnonzero(self._tags[: self._filled] != episode)
+        if others.size == 0:
+            raise ConfigError(
+                "message_control='shuffled' needs messages from another episode: "
+                "evaluate at least two episodes with num_envs >= 2"
+            )
+        return self._pool[int(self.rng.choice(others))].copy()
 
 
 def _as_tensor(x: Any) -> Tensor:

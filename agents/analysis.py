@@ -1,14 +1,18 @@
-"""The paper's analyses on evaluation outputs: alignment, firing patterns, paired t-tests.
+"""The paper's analyses on evaluation outputs: firing patterns, confidence, alignment, tests.
 
-Inputs are the dictionaries :func:`agents.evaluation.evaluate_run` returns with
-``include_steps=True`` (or their ``"steps"`` part), so analyses read results, never a live
-env. Every comparison is paired by split episode index.
+Inputs are the dictionaries :func:`agents.evaluation.evaluate_run` returns (or their
+``"steps"`` part, as arrays or as the JSON lists with None for NaN), so analyses read results,
+never a live env. Every comparison is paired by the env's episode index. Every test result
+names its test under ``"test"``.
+
+Step indices are 0-based (step t is the agent's t-th action) except ``Gate@t``, which is
+1-based as in the paper's Table 4 (Gate@1 is the firing rate at the first action, t = 0).
 
 Hidden-state alignment (Section 5.4): at every step t of an episode, the cosine similarity of
-agent_0's and agent_1's GRU hidden states h(t) (a finished agent's state is its last one).
-Delta_t = mean over episodes of [cos_policy(t) - cos_none(t)], on the same episodes, over the
-steps that both runs reached (the episode still running in both); the cumulative gain is
-sum_t Delta_t.
+agent_0's and agent_1's GRU hidden states h(t) (a finished agent's state stays frozen at its
+last real one). Delta_t = mean over episodes of [cos_policy(t) - cos_none(t)], on the same
+episodes, over the steps that both runs reached (the episode still running in both); the
+cumulative gain is sum_t Delta_t.
 """
 
 from __future__ import annotations
@@ -20,108 +24,267 @@ from typing import Any
 import numpy as np
 from scipy import stats as sps
 
+from coopvln_env.errors import MetricsInputError
 
-def _steps(result: Mapping[str, Any]) -> dict[str, np.ndarray]:
+STEP_FLOAT_KEYS = ("cosine", "confidence", "entropy", "gate_probability")
+STEP_BOOL_KEYS = ("running", "active", "send", "eligible")
+EARLY, MID = (0, 2), (3, 6)
+PAIRED_T = "paired t-test (scipy.stats.ttest_rel)"
+WELCH_T = "Welch's t-test (scipy.stats.ttest_ind, equal_var=False)"
+MCNEMAR = "McNemar's exact test (scipy.stats.binomtest on discordant pairs, p=0.5, two-sided)"
+
+
+def load_steps(steps: Mapping[str, Any]) -> dict[str, Any]:
+    """The arrays of a ``"steps"`` dict (as returned, or read back from JSON)."""
+    out: dict[str, Any] = {}
+    for key, value in steps.items():
+        if key in STEP_FLOAT_KEYS or key == "hidden":
+            out[key] = np.array(value, dtype=np.float64)
+        elif key in STEP_BOOL_KEYS:
+            out[key] = np.array(value, dtype=bool)
+        elif key == "episode_index":
+            out[key] = np.array(value, dtype=np.int64)
+        else:
+            out[key] = list(value)
+    return out
+
+
+def _steps(result: Mapping[str, Any]) -> dict[str, Any]:
     steps = result.get("steps", result)
-    if "cosine" not in steps:
-        raise ValueError("need per-step records: evaluate_run(..., include_steps=True)")
-    return {k: np.asarray(v) for k, v in steps.items()}
+    if steps is None or "cosine" not in steps:
+        raise MetricsInputError("need per-step records: evaluate_run(...)['steps'] of a model-based policy")
+    return load_steps(steps)
 
 
-def _paired(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Row indices of the episodes present in both runs, in a common order."""
+def _paired(a: Mapping[str, Any], b: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """Row indices of the episodes present in both runs, in episode-index order."""
     ia = {int(e): i for i, e in enumerate(a["episode_index"])}
     ib = {int(e): i for i, e in enumerate(b["episode_index"])}
     common = sorted(set(ia) & set(ib))
     if not common:
-        raise ValueError("the two runs share no episode (evaluate them on the same split)")
+        raise MetricsInputError("the two runs share no episode (evaluate them on the same split)")
     return np.array([ia[e] for e in common]), np.array([ib[e] for e in common])
 
 
-def paired_ttest(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+def paired_ttest(a: Any, b: Any) -> dict[str, Any]:
     """Paired t-test of a vs b across episodes (pairs with a NaN are dropped).
 
     Returns:
-        ``{"t", "p", "n", "mean_diff"}``; t and p are NaN with fewer than two pairs or zero
-        variance of the differences.
+        ``{"test", "t", "p", "n", "mean_diff"}``; t and p are NaN with fewer than two pairs or
+        constant differences (e.g. identical runs).
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
     ok = np.isfinite(a) & np.isfinite(b)
     a, b = a[ok], b[ok]
     n = int(ok.sum())
-    diff = float(np.mean(a - b)) if n else float("nan")
-    if n < 2 or np.allclose(a - b, (a - b)[0]):
-        return {"t": float("nan"), "p": float("nan"), "n": n, "mean_diff": diff}
-    res = sps.ttest_rel(a, b)
-    return {"t": float(res.statistic), "p": float(res.pvalue), "n": n, "mean_diff": diff}
+    diff = float(np.mean(a - b)) if n else math.nan
+    out = {"test": PAIRED_T, "t": math.nan, "p": math.nan, "n": n, "mean_diff": diff}
+    if n >= 2 and not np.allclose(a - b, (a - b)[0], rtol=0.0, atol=0.0):
+        res = sps.ttest_rel(a, b)
+        out.update(t=float(res.statistic), p=float(res.pvalue))
+    return out
 
 
+def welch_ttest(a: Any, b: Any) -> dict[str, Any]:
+    """Welch's t-test of two unpaired samples (NaN dropped): ``{"test", "t", "p", "n_a", "n_b"}``."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    out = {"test": WELCH_T, "t": math.nan, "p": math.nan, "n_a": len(a), "n_b": len(b)}
+    if len(a) >= 2 and len(b) >= 2:
+        res = sps.ttest_ind(a, b, equal_var=False)
+        out.update(t=float(res.statistic), p=float(res.pvalue))
+    return out
+
+
+def _mean(x: np.ndarray) -> float | None:
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else None
+
+
+# ------------------------------------------------------------------ firing patterns
+def firing_patterns(result: Mapping[str, Any], max_step: int | None = None) -> dict[str, Any]:
+    """Firing statistics of one evaluation (Table 2 and the Gate@t of Table 4).
+
+    Returns:
+        ``sends``; ``share_steps_0_2`` / ``share_steps_3_6`` / ``share_steps_7_plus`` (shares
+        of all sends); ``rate_per_step`` (0-based t: sends / active agent-steps);
+        ``gate_at`` {"1": ..} and ``gate_at_eligible`` (1-based: sends / active, and sends /
+        eligible agent-steps); ``active_per_step``; ``firing_rate`` and
+        ``firing_rate_eligible``; ``messages_per_episode``; mean ``confidence`` / ``entropy``
+        at send and no-send (all active no-send steps; see :func:`confidence_at_send`).
+    """
+    s = _steps(result)
+    t_max = s["active"].shape[1] if max_step is None else min(s["active"].shape[1], max_step + 1)
+    act, elig = s["active"][:, :t_max], s["eligible"][:, :t_max]
+    snd = s["send"][:, :t_max] & act
+    total = int(snd.sum())
+    per_t = snd.sum(axis=(0, 2))
+    active_t, eligible_t = act.sum(axis=(0, 2)), elig.sum(axis=(0, 2))
+
+    def share(lo: int, hi: int | None) -> float:
+        return float(per_t[lo : (hi + 1 if hi is not None else None)].sum() / total) if total else 0.0
+
+    rate = (per_t / np.maximum(active_t, 1)).tolist()
+    rate_eligible = (per_t / np.maximum(eligible_t, 1)).tolist()
+    conf, ent = s["confidence"][:, :t_max], s["entropy"][:, :t_max]
+    silent = act & ~snd
+    return {
+        "sends": total,
+        "share_steps_0_2": share(*EARLY),
+        "share_steps_3_6": share(*MID),
+        "share_steps_7_plus": share(MID[1] + 1, None),
+        "rate_per_step": rate,
+        "gate_at": {str(t + 1): r for t, r in enumerate(rate)},
+        "gate_at_eligible": {str(t + 1): r for t, r in enumerate(rate_eligible)},
+        "active_per_step": active_t.astype(int).tolist(),
+        "firing_rate": float(total / max(int(act.sum()), 1)),
+        "firing_rate_eligible": float(total / max(int(elig.sum()), 1)),
+        "messages_per_episode": float(total / max(len(act), 1)),
+        "confidence_send": _mean(conf[snd]),
+        "confidence_no_send": _mean(conf[silent]),
+        "entropy_send": _mean(ent[snd]),
+        "entropy_no_send": _mean(ent[silent]),
+    }
+
+
+def confidence_at_send(result: Mapping[str, Any]) -> dict[str, Any]:
+    """Confidence (max softmax of the moves) at send vs no-send, with the confounds apart.
+
+    Pooling every no-send step mixes in steps where no send was possible (budget spent), so
+    the send steps are compared with all active no-send steps, with the *eligible* no-send
+    steps (active, budget left) and, within each step index t, with the eligible no-send steps
+    of that t. Each comparison is :func:`welch_ttest` (send and no-send steps are not pairs).
+    """
+    s = _steps(result)
+    act, conf = s["active"], s["confidence"]
+    snd = s["send"] & act
+    silent, silent_eligible = act & ~snd, s["eligible"] & act & ~snd
+    per_step = []
+    for t in range(act.shape[1]):
+        a, b = conf[:, t][snd[:, t]], conf[:, t][silent_eligible[:, t]]
+        if a.size or b.size:
+            per_step.append({"step": t, "send": _mean(a), "no_send_eligible": _mean(b), **welch_ttest(a, b)})
+    return {
+        "test": WELCH_T,
+        "send": _mean(conf[snd]),
+        "no_send": _mean(conf[silent]),
+        "no_send_eligible": _mean(conf[silent_eligible]),
+        "vs_no_send": welch_ttest(conf[snd], conf[silent]),
+        "vs_eligible_no_send": welch_ttest(conf[snd], conf[silent_eligible]),
+        "per_step": per_step,
+    }
+
+
+def active_agents(result: Mapping[str, Any]) -> dict[str, Any]:
+    """How many agents still act at each step t (a confound of "early" firing).
+
+    Returns:
+        ``episodes_running`` (episodes with any agent active at t), ``mean_active`` (active
+        agents per running episode) and ``share_active`` (per agent index, the share of all
+        episodes where that agent is active at t).
+    """
+    s = _steps(result)
+    act = s["active"]
+    running = act.any(axis=2)
+    count = running.sum(axis=0)
+    return {
+        "episodes_running": count.astype(int).tolist(),
+        "mean_active": [
+            float(act[:, t][running[:, t]].sum(axis=1).mean()) if count[t] else 0.0
+            for t in range(act.shape[1])
+        ],
+        "share_active": {
+            f"agent_{k}": act[:, :, k].mean(axis=0).tolist() if len(act) else [] for k in range(act.shape[2])
+        },
+    }
+
+
+# ----------------------------------------------------------------- alignment
 def hidden_state_alignment(with_comm: Mapping[str, Any], no_comm: Mapping[str, Any]) -> dict[str, Any]:
-    """Per-step alignment gain of a communication policy over the no-comm run.
+    """Per-step alignment gain of a communication policy over the no-comm run (Tables 3, 4).
 
     Args:
-        with_comm: evaluate_run output (``include_steps=True``) of the policy.
-        no_comm: the same for ``policy="none"`` on the same split.
+        with_comm: evaluate_run output of the policy.
+        no_comm: the same for ``policy="none"`` on the same split (an independent run).
 
     Returns:
         ``similarity`` and ``similarity_none`` (mean cosine per step over paired episodes),
-        ``delta`` (per step), ``cumulative`` (running sum of delta), ``total`` (sum of delta),
-        ``n`` (paired episodes per step), ``ttest`` (paired t-test per step), and
-        ``per_transmission`` (total / mean messages per episode, the paper's efficiency).
+        ``delta`` (Delta_t), ``cumulative`` (running sum), ``total`` (sum_t Delta_t), ``n``
+        (paired episodes per step), ``ttest`` (:func:`paired_ttest` per step), ``test``,
+        ``messages_per_episode`` and ``per_transmission`` (total / messages per episode).
     """
     a, b = _steps(with_comm), _steps(no_comm)
     ra, rb = _paired(a, b)
-    ca, cb = a["cosine"][ra].astype(np.float64), b["cosine"][rb].astype(np.float64)
-    t_max = min(ca.shape[1], cb.shape[1])
-    ca, cb = ca[:, :t_max], cb[:, :t_max]
+    t_max = min(a["cosine"].shape[1], b["cosine"].shape[1])
+    ca, cb = a["cosine"][ra, :t_max], b["cosine"][rb, :t_max]
     both = np.isfinite(ca) & np.isfinite(cb)
-    sim, sim0, delta, n, tests = [], [], [], [], []
-    for t in range(t_max):
+    n = both.sum(axis=0)
+    cut = int(np.flatnonzero(n)[-1]) + 1 if n.any() else 0
+    sim, sim0, delta, tests = [], [], [], []
+    for t in range(cut):
         m = both[:, t]
-        n.append(int(m.sum()))
-        if not m.any():
-            sim.append(float("nan"))
-            sim0.append(float("nan"))
-            delta.append(0.0)
-            tests.append({"t": float("nan"), "p": float("nan"), "n": 0, "mean_diff": float("nan")})
-            continue
-        sim.append(float(ca[m, t].mean()))
-        sim0.append(float(cb[m, t].mean()))
-        delta.append(float((ca[m, t] - cb[m, t]).mean()))
+        sim.append(float(ca[m, t].mean()) if m.any() else math.nan)
+        sim0.append(float(cb[m, t].mean()) if m.any() else math.nan)
+        delta.append(float((ca[m, t] - cb[m, t]).mean()) if m.any() else 0.0)
         tests.append(paired_ttest(ca[m, t], cb[m, t]))
-    last = max((t for t in range(t_max) if n[t] > 0), default=-1)
-    cut = last + 1
-    cumulative = np.cumsum(delta[:cut]).tolist()
+    cumulative = np.cumsum(delta).tolist()
     total = float(cumulative[-1]) if cumulative else 0.0
-    sends = a["send"][ra].sum(axis=(1, 2)) if "send" in a else None
-    msgs = float(sends.mean()) if sends is not None else float("nan")
+    msgs = float((a["send"][ra] & a["active"][ra]).sum(axis=(1, 2)).mean())
     return {
-        "similarity": sim[:cut],
-        "similarity_none": sim0[:cut],
-        "delta": delta[:cut],
+        "test": PAIRED_T,
+        "similarity": sim,
+        "similarity_none": sim0,
+        "delta": delta,
         "cumulative": cumulative,
         "total": total,
-        "n": n[:cut],
-        "ttest": tests[:cut],
+        "n": n[:cut].astype(int).tolist(),
+        "ttest": tests,
         "messages_per_episode": msgs,
-        "per_transmission": total / msgs if msgs and math.isfinite(msgs) and msgs > 0 else float("nan"),
+        "per_transmission": total / msgs if msgs > 0 else math.nan,
     }
+
+
+def compare_policies(
+    a: Mapping[str, Any], b: Mapping[str, Any], steps: tuple[int, ...] = (1, 2, 5)
+) -> dict[str, Any]:
+    """Paired t-tests of two policies' hidden-state cosine on the same episodes.
+
+    ``step{t}`` compares cos(t) per episode (learned vs random at step 5 is the paper's);
+    ``cumulative`` compares, per episode, the sum of cos(t) over the steps both runs reached
+    (against the same ``none`` run this is the per-episode sum_t Delta_t difference).
+    """
+    sa, sb = _steps(a), _steps(b)
+    ra, rb = _paired(sa, sb)
+    t_max = min(sa["cosine"].shape[1], sb["cosine"].shape[1])
+    ca, cb = sa["cosine"][ra, :t_max], sb["cosine"][rb, :t_max]
+    out: dict[str, Any] = {"test": PAIRED_T}
+    for t in steps:
+        if t < t_max:
+            out[f"step{t}"] = paired_ttest(ca[:, t], cb[:, t])
+    both = np.isfinite(ca) & np.isfinite(cb)
+    out["cumulative"] = paired_ttest(np.where(both, ca, 0.0).sum(axis=1), np.where(both, cb, 0.0).sum(axis=1))
+    return out
 
 
 def alignment_table(
     results: Mapping[str, Mapping[str, Any]], baseline: str = "none"
-) -> dict[str, dict[str, float]]:
+) -> dict[str, dict[str, Any]]:
     """Cumulative alignment gain of every policy against ``results[baseline]`` (Table 3).
 
-    Also gives each policy's per-transmission efficiency and, per policy, the paired t-test at
-    steps 1, 2 and 5 against the baseline and against ``random`` when present.
+    Also gives each policy's per-transmission efficiency, Delta and its paired t-test at steps
+    1, 2 and 5, and the comparison with ``random`` when present.
     """
     base = results[baseline]
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for name, res in results.items():
         al = hidden_state_alignment(res, base)
-        row: dict[str, Any] = {"total": al["total"], "per_transmission": al["per_transmission"]}
+        row: dict[str, Any] = {
+            "total": al["total"],
+            "per_transmission": al["per_transmission"],
+            "test": PAIRED_T,
+        }
         for t in (1, 2, 5):
             if t < len(al["ttest"]):
                 row[f"delta_step{t}"] = al["delta"][t]
@@ -132,60 +295,52 @@ def alignment_table(
     return out
 
 
-def compare_policies(
-    a: Mapping[str, Any], b: Mapping[str, Any], steps: tuple[int, ...] = (1, 2, 5)
+# ------------------------------------------------------------------ outcomes
+def _outcomes(result: Mapping[str, Any], agent: str, metric: str) -> dict[int, float]:
+    rows = result.get("per_episode")
+    if rows is None:
+        raise MetricsInputError("need evaluate_run(...)['per_episode']")
+    return {int(r["episode_index"]): float(r["agents"][agent][metric]) for r in rows}
+
+
+def paired_outcome_test(
+    a: Mapping[str, Any], b: Mapping[str, Any], agent: str = "agent_0", metric: str = "SPL"
 ) -> dict[str, Any]:
-    """Paired t-test of two policies' hidden-state cosine at the given steps (same episodes)."""
-    sa, sb = _steps(a), _steps(b)
-    ra, rb = _paired(sa, sb)
-    out = {}
-    for t in steps:
-        if t < sa["cosine"].shape[1] and t < sb["cosine"].shape[1]:
-            out[f"step{t}"] = paired_ttest(sa["cosine"][ra, t], sb["cosine"][rb, t])
-    return out
-
-
-def firing_patterns(result: Mapping[str, Any], max_step: int | None = None) -> dict[str, Any]:
-    """Firing statistics of one evaluation: rate per step, early/mid/late shares, confidence.
-
-    Recomputed from the per-step records when present (so that any step window can be
-    asked), else taken from ``result["gate"]``.
-    """
-    if "steps" not in result and "cosine" not in result:
-        return dict(result.get("gate", {}))
-    s = _steps(result)
-    act = s["active"].astype(bool)
-    snd = s["send"].astype(bool) & act
-    t_max = act.shape[1] if max_step is None else min(act.shape[1], max_step + 1)
-    act, snd = act[:, :t_max], snd[:, :t_max]
-    total = int(snd.sum())
-    per_t = snd.sum(axis=(0, 2))
-
-    def share(lo: int, hi: int | None) -> float:
-        return float(per_t[lo : (hi + 1 if hi is not None else None)].sum() / total) if total else 0.0
-
-    conf = s["confidence"][:, :t_max]
-    ent = s["entropy"][:, :t_max]
+    """:func:`paired_ttest` of a per-episode metric between two evaluations, by episode index."""
+    oa, ob = _outcomes(a, agent, metric), _outcomes(b, agent, metric)
+    common = sorted(set(oa) & set(ob))
     return {
-        "rate_per_step": (per_t / np.maximum(act.sum(axis=(0, 2)), 1)).tolist(),
-        "share_steps_0_2": share(0, 2),
-        "share_steps_3_6": share(3, 6),
-        "share_steps_7_plus": share(7, None),
-        "confidence_send": float(np.nanmean(conf[snd])) if snd.any() else None,
-        "confidence_no_send": float(np.nanmean(conf[act & ~snd])) if (act & ~snd).any() else None,
-        "confidence_ttest": _unpaired(conf[snd], conf[act & ~snd]),
-        "entropy_send": float(np.nanmean(ent[snd])) if snd.any() else None,
-        "entropy_no_send": float(np.nanmean(ent[act & ~snd])) if (act & ~snd).any() else None,
-        "messages_per_episode": float(total / max(len(act), 1)),
-        "sends": total,
+        "metric": metric,
+        "agent": agent,
+        **paired_ttest([oa[e] for e in common], [ob[e] for e in common]),
     }
 
 
-def _unpaired(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
-    """Welch's t-test (confidence at send vs no-send steps are not paired samples)."""
-    a = a[np.isfinite(a)]
-    b = b[np.isfinite(b)]
-    if len(a) < 2 or len(b) < 2:
-        return {"t": float("nan"), "p": float("nan")}
-    res = sps.ttest_ind(a, b, equal_var=False)
-    return {"t": float(res.statistic), "p": float(res.pvalue)}
+def discordant_pairs(
+    policy: Mapping[str, Any], baseline: Mapping[str, Any], agent: str = "agent_0", metric: str = "SR"
+) -> dict[str, Any]:
+    """Episodes whose success a policy changes against ``baseline`` (e.g. ``none``), with McNemar.
+
+    Returns:
+        ``n`` (paired episodes), ``gained`` (success only with the policy), ``lost`` (only
+        without), their episode indices, ``discordant`` = gained + lost, and ``p`` of the exact
+        McNemar test (1.0 with no discordant pair).
+    """
+    op, ob = _outcomes(policy, agent, metric), _outcomes(baseline, agent, metric)
+    common = sorted(set(op) & set(ob))
+    gained = [e for e in common if op[e] > 0.5 >= ob[e]]
+    lost = [e for e in common if ob[e] > 0.5 >= op[e]]
+    k = len(gained) + len(lost)
+    p = float(sps.binomtest(len(gained), k, 0.5).pvalue) if k else 1.0
+    return {
+        "test": MCNEMAR,
+        "metric": metric,
+        "agent": agent,
+        "n": len(common),
+        "gained": len(gained),
+        "lost": len(lost),
+        "discordant": k,
+        "p": p,
+        "episodes_gained": gained,
+        "episodes_lost": lost,
+    }

@@ -2,13 +2,19 @@
 
     coopvln data stats   [world flags] [--json]
     coopvln eval         [world flags] --policy NAME [--run RUN_DIR] [--split S] [--budget B] [--json]
+                         (NAME without --run: stop | random-walk; with --run: a gate, or all)
     coopvln train        [world flags] [--budget B] [--seed S] [--out RUN_DIR] [--phases 1,2,3] [--quick]
     coopvln score        [world flags] --submission FILE [--split S] [--agent agent_k]
-    coopvln bench env    [--json] [--quick]
+    coopvln bench env    [--json] [--quick] [--connectivity DIR --r2r DIR]
 
-World flags, shared by every command: ``--world procedural|r2r``, ``--world-seed N``,
-``--connectivity DIR``, ``--r2r DIR``, ``--features geometric|FILE``, ``--feature-dtype``.
+World flags, taken by ``data stats``, ``eval``, ``train`` and ``score`` (``data stats`` without the
+feature flags): ``--world procedural|r2r``, ``--world-seed N``, ``--connectivity DIR``, ``--r2r DIR``,
+``--features geometric|FILE``, ``--feature-dtype``; ``coopvln_env.worlds.world_kind`` checks them.
+``bench env`` takes only ``--connectivity``/``--r2r`` (default: under ``$COOPVLN_DATA``).
 torch is imported only by the commands that need a model (``train``, ``eval --run``).
+
+Errors of ``coopvln_env.errors.CoopVLNError`` (bad input) print one line and exit 2, as argparse
+usage errors do; anything else is a bug and shows its traceback (exit 1).
 """
 
 from __future__ import annotations
@@ -21,7 +27,8 @@ from pathlib import Path
 
 from coopvln_env.errors import CoopVLNError
 
-MODEL_FREE = ("stop", "random")
+MODEL_FREE = ("stop", "random-walk")
+"""Policies ``eval`` runs without ``--run``: never move, or the uniform random walk."""
 
 
 def _add_world_flags(p: argparse.ArgumentParser, features: bool = True) -> None:
@@ -51,13 +58,11 @@ def _add_world_flags(p: argparse.ArgumentParser, features: bool = True) -> None:
 
 
 def _load_world(args, splits=None):
+    """The world named by the world flags (``load_world`` checks them)."""
     from coopvln_env.worlds import load_world
 
-    world = args.world
-    if world == "procedural" and (args.connectivity or args.r2r):
-        raise CoopVLNError("--world procedural cannot be combined with --connectivity/--r2r")
     return load_world(
-        world,
+        args.world,
         world_seed=args.world_seed,
         connectivity_dir=args.connectivity,
         r2r_dir=args.r2r,
@@ -83,12 +88,10 @@ def _emit(obj, as_json: bool, text: str) -> None:
 # ------------------------------------------------------------------ data stats
 def cmd_data_stats(args) -> int:
     from coopvln_env.stats import format_stats, world_stats
+    from coopvln_env.worlds import world_kind
 
-    if args.world == "procedural" and (args.connectivity or args.r2r):
-        raise CoopVLNError("--world procedural cannot be combined with --connectivity/--r2r")
-    if args.connectivity or args.r2r or args.world == "r2r":
-        if args.world == "r2r" and not (args.connectivity or args.r2r):
-            raise CoopVLNError("--world r2r needs --connectivity DIR and/or --r2r DIR")
+    # Statistics read whichever of the real directories is given, hence need_both=False.
+    if world_kind(args.world, args.connectivity, args.r2r, need_both=False) == "r2r":
         stats = world_stats(args.connectivity, args.r2r, name="r2r")
     else:
         from coopvln_env.procedural import ProceduralConfig, ensure_procedural_world
@@ -114,74 +117,82 @@ def _format_eval(result: dict) -> str:
 
 def cmd_eval(args) -> int:
     if args.run is None:
-        if args.policy not in MODEL_FREE:
-            raise CoopVLNError(
-                f"--policy {args.policy} needs a trained model: pass --run RUN_DIR (model-free policies: {MODEL_FREE})"
-            )
-        from coopvln_env.closed_loop import MODEL_FREE_POLICIES, evaluate_policy, write_trajectories
+        return _eval_model_free(args)
+    return _eval_run(args)
 
-        world = _load_world(args, splits=None)
-        policy = (
-            MODEL_FREE_POLICIES[args.policy]()
-            if args.policy == "stop"
-            else MODEL_FREE_POLICIES[args.policy](args.seed)
+
+def _eval_model_free(args) -> int:
+    """``eval`` without ``--run``: a policy that needs no model, on every episode of the split."""
+    if args.policy == "random":
+        raise CoopVLNError(
+            "--policy random is the trained run's random gate (sends at the learned gate's rate): "
+            "pass --run RUN_DIR, or use --policy random-walk for the model-free random walk"
         )
-        res = evaluate_policy(
+    if args.policy not in MODEL_FREE:
+        raise CoopVLNError(
+            f"--policy {args.policy} needs a trained model: pass --run RUN_DIR (model-free policies: {MODEL_FREE})"
+        )
+    from coopvln_env.closed_loop import RandomWalkPolicy, StopPolicy, evaluate_policy, write_trajectories
+
+    world = _load_world(args, splits=None)
+    policy = StopPolicy() if args.policy == "stop" else RandomWalkPolicy(args.seed)
+    res = evaluate_policy(
+        world,
+        policy,
+        split=args.split,
+        budget=args.budget,
+        num_envs=args.num_envs,
+        seed=args.seed,
+        num_agents=args.num_agents,
+    )
+    if args.out:
+        write_trajectories(res, world, args.out)
+    out = {**res.to_json(), "policy": args.policy}
+    _emit(out, args.json, _format_eval(out))
+    return 0
+
+
+def _eval_run(args) -> int:
+    """``eval --run``: a trained run with one gating policy, or every gate as a table."""
+    from agents.evaluation import POLICIES, evaluate_run
+    from agents.gating import GATE_NAMES
+
+    if args.policy != "all" and args.policy not in POLICIES:
+        raise CoopVLNError(f"unknown policy {args.policy!r}; choose one of {list(POLICIES)} or 'all'")
+    world = _load_world(args, splits=None)
+    if args.policy == "all":
+        # Every heuristic gate, plus the trained gate this run has (hindsight MLP or REINFORCE head).
+        from agents.training import TrainConfig
+
+        trained = TrainConfig.load(Path(args.run) / "config.json").gate_kind
+        names = [g for g in GATE_NAMES if g not in ("learned", "reinforce") or g == trained]
+    else:
+        names = [args.policy]
+    results = {}
+    for name in names:
+        out_dir = (
+            None if args.out is None else (Path(args.out) / name if args.policy == "all" else Path(args.out))
+        )
+        results[name] = evaluate_run(
             world,
-            policy,
-            split=args.split,
+            args.run,
+            policy=name,
             budget=args.budget,
+            split=args.split,
             num_envs=args.num_envs,
             seed=args.seed,
-            num_agents=args.num_agents,
+            out_dir=out_dir,
+            device=args.device,
         )
-        if args.out:
-            write_trajectories(res, world, args.out)
-        out = {**res.to_json(), "policy": args.policy}
-    else:
-        from agents.evaluation import POLICIES, evaluate_run
-        from agents.gating import GATE_NAMES
-
-        if args.policy != "all" and args.policy not in POLICIES:
-            raise CoopVLNError(f"unknown policy {args.policy!r}; choose one of {list(POLICIES)} or 'all'")
-        world = _load_world(args, splits=None)
-        if args.policy == "all":
-            # Every heuristic gate, plus the trained gate this run has (hindsight MLP or REINFORCE head).
-            from agents.training import TrainConfig
-
-            trained = TrainConfig.load(Path(args.run) / "config.json").gate_kind
-            names = [g for g in GATE_NAMES if g not in ("learned", "reinforce") or g == trained]
-        else:
-            names = [args.policy]
-        results = {}
-        for name in names:
-            out_dir = (
-                None
-                if args.out is None
-                else (Path(args.out) / name if args.policy == "all" else Path(args.out))
-            )
-            results[name] = evaluate_run(
-                world,
-                args.run,
-                policy=name,
-                budget=args.budget,
-                split=args.split,
-                num_envs=args.num_envs,
-                seed=args.seed,
-                out_dir=out_dir,
-                device=args.device,
-            )
-        if args.policy != "all":
-            out = results[args.policy]
-            _emit(out, args.json, _format_eval(out))
-            return 0
-        _emit(
-            {"split": args.split, "budget": args.budget, "policies": results},
-            args.json,
-            _format_policy_table(results),
-        )
+    if args.policy != "all":
+        out = results[args.policy]
+        _emit(out, args.json, _format_eval(out))
         return 0
-    _emit(out, args.json, _format_eval(out))
+    _emit(
+        {"split": args.split, "budget": args.budget, "policies": results},
+        args.json,
+        _format_policy_table(results),
+    )
     return 0
 
 
@@ -211,22 +222,24 @@ def _format_policy_table(results: dict) -> str:
 
 # ----------------------------------------------------------------------- train
 def cmd_train(args) -> int:
+    """``train``: the three phases into ``--out``; progress on stderr (bar or one line per unit)."""
     import dataclasses
 
     from agents.training import TrainConfig, train
 
+    try:
+        phases = tuple(int(p) for p in args.phases.split(",") if p.strip())
+    except ValueError:
+        phases = (0,)
+    if not phases or any(p not in (1, 2, 3) for p in phases):
+        raise CoopVLNError(f"--phases takes a comma list of 1, 2, 3; got {args.phases!r}")
     world = _load_world(args, splits=None)
     cfg = TrainConfig.quick() if args.quick else TrainConfig()
     changes = {"budget": args.budget, "seed": args.seed, "gate_kind": args.gate, "device": args.device}
-    if args.phase1_mode is not None:
-        changes["phase1_mode"] = args.phase1_mode
-    if args.student_action is not None:
-        changes["student_action"] = args.student_action
+    for flag in ("phase1_mode", "student_action", "threads", "gate_loss"):
+        if getattr(args, flag) is not None:
+            changes[flag] = getattr(args, flag)
     cfg = dataclasses.replace(cfg, **changes)
-    phases = tuple(int(p) for p in args.phases.split(",") if p.strip())
-    bad = [p for p in phases if p not in (1, 2, 3)]
-    if bad:
-        raise CoopVLNError(f"--phases takes a comma list of 1, 2, 3; got {args.phases!r}")
     run_dir = train(world, cfg, args.out, phases=phases)
     print(f"run directory: {run_dir}")
     return 0
@@ -238,8 +251,10 @@ def cmd_score(args) -> int:
     from coopvln_env.metrics import score_submission
 
     world = _load_world(args, splits=[args.split])
-    k = int(args.agent.rsplit("_", 1)[-1]) if args.agent.startswith("agent_") else None
-    if k is None or not 0 <= k < args.num_agents:
+    from coopvln_env.agent_ids import agent_index
+
+    k = agent_index(args.agent)
+    if not 0 <= k < args.num_agents:
         raise CoopVLNError(f"--agent must be one of agent_0..agent_{args.num_agents - 1}, got {args.agent!r}")
     scores = score_submission(
         args.submission, agent_episodes(world, args.split, k, args.num_agents), world.graphs
@@ -268,33 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true", help="print one JSON object")
     st.set_defaults(func=cmd_data_stats)
 
-    ev = sub.add_parser("eval", help="closed-loop evaluation of a policy")
-    _add_world_flags(ev)
-    ev.add_argument(
-        "--policy",
-        default="stop",
-        help="stop | random (model-free: never move / uniform random walk), or with --run a gate: "
-        "learned | random | entropy | always | none | late | reinforce, or 'all' for a table of every gate",
-    )
-    ev.add_argument(
-        "--run",
-        default=None,
-        metavar="RUN_DIR",
-        help="a training run directory (for the model-based policies)",
-    )
-    ev.add_argument("--split", default="val_unseen")
-    ev.add_argument(
-        "--budget", type=_budget, default=3, help="transmissions per agent per episode; 'none' for unlimited"
-    )
-    ev.add_argument("--num-agents", type=int, default=2)
-    ev.add_argument("--num-envs", type=int, default=64, help="episodes stepped together")
-    ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument(
-        "--out", default=None, metavar="DIR", help="write per-agent trajectories in the R2R submission format"
-    )
-    ev.add_argument("--device", default="cpu", help="torch device for --run models, e.g. cpu or cuda")
-    ev.add_argument("--json", action="store_true", help="print one JSON object")
-    ev.set_defaults(func=cmd_eval)
+    _add_eval_parser(sub)
 
     tr = sub.add_parser("train", help="the three-phase hindsight-gating pipeline")
     _add_world_flags(tr)
@@ -328,8 +317,60 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="how student-forcing rollouts pick their move",
     )
+    tr.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="torch CPU threads (default 1: safe when several jobs share the cores)",
+    )
+    tr.add_argument(
+        "--gate-loss",
+        choices=("balanced", "plain"),
+        default=None,
+        help="phase-2 gate BCE: class-balanced (default) or the paper's plain BCE (ablation)",
+    )
     tr.set_defaults(func=cmd_train)
 
+    _add_score_parser(sub)
+    _add_bench_parser(sub)
+    from agents.benchmark.commands import register as register_benchmark
+
+    register_benchmark(sub)
+    return p
+
+
+def _add_eval_parser(sub) -> None:
+    ev = sub.add_parser("eval", help="closed-loop evaluation of a policy")
+    _add_world_flags(ev)
+    ev.add_argument(
+        "--policy",
+        default="stop",
+        help="without --run: stop | random-walk (never move / uniform random walk); with --run a gate: "
+        "learned | random | entropy | always | none | late | reinforce, or 'all' for a table of every gate",
+    )
+    ev.add_argument(
+        "--run",
+        default=None,
+        metavar="RUN_DIR",
+        help="a training run directory (for the model-based policies)",
+    )
+    ev.add_argument("--split", default="val_unseen")
+    ev.add_argument(
+        "--budget", type=_budget, default=3, help="transmissions per agent per episode; 'none' for unlimited"
+    )
+    ev.add_argument("--num-agents", type=int, default=2)
+    ev.add_argument("--num-envs", type=int, default=64, help="episodes stepped together")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument(
+        "--out", default=None, metavar="DIR", help="write per-agent trajectories in the R2R submission format"
+    )
+    ev.add_argument("--device", default="cpu", help="torch device for --run models, e.g. cpu or cuda")
+    ev.add_argument("--json", action="store_true", help="print one JSON object")
+    ev.set_defaults(func=cmd_eval)
+
+
+def _add_score_parser(sub) -> None:
     sc = sub.add_parser("score", help="score an R2R submission file offline")
     _add_world_flags(sc)
     sc.add_argument("--submission", required=True, metavar="FILE")
@@ -339,18 +380,22 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--json", action="store_true")
     sc.set_defaults(func=cmd_score)
 
+
+def _add_bench_parser(sub) -> None:
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command", required=True)
     be = bench.add_parser("env", help="environment throughput against a naive reference and memcpy")
     be.add_argument("--json", action="store_true", help="print a JSON list of rows")
     be.add_argument("--quick", action="store_true", help="fewer steps per row (smoke test)")
     be.add_argument(
-        "--connectivity", default=None, metavar="DIR", help="real graphs (default: ../shared/data if present)"
+        "--connectivity",
+        default=None,
+        metavar="DIR",
+        help="real graphs (default: $COOPVLN_DATA/matterport/connectivity when set)",
     )
     be.add_argument(
-        "--r2r", default=None, metavar="DIR", help="real R2R splits (default: ../shared/data if present)"
+        "--r2r", default=None, metavar="DIR", help="real R2R splits (default: $COOPVLN_DATA/r2r when set)"
     )
     be.set_defaults(func=cmd_bench_env)
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -360,8 +405,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(args.func(args) or 0)
-    except (CoopVLNError, ValueError, FileNotFoundError) as e:
-        # Bad input or a run directory that does not fit the request; -v shows the traceback.
+    except CoopVLNError as e:
+        # Raised on purpose (bad input, a run directory that does not fit); -v shows the traceback.
+        # Anything else is a bug: its traceback and exit 1 are what a report needs.
         if args.verbose:
             logging.exception("coopvln failed")
         print(f"coopvln: error: {e}", file=sys.stderr)

@@ -18,8 +18,9 @@ import numpy as np
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.data.episodes import Episode, agent_start_indices
-from coopvln_env.metrics import aggregate, episode_metrics, write_submission
 from coopvln_env.graph.geometry import VIEW_ELEVATIONS, VIEW_HEADINGS
+from coopvln_env.metrics import aggregate, communication_by_agent, episode_metrics, write_submission
+from coopvln_env.worlds import World
 
 
 class BatchedPolicy(Protocol):
@@ -46,8 +47,12 @@ class StopPolicy:
         return out
 
 
-class RandomPolicy:
-    """Uniform over the legal moves (candidates and STOP); never sends. Seeded."""
+class RandomWalkPolicy:
+    """A model-free random walk: uniform over the legal moves (candidates and STOP); never sends. Seeded.
+
+    Not to be confused with the ``random`` gate of ``agents`` (a trained navigator whose sends
+    fire at random at a matched rate).
+    """
 
     def __init__(self, seed: int = 0) -> None:
         self.rng = np.random.default_rng(seed)
@@ -65,7 +70,8 @@ class RandomPolicy:
         return out
 
 
-MODEL_FREE_POLICIES = {"stop": StopPolicy, "random": RandomPolicy}
+MODEL_FREE_POLICIES = {"stop": StopPolicy, "random-walk": RandomWalkPolicy}
+"""The policies ``coopvln eval`` runs without a trained model, by CLI name."""
 
 
 @dataclass
@@ -106,7 +112,7 @@ class EvaluationResult:
 
 
 def evaluate_policy(
-    world,
+    world: World,
     policy: BatchedPolicy,
     *,
     split: str = "val_unseen",
@@ -120,7 +126,7 @@ def evaluate_policy(
 
     Args:
         world: a loaded World.
-        policy: a BatchedPolicy (e.g. ``agents.CoopAgent`` or :class:`RandomPolicy`).
+        policy: a BatchedPolicy (e.g. ``agents.CoopAgent`` or :class:`RandomWalkPolicy`).
         split: episode split.
         budget: transmissions per agent per episode (None: unlimited).
         num_envs: episodes stepped together.
@@ -148,6 +154,7 @@ def evaluate_policy(
         padded = np.concatenate([idx, np.full(e - valid, idx[-1])])
         obs, info = core.reset(options={"episode_indices": padded})
         policy.reset(np.ones(e, dtype=bool))
+        _tell(policy, info)
         traj = [[[int(v)] for v in row] for row in info["viewpoint"]]
         views = [[[int(v)] for v in row] for row in info["view_index"]]
         sent = [[[] for _ in range(n)] for _ in range(e)]
@@ -156,6 +163,7 @@ def evaluate_policy(
         while info["active"].any():
             actions = policy.act(obs)
             obs, _, _, _, info = core.step(actions)
+            _tell(policy, info)
             vp, vi, tx = info["viewpoint"], info["view_index"], info["transmitted"]
             blocked += info["send_blocked"]
             for env_i, agent_i in zip(*np.nonzero(tx)):
@@ -183,13 +191,24 @@ def evaluate_policy(
     return _score(world, core, records, split, budget)
 
 
+def _tell(policy: BatchedPolicy, info: dict[str, np.ndarray]) -> None:
+    """Hand the env's infos to a policy with the optional ``observe(infos)`` hook.
+
+    A policy that records per-step data labels it with ``infos["episode_index"]`` (and the
+    env's own ``transmitted``) this way, instead of inferring episodes from batch order.
+    """
+    observe = getattr(policy, "observe", None)
+    if observe is not None:
+        observe(info)
+
+
 def agent_reference(episode: Episode, agent: int, num_agents: int) -> tuple[str, ...]:
     """Agent ``agent``'s own reference sub-path ``path[floor(k*T/N):]``."""
     return episode.path[agent_start_indices(len(episode.path), num_agents)[agent] :]
 
 
 def _score(
-    world, core: VectorCoopVLN, records: list[EpisodeRecord], split: str, budget: int | None
+    world: World, core: VectorCoopVLN, records: list[EpisodeRecord], split: str, budget: int | None
 ) -> EvaluationResult:
     n = core.num_agents
     episodes = core.episodes
@@ -208,11 +227,7 @@ def _score(
     sent = np.array([[len(s) for s in r.sent_steps] for r in records]).reshape(-1, n)
     steps = np.array([r.steps for r in records]).reshape(-1, n)
     messages = {
-        "total": int(sent.sum()),
-        "per_episode": {a: float(sent[:, i].mean()) if len(sent) else 0.0 for i, a in enumerate(core.agents)},
-        "per_step": {
-            a: float(sent[:, i].sum() / max(steps[:, i].sum(), 1)) for i, a in enumerate(core.agents)
-        },
+        **communication_by_agent(sent, steps, core.agents),
         "blocked": int(sum(sum(r.blocked) for r in records)),
     }
     return EvaluationResult(
@@ -227,7 +242,7 @@ def _score(
     )
 
 
-def write_trajectories(result: EvaluationResult, world, out_dir: str | Path) -> list[Path]:
+def write_trajectories(result: EvaluationResult, world: World, out_dir: str | Path) -> list[Path]:
     """One R2R submission file per agent: ``{out_dir}/{split}_{agent}.json``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -245,7 +260,7 @@ def write_trajectories(result: EvaluationResult, world, out_dir: str | Path) -> 
     return paths
 
 
-def agent_episodes(world, split: str, agent: int, num_agents: int) -> list[Episode]:
+def agent_episodes(world: World, split: str, agent: int, num_agents: int) -> list[Episode]:
     """The split's episodes with each path cut to ``agent``'s sub-path, for offline scoring."""
     return [
         dataclasses.replace(ep, path=agent_reference(ep, agent, num_agents)) for ep in world.episodes(split)

@@ -7,7 +7,7 @@ typo in a sweep never silently trains the default.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
 
 from coopvln_env.errors import ConfigError
@@ -16,16 +16,41 @@ T = TypeVar("T")
 
 
 def check_known_keys(what: str, given: Iterable[str], known: Iterable[str]) -> None:
-    """Raise ConfigError naming every key of ``given`` that is not in ``known``."""
+    """Raise ConfigError naming every key of ``given`` that is not in ``known``.
+
+    Args:
+        what: the plural noun of the message, e.g. ``"environment option(s)"`` or
+            ``"TrainConfig fields"``.
+        given: the keys supplied.
+        known: the keys accepted.
+    """
     known = set(known)
     unknown = sorted(set(given) - known)
     if unknown:
-        raise ConfigError(f"unknown {what} option(s) {unknown}; known options: {sorted(known)}")
+        raise ConfigError(f"unknown {what} {unknown}; known: {sorted(known)}")
 
 
-def dataclass_from_mapping(cls: type[T], data: Mapping[str, Any], what: str | None = None) -> T:
-    """``cls(**data)`` after checking that every key is a field of the dataclass ``cls``."""
+def dataclass_from_mapping(
+    cls: type[T],
+    data: Mapping[str, Any],
+    what: str | None = None,
+    nested: Mapping[str, Callable[[Any], Any]] | None = None,
+) -> T:
+    """``cls(**data)`` after checking that every key is a field of the dataclass ``cls``.
+
+    Args:
+        cls: a dataclass.
+        data: its fields by name.
+        what: the plural noun of the error message; ``"{cls.__name__} fields"`` by default.
+        nested: field name -> builder for fields that are themselves configs: a mapping given
+            for such a field is passed to its builder (which checks its own keys).
+    """
+    what = what or f"{cls.__name__} fields"
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{what or cls.__name__} must be a mapping of options, got {type(data).__name__}")
-    check_known_keys(what or cls.__name__, data, (f.name for f in dataclasses.fields(cls)))  # type: ignore[arg-type]
-    return cls(**data)
+        raise ConfigError(f"{what} must be a mapping of options, got {type(data).__name__}")
+    check_known_keys(what, data, (f.name for f in dataclasses.fields(cls)))  # type: ignore[arg-type]
+    values = dict(data)
+    for name, build in (nested or {}).items():
+        if isinstance(values.get(name), Mapping):
+            values[name] = build(values[name])
+    return cls(**values)

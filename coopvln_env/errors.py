@@ -33,6 +33,13 @@ class ActionError(CoopVLNError, ValueError):
     """An action lies outside the action space; the message names the agent and the field."""
 
 
+class UnknownAgentError(CoopVLNError, KeyError):
+    """An agent id the environment does not have (a KeyError, as for a missing dict key)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""  # KeyError would quote the whole message
+
+
 class RunDirectoryError(CoopVLNError, ValueError):
     """A run or benchmark directory does not fit the request (other config, missing files, locked)."""
 

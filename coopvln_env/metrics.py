@@ -9,7 +9,7 @@ matrix keeps the hot path to a few numpy gathers, and it is what the batched env
 Definitions follow VLN-CONVENTIONS section 4, i.e. what the HAMT/DUET evaluators compute:
 
 - ``TL = sum_k d(p_{k-1}, p_k)``; ``NE = d(p_n, r_m)``.
-- ``SR = 1[NE < 3.0]`` (strict, :data:`SUCCESS_RADIUS_M`); ``OSR = 1[min_k d(p_k, r_m) < 3.0]``.
+- ``SR = 1[NE < 3.0]`` (strict, :data:`coopvln_env.task.SUCCESS_RADIUS_M`); ``OSR = 1[min_k d(p_k, r_m) < 3.0]``.
 - ``SPL = SR * L / max(TL, L, 0.01)``. By default ``L`` is the reference length
   ``sum_k d(r_{k-1}, r_k)`` (HAMT/DUET, ``spl_form="reference"``); ``spl_form="shortest"`` gives
   the Anderson/EnvDrop form ``L = d(r_0, r_m)`` (with the same 0.01 m floor, which only matters
@@ -37,18 +37,19 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from coopvln_env.errors import DataError
-from coopvln_env.io import atomic_write_text
+from coopvln_env.errors import DataError, MetricsInputError
+from coopvln_env.io import atomic_write_text, read_json
+from coopvln_env.task import SUCCESS_RADIUS_M
 
 __all__ = [
     "METRIC_KEYS",
     "SPL_LENGTH_FLOOR_M",
-    "SUCCESS_RADIUS_M",
     "DistanceGraph",
     "EpisodeLike",
     "aggregate",
     "cls",
     "collapse_repeats",
+    "communication_by_agent",
     "communication_metrics",
     "dtw",
     "episode_metrics",
@@ -60,6 +61,7 @@ __all__ = [
     "read_submission",
     "score_submission",
     "score_submission_by_episode",
+    "send_rate_by_step",
     "sdtw",
     "spl",
     "success",
@@ -68,9 +70,6 @@ __all__ = [
     "viewpoint_indices",
     "write_submission",
 ]
-
-SUCCESS_RADIUS_M = 3.0
-"""Success threshold ``d_th`` in metres; success is ``NE < SUCCESS_RADIUS_M`` (strict)."""
 
 SPL_LENGTH_FLOOR_M = 0.01
 """Floor of the SPL denominator ``max(TL, L, 0.01)`` (HAMT/DUET), so that 0/0 cannot happen."""
@@ -124,13 +123,15 @@ def _as_nodes(nodes: NodeSequence, dist: np.ndarray, what: str) -> np.ndarray:
     """Validate a node sequence against ``dist``; negative indices would silently wrap in numpy."""
     arr = np.asarray(nodes)
     if arr.ndim != 1 or arr.size == 0:
-        raise ValueError(f"{what} must be a non-empty 1-D sequence of node indices, got shape {arr.shape}")
+        raise MetricsInputError(
+            f"{what} must be a non-empty 1-D sequence of node indices, got shape {arr.shape}"
+        )
     if not np.issubdtype(arr.dtype, np.integer):
-        raise ValueError(f"{what} must hold integer node indices, got dtype {arr.dtype}")
+        raise MetricsInputError(f"{what} must hold integer node indices, got dtype {arr.dtype}")
     if dist.ndim != 2 or dist.shape[0] != dist.shape[1]:
-        raise ValueError(f"dist must be a square (n, n) matrix, got shape {dist.shape}")
+        raise MetricsInputError(f"dist must be a square (n, n) matrix, got shape {dist.shape}")
     if arr.min() < 0 or arr.max() >= dist.shape[0]:
-        raise ValueError(f"{what} has node indices outside [0, {dist.shape[0]}): {arr.tolist()}")
+        raise MetricsInputError(f"{what} has node indices outside [0, {dist.shape[0]}): {arr.tolist()}")
     return arr.astype(np.intp, copy=False)
 
 
@@ -191,7 +192,9 @@ def _reference_length(ref: np.ndarray, dist: np.ndarray, spl_form: SplForm) -> f
         return _path_length(ref, dist)
     if spl_form == "shortest":
         return float(dist[ref[0], ref[-1]])
-    raise ValueError(f"spl_form must be 'reference' (HAMT/DUET) or 'shortest' (Anderson), got {spl_form!r}")
+    raise MetricsInputError(
+        f"spl_form must be 'reference' (HAMT/DUET) or 'shortest' (Anderson), got {spl_form!r}"
+    )
 
 
 def trajectory_length(pred: NodeSequence, dist: np.ndarray) -> float:
@@ -355,15 +358,15 @@ def aggregate(rows: Iterable[Mapping[str, float]]) -> dict[str, float]:
         The mean of every key, in the key order of the first row.
 
     Raises:
-        ValueError: No rows, or rows with different keys (a silent partial mean would be wrong).
+        MetricsInputError: No rows, or rows with different keys (a silent partial mean would be wrong).
     """
     rows = list(rows)
     if not rows:
-        raise ValueError("aggregate() needs at least one episode")
+        raise MetricsInputError("aggregate() needs at least one episode")
     keys = list(rows[0])
     for k, row in enumerate(rows):
         if set(row) != set(keys):
-            raise ValueError(f"row {k} has keys {sorted(row)}, expected {sorted(keys)}")
+            raise MetricsInputError(f"row {k} has keys {sorted(row)}, expected {sorted(keys)}")
     table = np.array([[float(row[key]) for key in keys] for row in rows], dtype=np.float64)
     return dict(zip(keys, (float(v) for v in table.mean(axis=0)), strict=True))
 
@@ -376,13 +379,13 @@ def aggregate(rows: Iterable[Mapping[str, float]]) -> dict[str, float]:
 def _as_counts(values: Sequence[int] | np.ndarray, what: str) -> np.ndarray:
     arr = np.asarray(values)
     if arr.ndim != 1 or arr.size == 0:
-        raise ValueError(
+        raise MetricsInputError(
             f"{what} must be a non-empty 1-D sequence (one count per episode), got shape {arr.shape}"
         )
     if not np.issubdtype(arr.dtype, np.integer) and not np.array_equal(arr, np.round(arr)):
-        raise ValueError(f"{what} must hold whole counts, got {arr.tolist()}")
+        raise MetricsInputError(f"{what} must hold whole counts, got {arr.tolist()}")
     if (arr < 0).any():
-        raise ValueError(f"{what} must be non-negative, got {arr.tolist()}")
+        raise MetricsInputError(f"{what} must be non-negative, got {arr.tolist()}")
     return arr.astype(np.int64)
 
 
@@ -408,16 +411,16 @@ def messages_per_step(transmissions: Sequence[int] | np.ndarray, steps: Sequence
             actions of the same agent, STOP included).
 
     Raises:
-        ValueError: Mismatched lengths, or messages sent with zero steps in total.
+        MetricsInputError: Mismatched lengths, or messages sent with zero steps in total.
     """
     tx = _as_counts(transmissions, "transmissions")
     st = _as_counts(steps, "steps")
     if tx.shape != st.shape:
-        raise ValueError(f"got {tx.shape[0]} transmission counts but {st.shape[0]} step counts")
+        raise MetricsInputError(f"got {tx.shape[0]} transmission counts but {st.shape[0]} step counts")
     total_steps = int(st.sum())
     if total_steps == 0:
         if tx.sum() > 0:
-            raise ValueError("transmissions were counted but the episodes have zero steps in total")
+            raise MetricsInputError("transmissions were counted but the episodes have zero steps in total")
         return 0.0
     return float(tx.sum()) / total_steps
 
@@ -430,6 +433,53 @@ def communication_metrics(
         "messages_per_episode": messages_per_episode(transmissions),
         "messages_per_step": messages_per_step(transmissions, steps),
     }
+
+
+def communication_by_agent(
+    transmissions: np.ndarray, steps: np.ndarray, agents: Sequence[str]
+) -> dict[str, Any]:
+    """The communication block of an evaluation, per agent: what ``coopvln eval`` reports.
+
+    Args:
+        transmissions: (P, N) messages each agent sent in each episode.
+        steps: (P, N) steps each agent took in each episode (STOP included).
+        agents: the N agent ids, in column order.
+
+    Returns:
+        ``{"total": int, "per_episode": {agent: messages_per_episode},
+        "per_step": {agent: messages_per_step}}``.
+    """
+    tx, st = np.asarray(transmissions), np.asarray(steps)
+    shape = (tx.shape[0], len(agents)) if tx.ndim == 2 else None
+    if shape is None or tx.shape != shape or st.shape != shape:
+        raise MetricsInputError(
+            f"transmissions and steps must both be (episodes, {len(agents)}) arrays, got {tx.shape} and {st.shape}"
+        )
+    return {
+        "total": int(_as_counts(tx.reshape(-1), "transmissions").sum()),
+        "per_episode": {a: messages_per_episode(tx[:, i]) for i, a in enumerate(agents)},
+        "per_step": {a: messages_per_step(tx[:, i], st[:, i]) for i, a in enumerate(agents)},
+    }
+
+
+def send_rate_by_step(sends: np.ndarray, active: np.ndarray) -> np.ndarray:
+    """Firing rate at each step index t: sends by active agents at t / active agent-steps at t.
+
+    Args:
+        sends: (P, T, ...) send decisions (bool or 0/1) per episode, step and (optionally) agent.
+        active: the same shape: whether the agent was still acting at that step.
+
+    Returns:
+        (T,) float64 rates, pooled over episodes and the trailing axes (0 where no agent acted);
+        pass one agent's columns for that agent's rate.
+    """
+    snd, act = np.asarray(sends).astype(bool), np.asarray(active).astype(bool)
+    if snd.shape != act.shape or snd.ndim < 2:
+        raise MetricsInputError(
+            f"sends and active must share a (P, T, ...) shape, got {snd.shape} and {act.shape}"
+        )
+    axes = (0, *range(2, snd.ndim))
+    return (snd & act).sum(axis=axes) / np.maximum(act.sum(axis=axes), 1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -565,15 +615,7 @@ def read_submission(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
             is malformed; the message names the file (and the entry).
     """
     path = Path(path)
-    try:
-        with path.open(encoding="utf-8") as f:
-            data = json.load(f)
-    except FileNotFoundError:
-        raise DataError("submission file not found", path=path) from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DataError(f"malformed JSON in submission file: {exc}", path=path) from None
-    if not isinstance(data, list):
-        raise DataError(f"a submission must be a JSON list of entries, got {type(data).__name__}", path=path)
+    data = read_json(path, "submission file", expect=list)
     for k, entry in enumerate(data):
         _check_entry(entry, k, path)
     return data
@@ -609,43 +651,8 @@ def score_submission_by_episode(
             split without a trajectory, an unknown viewpoint, a trajectory that does not start at
             the episode's start, or a scan missing from ``graphs``.
     """
-    if isinstance(submission, (str, os.PathLike)):
-        src: object | None = Path(submission)
-        entries: Sequence[Mapping[str, Any]] = read_submission(submission)
-    else:
-        src = None
-        entries = submission
-        if not isinstance(entries, Sequence):
-            raise DataError(f"a submission must be a list of entries, got {type(entries).__name__}")
-    predicted: dict[str, list[str]] = {}
-    for k, entry in enumerate(entries):
-        instr_id, vps = _check_entry(entry, k, src)
-        if instr_id in predicted:
-            raise DataError("instr_id appears twice in the submission", path=src, item=instr_id)
-        predicted[instr_id] = vps
-
-    by_id: dict[str, EpisodeLike] = {}
-    for ep in episodes:
-        if ep.instr_id in by_id:
-            raise ValueError(f"episodes list has instr_id {ep.instr_id!r} twice")
-        by_id[ep.instr_id] = ep
-    unknown = [i for i in predicted if i not in by_id]
-    if unknown:
-        raise DataError(
-            f"{len(unknown)} instr_id(s) of the submission are not episodes of the split being scored "
-            f"(first: {unknown[0]!r}); wrong split or wrong file?",
-            path=src,
-            item=unknown[0],
-        )
-    missing = [i for i in by_id if i not in predicted]
-    if missing:
-        raise DataError(
-            f"{len(missing)} of {len(by_id)} episodes of the split have no trajectory "
-            f"(first: {missing[0]!r})",
-            path=src,
-            item=missing[0],
-        )
-
+    src, predicted = _predicted_paths(submission)
+    by_id = _match_episodes(predicted, episodes, src)
     results: dict[str, dict[str, float]] = {}
     for instr_id, ep in by_id.items():
         graph = graphs.get(ep.scan)
@@ -670,6 +677,55 @@ def score_submission_by_episode(
     return results
 
 
+def _predicted_paths(
+    submission: str | os.PathLike[str] | Sequence[Mapping[str, Any]],
+) -> tuple[object | None, dict[str, list[str]]]:
+    """(the file, or None for parsed entries; instr_id -> predicted viewpoints), each id once."""
+    if isinstance(submission, (str, os.PathLike)):
+        src: object | None = Path(submission)
+        entries: Sequence[Mapping[str, Any]] = read_submission(submission)
+    else:
+        src = None
+        entries = submission
+        if not isinstance(entries, Sequence):
+            raise DataError(f"a submission must be a list of entries, got {type(entries).__name__}")
+    predicted: dict[str, list[str]] = {}
+    for k, entry in enumerate(entries):
+        instr_id, vps = _check_entry(entry, k, src)
+        if instr_id in predicted:
+            raise DataError("instr_id appears twice in the submission", path=src, item=instr_id)
+        predicted[instr_id] = vps
+    return src, predicted
+
+
+def _match_episodes(
+    predicted: Mapping[str, list[str]], episodes: Sequence[EpisodeLike], src: object | None
+) -> dict[str, EpisodeLike]:
+    """The split by instr_id, once the submission is known to cover exactly its episodes."""
+    by_id: dict[str, EpisodeLike] = {}
+    for ep in episodes:
+        if ep.instr_id in by_id:
+            raise MetricsInputError(f"episodes list has instr_id {ep.instr_id!r} twice")
+        by_id[ep.instr_id] = ep
+    unknown = [i for i in predicted if i not in by_id]
+    if unknown:
+        raise DataError(
+            f"{len(unknown)} instr_id(s) of the submission are not episodes of the split being scored "
+            f"(first: {unknown[0]!r}); wrong split or wrong file?",
+            path=src,
+            item=unknown[0],
+        )
+    missing = [i for i in by_id if i not in predicted]
+    if missing:
+        raise DataError(
+            f"{len(missing)} of {len(by_id)} episodes of the split have no trajectory "
+            f"(first: {missing[0]!r})",
+            path=src,
+            item=missing[0],
+        )
+    return by_id
+
+
 def score_submission(
     submission: str | os.PathLike[str] | Sequence[Mapping[str, Any]],
     episodes: Sequence[EpisodeLike],
@@ -683,7 +739,7 @@ def score_submission(
     See :func:`score_submission_by_episode` for the arguments and the errors.
 
     Raises:
-        ValueError: ``episodes`` is empty.
+        MetricsInputError: ``episodes`` is empty.
     """
     per_episode = score_submission_by_episode(submission, episodes, graphs, spl_form=spl_form, radius=radius)
     return aggregate(per_episode.values())

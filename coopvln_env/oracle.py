@@ -7,13 +7,35 @@ EnvDrop's teacher — and how far each agent is from the goal.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
+
+
+class TeacherTables(Protocol):
+    """The two flat tables of :class:`~coopvln_env.core.tables.GraphTables` the teacher reads."""
+
+    teacher_move: np.ndarray
+    row_base: np.ndarray
+
+
+class CoreState(Protocol):
+    """What the oracle reads of a :class:`~coopvln_env.core.VectorCoopVLN` (which sits above it)."""
+
+    tables: TeacherTables
+    num_envs: int
+    num_agents: int
+    STOP: int
+    node: np.ndarray
+    goal_local: np.ndarray
+    active: np.ndarray
+    dist: np.ndarray
 
 
 class Oracle:
     """Teacher actions and distances for a :class:`~coopvln_env.core.VectorCoopVLN`."""
 
-    def __init__(self, core) -> None:
+    def __init__(self, core: CoreState) -> None:
         self._core = core
 
     def teacher_moves(self) -> np.ndarray:

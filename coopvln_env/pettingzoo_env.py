@@ -7,53 +7,16 @@ PettingZoo's per-agent dicts and the core's arrays, removes finished agents (unl
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping
-from pathlib import Path
 
 import numpy as np
 from pettingzoo import ParallelEnv
 
+from coopvln_env.core.actions import require_fields
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
-from coopvln_env.errors import ActionError, ConfigError
-
-WORLD_KEYS = ("world", "world_seed", "connectivity_dir", "r2r_dir", "features")
-
-
-@functools.lru_cache(maxsize=4)
-def _cached_world(world, world_seed, connectivity_dir, r2r_dir, features, feature_dtype):
-    from coopvln_env.worlds import load_world
-
-    return load_world(
-        world,
-        world_seed=world_seed,
-        connectivity_dir=connectivity_dir,
-        r2r_dir=r2r_dir,
-        features=features,
-        feature_dtype=feature_dtype,
-    )
-
-
-def world_from_flags(feature_dtype: str = "float32", **flags):
-    """Load (once per process and flag set) the world named by the world flags."""
-    unknown = set(flags) - set(WORLD_KEYS)
-    if unknown:
-        raise ConfigError(f"unknown world option(s) {sorted(unknown)}; known: {list(WORLD_KEYS)}")
-    norm = {
-        k: (str(Path(v).resolve()) if k in ("connectivity_dir", "r2r_dir") and v is not None else v)
-        for k, v in flags.items()
-    }
-    if norm.get("features") is not None and norm["features"] != "geometric":
-        norm["features"] = str(Path(norm["features"]).resolve())
-    return _cached_world(
-        norm.get("world"),
-        int(norm.get("world_seed", 0)),
-        norm.get("connectivity_dir"),
-        norm.get("r2r_dir"),
-        norm.get("features"),
-        feature_dtype,
-    )
+from coopvln_env.errors import ActionError, ConfigError, UnknownAgentError
+from coopvln_env.worlds import WORLD_KEYS, World, world_from_flags
 
 
 class CoopVLNParallelEnv(ParallelEnv):
@@ -73,7 +36,7 @@ class CoopVLNParallelEnv(ParallelEnv):
         "render_fps": 2,
     }
 
-    def __init__(self, world_obj=None, render_mode: str | None = None, **options):
+    def __init__(self, world_obj: World | None = None, render_mode: str | None = None, **options):
         world_flags = {k: options.pop(k) for k in WORLD_KEYS if k in options}
         cfg = EnvConfig.from_kwargs(**{"autoreset": False, **options})
         if cfg.autoreset:
@@ -95,14 +58,14 @@ class CoopVLNParallelEnv(ParallelEnv):
         self._done = np.zeros(len(self.possible_agents), dtype=bool)
         self._finished_flags: dict[str, tuple[bool, bool]] = {}
         self._traj: dict[str, list[list]] = {}
-        self._sent_steps: dict[str, list[int]] = {}
-        self._moves_before: dict[str, dict[int, int]] = {}
+        self._sends: dict[str, list[tuple[int, int]]] = {}
         self._names = self.world.viewpoint_names
-        self._action_fields = frozenset(self.core.single_action_space.spaces)
-        self._with_message = "message" in self._action_fields
         self._last_node = self.core.node
         self._instr_index = {ep.instr_id: i for i, ep in enumerate(self.core.episodes)}
-        self._idle_moves = np.full(len(self.possible_agents), self.core.STOP, dtype=np.int64)
+        # What a finished agent "does" in the core's batch: STOP, silent (a no-op for it).
+        self._idle_action = {"move": self.core.STOP, "send": 0}
+        if "message" in self.core.action_checker.fields:
+            self._idle_action["message"] = np.zeros(self.core.msg_dim, dtype=np.float32)
 
     # PettingZoo requires the very same space object on every call.
     def observation_space(self, agent: str):
@@ -120,7 +83,7 @@ class CoopVLNParallelEnv(ParallelEnv):
 
     def _check_agent(self, agent: str) -> None:
         if agent not in self._index:
-            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+            raise UnknownAgentError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode: drawn from the seeded generator, or chosen with
@@ -138,8 +101,7 @@ class CoopVLNParallelEnv(ParallelEnv):
         self._done[:] = False
         self._finished_flags = {}
         self._traj = {a: [self._record(0, i)] for i, a in enumerate(self.agents)}
-        self._sent_steps = {a: [] for a in self.agents}
-        self._moves_before: dict[str, dict[int, int]] = {a: {} for a in self.agents}
+        self._sends = {a: [] for a in self.agents}
         self._last_node = info["viewpoint"][0]
         return self._split_obs(obs), self._split_info(info, self.agents)
 
@@ -186,12 +148,8 @@ class CoopVLNParallelEnv(ParallelEnv):
         if not self.agents:
             raise ActionError("step() called with no live agents: call reset() first")
         c = self.core
-        move, send, msg = self._parse_actions(actions)
         was_active = c.active
-        try:
-            obs, rew, term, trunc, info = c._step_validated(move, send, msg)
-        except ActionError as e:
-            raise ActionError(str(e).replace(" (env 0)", "")) from None
+        obs, rew, term, trunc, info = c.step(self._batch_actions(actions))
         live = self.agents
         moved = was_active & (info["viewpoint"][0] != self._last_node)
         self._last_node = info["viewpoint"][0]
@@ -202,10 +160,9 @@ class CoopVLNParallelEnv(ParallelEnv):
                 if moved[i]:  # one trajectory entry per viewpoint change (DTW counts repeats)
                     self._traj[a].append(self._record(0, i))
                 if sent[i]:
-                    self._sent_steps[a].append(int(info["step"][0, i]) - 1)
-                    # Index of the trajectory entry the sender stood on when it sent (for rendering).
-                    self._moves_before[a][int(info["step"][0, i]) - 1] = (
-                        len(self._traj[a]) - 1 - int(moved[i])
+                    # The step it was sent at, and the trajectory entry the sender stood on then.
+                    self._sends[a].append(
+                        (int(info["step"][0, i]) - 1, len(self._traj[a]) - 1 - int(moved[i]))
                     )
         rew_l, term_l, trunc_l = rew[0].tolist(), term[0].tolist(), trunc[0].tolist()
         rewards, terminations, truncations = {}, {}, {}
@@ -224,59 +181,39 @@ class CoopVLNParallelEnv(ParallelEnv):
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
         return observations, rewards, terminations, truncations, infos
 
-    def _parse_actions(self, actions: Mapping[str, Mapping]):
-        """Check each live agent's action against the action space and pack the core's arrays."""
-        c = self.core
-        n = len(self.possible_agents)
-        move = self._idle_moves.copy()
-        send = np.zeros(n, dtype=np.int64)
-        msg = np.zeros((1, n, c.msg_dim), dtype=np.float32) if self._with_message else None
+    def _batch_actions(self, actions: Mapping[str, Mapping]) -> dict[str, np.ndarray]:
+        """Per-agent action dicts as the core's (1, N) batch; the core's ``step`` checks the values.
+
+        Finished agents get the idle action; PettingZoo lets callers pass actions for them anyway.
+        """
+        live = set(self.agents)
         for a in self.agents:
             if a not in actions:
                 raise ActionError(f"no action for live agent {a}")
-        fields = self._action_fields
+        checker = self.core.action_checker
         for a, act in actions.items():
-            i = self._index.get(a)
-            if i is None:
+            if a not in self._index:
                 raise ActionError(f"action for unknown agent {a!r}; agents are {self.possible_agents}")
-            if a not in self.agents:
-                continue  # PettingZoo lets callers pass actions for agents that are gone
-            if type(act) is not dict and not isinstance(act, Mapping):
-                raise ActionError(
-                    f"{a}: action must be a dict with keys {sorted(fields)}, got {type(act).__name__}"
-                )
-            if act.keys() != fields:
-                raise ActionError(
-                    f"{a}: action needs fields {sorted(fields)}; missing {sorted(fields - set(act))}, "
-                    f"unexpected {sorted(set(act) - fields)}"
-                )
-            m, s = _as_int(act["move"], a, "move"), _as_int(act["send"], a, "send")
-            if not 0 <= m <= c.K:
-                raise ActionError(f"{a}: action field 'move'={m} is outside [0, {c.K}]")
-            if s != 0 and s != 1:
-                raise ActionError(f"{a}: action field 'send'={s} is outside [0, 1]")
-            move[i], send[i] = m, s
-            if msg is not None:
-                v = act["message"]
-                if not isinstance(v, np.ndarray) or v.dtype.kind != "f":
-                    v = np.asarray(v)
-                    if v.dtype.kind not in "fiu":
-                        raise ActionError(f"{a}: action field 'message' must be numeric, got dtype {v.dtype}")
-                if v.shape != (c.msg_dim,):
-                    raise ActionError(
-                        f"{a}: action field 'message' must have shape ({c.msg_dim},), got {v.shape}"
-                    )
-                msg[0, i] = v
-        if msg is not None and not np.isfinite(msg).all():
-            bad = self.possible_agents[int(np.flatnonzero(~np.isfinite(msg[0]).all(axis=1))[0])]
-            raise ActionError(f"{bad}: action field 'message' holds NaN or inf")
-        return move, send, msg
+            if a in live:
+                require_fields(act, checker.fields, f"{a}: action")
+        rows = [actions[a] if a in live else self._idle_action for a in self.possible_agents]
+        return {f: checker.stack(f, [row[f] for row in rows]) for f in checker.fields}
 
     # ----------------------------------------------------------- extras
     def trajectories(self) -> list[dict]:
         """This episode's trajectory of each agent in the R2R submission format (one file per agent)."""
         ep = self.core.episode(0)
         return [{"agent": a, "instr_id": ep.instr_id, "trajectory": list(t)} for a, t in self._traj.items()]
+
+    def sends(self, agent: str) -> list[tuple[int, int]]:
+        """``agent``'s transmissions this episode: ``(step, index of its trajectory entry then)``."""
+        self._check_agent(agent)
+        return list(self._sends.get(agent, []))
+
+    def stopped(self, agent: str) -> bool:
+        """Whether ``agent`` ended its episode with STOP (rather than running out of steps)."""
+        self._check_agent(agent)
+        return self._finished_flags.get(agent, (False, False))[0]
 
     def viewpoint_id(self, node: int) -> tuple[str, str]:
         """(scan, viewpoint id) of a global node id such as ``infos[agent]["viewpoint"]``."""
@@ -298,24 +235,6 @@ class CoopVLNParallelEnv(ParallelEnv):
 
     def close(self) -> None:
         pass
-
-
-def _as_int(x, agent: str, field: str) -> int:
-    if type(x) is int or isinstance(x, np.integer):
-        return int(x)
-    a = np.asarray(x)
-    if a.shape not in ((), (1,)):
-        raise ActionError(f"{agent}: action field {field!r} must be a scalar, got shape {a.shape}")
-    v = a.reshape(()).item()
-    if isinstance(v, bool):
-        return int(v)
-    if isinstance(v, float):
-        if not np.isfinite(v) or v != int(v):
-            raise ActionError(f"{agent}: action field {field!r} must be an integer, got {v!r}")
-        return int(v)
-    if not isinstance(v, int):
-        raise ActionError(f"{agent}: action field {field!r} must be an integer, got {type(v).__name__}")
-    return v
 
 
 class ParallelOracle:

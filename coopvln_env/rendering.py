@@ -6,35 +6,58 @@ Pure functions of the env's state; matplotlib is imported only when a picture is
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
+
+from coopvln_env.core.vector_env import VectorCoopVLN
+from coopvln_env.worlds import World
+
+
+class RenderableEnv(Protocol):
+    """The public state rendering reads (what :class:`~coopvln_env.pettingzoo_env.CoopVLNParallelEnv` offers)."""
+
+    core: VectorCoopVLN
+    world: World
+    possible_agents: list[str]
+
+    def trajectories(self) -> list[dict]: ...
+
+    def sends(self, agent: str) -> list[tuple[int, int]]: ...
+
+    def stopped(self, agent: str) -> bool: ...
+
 
 AGENT_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 
 
-def render_ansi(env) -> str:
+def render_ansi(env: RenderableEnv) -> str:
     """One line per agent: where it is, how far it walked, messages used, whether it finished."""
     core = env.core
     ep = core.episode(0)
     lines = [
         f"{ep.instr_id} scan {ep.scan}  step {int(core.steps.max())}/{core.config.max_steps}  {ep.instruction[:70]}"
     ]
+    budget = "inf" if core.config.budget is None else core.config.budget
+    trajectories = _walks(env)
     for i, agent in enumerate(env.possible_agents):
-        traj = env._traj.get(agent, [])
-        state = (
-            "active"
-            if core.active[i]
-            else ("stopped" if agent in env._finished_flags and env._finished_flags[agent][0] else "done")
-        )
-        budget = "inf" if core.config.budget is None else core.config.budget
+        walk = trajectories.get(agent, [])
+        state = "active" if core.active[i] else ("stopped" if env.stopped(agent) else "done")
+        sent_at = [step for step, _ in env.sends(agent)]
         lines.append(
-            f"  {agent}: at {traj[-1][0][:8] if traj else '?'}  moves {max(len(traj) - 1, 0)}  "
-            f"sent {int(core.used[i])}/{budget} at steps {env._sent_steps.get(agent, [])}  {state}"
+            f"  {agent}: at {walk[-1][:8] if walk else '?'}  moves {max(len(walk) - 1, 0)}  "
+            f"sent {int(core.used[i])}/{budget} at steps {sent_at}  {state}"
         )
     return "\n".join(lines)
 
 
+def _walks(env: RenderableEnv) -> dict[str, list[str]]:
+    """Each agent's viewpoint ids this episode, from the env's R2R trajectory records."""
+    return {t["agent"]: [vp for vp, _, _ in t["trajectory"]] for t in env.trajectories()}
+
+
 def plan_figure(
-    world,
+    world: World,
     scan: str,
     trajectories: dict[str, list[str]],
     reference: list[str],
@@ -84,16 +107,11 @@ def figure_to_array(fig) -> np.ndarray:
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def render_rgb(env) -> np.ndarray:
+def render_rgb(env: RenderableEnv) -> np.ndarray:
     """The ParallelEnv's current episode as an (H, W, 3) uint8 top-down plan."""
     ep = env.core.episode(0)
-    trajs = {a: [v for v, _, _ in t] for a, t in env._traj.items()}
-    # Sends are marked at the viewpoint the sender stood on when it sent (its trajectory entry at that step).
-    sent = {a: [_entry_at_step(env, a, s) for s in steps] for a, steps in env._sent_steps.items()}
+    # Sends are marked at the viewpoint the sender stood on when it sent (its trajectory entry then).
+    sent = {a: [entry for _, entry in env.sends(a)] for a in env.possible_agents}
     return figure_to_array(
-        plan_figure(env.world, ep.scan, trajs, list(ep.path), sent, title=ep.instruction[:90])
+        plan_figure(env.world, ep.scan, _walks(env), list(ep.path), sent, title=ep.instruction[:90])
     )
-
-
-def _entry_at_step(env, agent: str, step: int) -> int:
-    return min(env._moves_before.get(agent, {}).get(step, step), len(env._traj[agent]) - 1)

@@ -2,10 +2,13 @@
 
 Works with graphs alone, splits alone, or both; with both, every reference path is first
 checked against the graphs, so a broken file fails here with the file and the item named.
+`summary` and `split_stats` are also what the procedural generator records in ``world.json``, so
+the two sets of numbers are computed by the same code.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -15,18 +18,29 @@ from coopvln_env.data.tokenizer import tokenize
 from coopvln_env.graph.navgraph import NavGraph, load_connectivity_dir
 
 
-def _summary(values: np.ndarray) -> dict[str, float]:
-    if len(values) == 0:
+def summary(values: Iterable[float] | np.ndarray, percentiles: Sequence[int] = ()) -> dict[str, float]:
+    """Min / median / mean / (percentiles) / max, rounded to 4 decimals; {} for no values.
+
+    Args:
+        values: the numbers.
+        percentiles: extra percentiles, each reported as ``p{q}`` (the procedural world's record
+            adds ``p95``).
+    """
+    a = np.asarray(values if isinstance(values, np.ndarray) else list(values), dtype=np.float64)
+    if a.size == 0:
         return {}
-    return {
-        "min": round(float(values.min()), 4),
-        "median": round(float(np.median(values)), 4),
-        "mean": round(float(values.mean()), 4),
-        "max": round(float(values.max()), 4),
+    out = {
+        "min": round(float(a.min()), 4),
+        "median": round(float(np.median(a)), 4),
+        "mean": round(float(a.mean()), 4),
     }
+    out |= {f"p{q}": round(float(np.percentile(a, q)), 4) for q in percentiles}
+    out["max"] = round(float(a.max()), 4)
+    return out
 
 
-def graph_stats(graphs: dict[str, NavGraph]) -> dict:
+def graph_stats(graphs: Mapping[str, NavGraph]) -> dict:
+    """Sizes, degrees and edge lengths of loaded graphs."""
     deg = np.concatenate([g.degree for g in graphs.values()])
     lengths = (
         np.concatenate([g.edge_lengths[g.neighbors >= 0] for g in graphs.values()]) if graphs else np.zeros(0)
@@ -38,25 +52,28 @@ def graph_stats(graphs: dict[str, NavGraph]) -> dict:
         "edges": int(sum(g.num_edges for g in graphs.values())),
         "max_degree": int(deg.max()),
         "mean_degree": round(float(deg.mean()), 4),
-        "nodes_per_scan": _summary(sizes.astype(float)),
-        "edge_length_m": _summary(lengths),  # each undirected edge counted from both ends, as the degree is
+        "nodes_per_scan": summary(sizes.astype(float)),
+        "edge_length_m": summary(lengths),  # each undirected edge counted from both ends, as the degree is
         "degree_histogram": {str(k): int(v) for k, v in enumerate(np.bincount(deg)) if v},
     }
 
 
-def split_stats(items: list[dict], graphs: dict[str, NavGraph] | None) -> dict:
+def split_stats(
+    items: Sequence[Mapping], graphs: Mapping[str, NavGraph] | None = None, percentiles: Sequence[int] = ()
+) -> dict:
+    """Counts and size summaries of one split's R2R items (geodesic start-goal distances with graphs)."""
     out: dict = {
         "paths": len(items),
         "instructions": sum(len(i["instructions"]) for i in items),
         "scans": len({i["scan"] for i in items}),
-        "path_viewpoints": _summary(np.array([len(i["path"]) for i in items], dtype=float)),
-        "instruction_tokens": _summary(
-            np.array([len(tokenize(s)) for i in items for s in i["instructions"]], dtype=float)
+        "path_viewpoints": summary([len(i["path"]) for i in items], percentiles),
+        "instruction_tokens": summary(
+            [len(tokenize(s)) for i in items for s in i["instructions"]], percentiles
         ),
     }
     if graphs is not None:
         d = [graphs[i["scan"]].distance(i["path"][0], i["path"][-1]) for i in items]
-        out["start_goal_distance_m"] = _summary(np.array(d))
+        out["start_goal_distance_m"] = summary(d, percentiles)
     return out
 
 

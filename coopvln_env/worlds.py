@@ -7,9 +7,13 @@ generator writes Matterport connectivity JSON, R2R JSON and a feature file, and
 
 from __future__ import annotations
 
+import functools
 import logging
+import weakref
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -28,6 +32,10 @@ from coopvln_env.graph.navgraph import NavGraph, load_connectivity_dir
 logger = logging.getLogger(__name__)
 
 WORLD_KINDS = ("procedural", "r2r")
+WORLD_KEYS = ("world", "world_seed", "connectivity_dir", "r2r_dir", "features")
+"""The world flags an env constructor accepts besides its EnvConfig fields."""
+
+T = TypeVar("T")
 
 
 @dataclass(eq=False)
@@ -73,6 +81,34 @@ class World:
         return self.scans[int(self.scan_of_node[global_node])], self.viewpoint_names[global_node]
 
 
+def world_kind(
+    world: str | None,
+    connectivity_dir: str | Path | None,
+    r2r_dir: str | Path | None,
+    *,
+    need_both: bool = True,
+) -> str:
+    """The world flags checked in one place: ``"procedural"`` or ``"r2r"``, inferred when None.
+
+    Args:
+        world: the ``--world`` flag.
+        connectivity_dir: the ``--connectivity`` flag.
+        r2r_dir: the ``--r2r`` flag.
+        need_both: real data needs both directories (loading a world) or either (statistics).
+    """
+    real_dirs = [d for d in (connectivity_dir, r2r_dir) if d is not None]
+    if world is None:
+        world = "r2r" if real_dirs else "procedural"
+    if world not in WORLD_KINDS:
+        raise ConfigError(f"unknown world {world!r}; choose one of {WORLD_KINDS}")
+    if world == "procedural" and real_dirs:
+        raise ConfigError("--world procedural cannot be combined with --connectivity/--r2r (real data)")
+    if world == "r2r" and (len(real_dirs) < 2 if need_both else not real_dirs):
+        need = "both" if need_both else "at least one of"
+        raise ConfigError(f"--world r2r needs {need} --connectivity DIR and --r2r DIR")
+    return world
+
+
 def _feature_keys(graphs: dict[str, NavGraph], scans: list[str]) -> list[tuple[str, str]]:
     return [(s, vp) for s in scans for vp in graphs[s].viewpoints]
 
@@ -102,15 +138,8 @@ def load_world(
         feature_dtype: storage dtype of the feature table, ``"float32"`` or ``"float16"``.
         splits: split names to load (default: every split found).
     """
-    if world is None:
-        world = "r2r" if (connectivity_dir is not None or r2r_dir is not None) else "procedural"
-    if world not in WORLD_KINDS:
-        raise ConfigError(f"unknown world {world!r}; choose one of {WORLD_KINDS}")
+    world = world_kind(world, connectivity_dir, r2r_dir)
     if world == "procedural":
-        if connectivity_dir is not None or r2r_dir is not None:
-            raise ConfigError(
-                "--connectivity/--r2r select real data; they cannot be combined with world='procedural'"
-            )
         from coopvln_env.procedural import ProceduralConfig, ensure_procedural_world
 
         cfg = procedural_config if procedural_config is not None else ProceduralConfig(seed=world_seed)
@@ -119,8 +148,6 @@ def load_world(
         default_features: str | Path = root / "features" / "procedural_features.npz"
         name = f"procedural(seed={cfg.seed})"
     else:
-        if connectivity_dir is None or r2r_dir is None:
-            raise ConfigError("world='r2r' needs both connectivity_dir and r2r_dir")
         default_features = "geometric"
         name = "r2r"
 
@@ -165,3 +192,54 @@ def load_world(
             "features": str(features or default_features),
         },
     )
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_world(world, world_seed, connectivity_dir, r2r_dir, features, feature_dtype) -> World:
+    return load_world(
+        world,
+        world_seed=world_seed,
+        connectivity_dir=connectivity_dir,
+        r2r_dir=r2r_dir,
+        features=features,
+        feature_dtype=feature_dtype,
+    )
+
+
+def world_from_flags(feature_dtype: str = "float32", **flags) -> World:
+    """The world named by the world flags (:data:`WORLD_KEYS`), loaded once per process and flag set.
+
+    Environments built from flags share it; paths are resolved first so that equal paths hit the cache.
+    """
+    unknown = set(flags) - set(WORLD_KEYS)
+    if unknown:
+        raise ConfigError(f"unknown world option(s) {sorted(unknown)}; known: {list(WORLD_KEYS)}")
+    paths = dict(flags)
+    for key in ("connectivity_dir", "r2r_dir"):
+        if paths.get(key) is not None:
+            paths[key] = str(Path(paths[key]).resolve())
+    if paths.get("features") not in (None, "geometric"):
+        paths["features"] = str(Path(paths["features"]).resolve())
+    return _cached_world(
+        paths.get("world"),
+        int(paths.get("world_seed", 0)),
+        paths.get("connectivity_dir"),
+        paths.get("r2r_dir"),
+        paths.get("features"),
+        feature_dtype,
+    )
+
+
+_DERIVED: weakref.WeakKeyDictionary[World, dict[Hashable, object]] = weakref.WeakKeyDictionary()
+
+
+def derived_table(world: World, key: Hashable, build: Callable[[], T]) -> T:
+    """``build()`` computed once per ``(world, key)`` and kept while the world lives.
+
+    Kept beside the world rather than in its ``__dict__``, so a World stays a plain record;
+    the core keeps its flat graph tables here (one set per K).
+    """
+    per_world = _DERIVED.setdefault(world, {})
+    if key not in per_world:
+        per_world[key] = build()
+    return per_world[key]  # type: ignore[return-value]

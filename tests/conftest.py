@@ -1,18 +1,24 @@
-"""Shared fixtures: the real Matterport graphs and R2R splits, when ../shared/data is present."""
+"""Shared fixtures: the real Matterport graphs and R2R splits, when ``$COOPVLN_DATA`` names them.
+
+``COOPVLN_DATA`` is a directory holding ``matterport/connectivity`` and ``r2r`` (see README: Data);
+without it the real-data tests skip.
+"""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = PROJECT_ROOT.parent / "shared" / "data"
-CONNECTIVITY_DIR = SHARED_DATA / "matterport" / "connectivity"
-R2R_DIR = SHARED_DATA / "r2r"
+DATA_ENV = "COOPVLN_DATA"
 
 
-def _require(path: Path) -> Path:
+def _require(relative: str) -> Path:
+    root = os.environ.get(DATA_ENV)
+    if not root:
+        pytest.skip(f"${DATA_ENV} is not set (see README: Data); skipping real-data test")
+    path = Path(root) / relative
     if not path.exists():
         pytest.skip(f"real data not found at {path} (see README: Data); skipping real-data test")
     return path
@@ -21,13 +27,13 @@ def _require(path: Path) -> Path:
 @pytest.fixture(scope="session")
 def connectivity_dir() -> Path:
     """The real Matterport connectivity graphs (72 scans)."""
-    return _require(CONNECTIVITY_DIR)
+    return _require("matterport/connectivity")
 
 
 @pytest.fixture(scope="session")
 def r2r_dir() -> Path:
     """The real R2R splits (train, val_seen, val_unseen)."""
-    return _require(R2R_DIR)
+    return _require("r2r")
 
 
 @pytest.fixture(scope="session")

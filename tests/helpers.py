@@ -1,4 +1,4 @@
-"""Small hand-built worlds in the real file formats, for tests that must not depend on ../shared."""
+"""Small hand-built worlds in the real file formats, for tests that must not depend on real data."""
 
 from __future__ import annotations
 

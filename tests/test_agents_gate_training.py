@@ -59,3 +59,23 @@ def test_classification_metrics() -> None:
     m = classification_metrics(np.array([0.9, 0.1, 0.6, 0.2]), np.array([1, 0, 0, 1]), tau=0.5)
     assert m["accuracy"] == 0.5 and m["balanced_accuracy"] == 0.5 and m["firing_rate"] == 0.5
     assert m["precision"] == 0.5 and m["recall"] == 0.5
+
+
+def test_plain_bce_fires_less_than_the_balanced_one() -> None:
+    """The ablation's loss: unweighted BCE on rare, weakly predictable positives rarely clears tau."""
+    rng = np.random.default_rng(2)
+    hidden = rng.normal(size=(2000, 8)).astype(np.float32)
+    labels = (rng.random(2000) < 0.1 + 0.1 * (hidden[:, 0] > 0)).astype(np.int8)
+    budget = np.ones(2000, np.float32)
+    groups = np.repeat(np.arange(200), 10)
+    kw = dict(width=16, epochs=8, lr=3e-3, batch_size=128, seed=0)
+    _, plain = train_gate(hidden, budget, labels, groups, loss="plain", **kw)
+    _, balanced = train_gate(hidden, budget, labels, groups, loss="balanced", **kw)
+    assert plain.pos_weight == 1.0 and balanced.pos_weight > 4
+    assert plain.val["firing_rate"] < 0.05 < 0.3 < balanced.val["firing_rate"]
+    import pytest
+
+    from coopvln_env.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="gate loss"):
+        train_gate(hidden, budget, labels, groups, loss="focal", epochs=1)

@@ -144,7 +144,7 @@ def test_config_rejects_message_width_other_than_context() -> None:
         BackboneConfig(msg_dim=256, context_dim=512)
     with pytest.raises(ValueError, match="encoder"):
         BackboneConfig(encoder="lstm")
-    with pytest.raises(ValueError, match="unknown BackboneConfig fields"):
+    with pytest.raises(ValueError, match="unknown BackboneConfig"):
         BackboneConfig.from_dict({"hidden": 3})
     cfg = small_config()
     assert BackboneConfig.from_dict(cfg.to_dict()) == cfg

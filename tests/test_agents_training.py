@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-import agents.training.trainer as trainer_mod
+import agents.training.imitation as imitation_mod
 from agents.analysis import alignment_table, firing_patterns, hidden_state_alignment, paired_ttest
 from agents.evaluation import evaluate_run
 from agents.models import BackboneConfig
@@ -90,7 +90,7 @@ def test_full_pipeline_writes_the_run_directory(tmp_path) -> None:
     table = alignment_table(results)
     assert table["none"]["total"] == 0.0
     assert firing_patterns(results["always"])["sends"] == results["always"]["gate"]["sends"]
-    for base in ("stop", "random_walk"):
+    for base in ("stop", "random-walk"):
         res = evaluate_run(world, out, base, 1, "val_unseen", num_envs=4)
         assert res["metrics"]["agent_0"]["SR"] >= 0.0
     assert evaluate_run(world, out, "stop", 1, "val_unseen")["metrics"]["agent_0"]["TL"] == 0.0
@@ -108,21 +108,21 @@ def test_interrupted_run_resumes_to_the_same_weights(tmp_path, monkeypatch) -> N
     reference = train(world, cfg, tmp_path / "ref", phases=(1,))
     ref_state = load_checkpoint(reference / "checkpoints" / "phase1.pt")["backbone"]
 
-    real_run_batch = trainer_mod.run_batch
+    real_batch = imitation_mod.imitation_batch
     calls = {"n": 0}
 
     def interrupted(*args, **kwargs):
         calls["n"] += 1
         if calls["n"] == 4:  # during update 4, after the checkpoint of update 2
             raise KeyboardInterrupt
-        return real_run_batch(*args, **kwargs)
+        return real_batch(*args, **kwargs)
 
-    monkeypatch.setattr(trainer_mod, "run_batch", interrupted)
+    monkeypatch.setattr(imitation_mod, "imitation_batch", interrupted)
     with pytest.raises(KeyboardInterrupt):
         train(world, cfg, tmp_path / "run", phases=(1,))
     partial = tmp_path / "run" / "checkpoints" / "phase1.partial.pt"
     assert partial.exists() and load_checkpoint(partial)["update"] == 2
-    monkeypatch.setattr(trainer_mod, "run_batch", real_run_batch)
+    monkeypatch.setattr(imitation_mod, "imitation_batch", real_batch)
     train(world, cfg, tmp_path / "run", phases=(1,))
     state = load_checkpoint(tmp_path / "run" / "checkpoints" / "phase1.pt")["backbone"]
     for name, value in ref_state.items():
@@ -181,7 +181,7 @@ def test_train_config_validation_and_roundtrip(tmp_path) -> None:
     assert TrainConfig.load(tmp_path / "c.json") == cfg
     with pytest.raises(ValueError, match="phase1_mode"):
         TrainConfig(phase1_mode="sometimes")
-    with pytest.raises(ValueError, match="unknown TrainConfig fields"):
+    with pytest.raises(ValueError, match="unknown TrainConfig"):
         TrainConfig.from_dict({"learning_rate": 1})
     assert TrainConfig.preset("default") == TrainConfig()
 
@@ -266,3 +266,116 @@ def test_import_agents_does_not_import_torch() -> None:
 
     code = "import sys, agents; assert 'torch' not in sys.modules; agents.TrainConfig; assert 'torch' in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_run_directory_errors_belong_to_the_hierarchy(tmp_path) -> None:
+    from agents.training import MissingCheckpointError, NotACheckpointError
+    from coopvln_env.errors import RunDirectoryError
+
+    assert issubclass(ConfigMismatchError, RunDirectoryError)
+    with pytest.raises(MissingCheckpointError, match="phase 2") as err:
+        train(tiny_world(), tiny_config(), tmp_path / "fresh", phases=(3,))
+    assert isinstance(err.value, RunDirectoryError) and isinstance(err.value, FileNotFoundError)
+    torch.save({"foo": 1}, tmp_path / "other.pt")
+    with pytest.raises(NotACheckpointError):
+        load_checkpoint(tmp_path / "other.pt")
+    with pytest.raises(MissingCheckpointError):
+        fork_run(tmp_path / "nowhere", tmp_path / "b", tiny_config())
+
+
+def test_feature_rows_match_the_core_layout() -> None:
+    from agents.training import feature_rows, make_core
+
+    world = tiny_world()
+    core = make_core(world, tiny_config(), "train", 0)
+    rows = feature_rows(world)
+    assert rows.dtype == np.float32 and np.array_equal(rows, core.feature_table)
+
+
+def test_gate_loss_option_reaches_phase_2(tmp_path) -> None:
+    world = tiny_world()
+    reports = {}
+    for loss in ("balanced", "plain"):
+        cfg = tiny_config(phase1_updates=1, phase3_updates=0, gate_loss=loss)
+        out = train(world, cfg, tmp_path / loss, phases=(1, 2), progress=False)
+        reports[loss] = json.loads((out / "summary.json").read_text())["gate"]
+    assert reports["plain"]["pos_weight"] == 1.0
+    assert reports["balanced"]["pos_weight"] > 1.0  # positives are the rare class
+    assert reports["plain"]["train_loss"] != reports["balanced"]["train_loss"]
+    from coopvln_env.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="gate_loss"):
+        TrainConfig(gate_loss="focal")
+
+
+def test_train_writes_progress_lines_when_stderr_is_not_a_terminal(tmp_path, capsys) -> None:
+    cfg = tiny_config(phase1_updates=4, log_every=2, phase3_updates=2)
+    train(tiny_world(), cfg, tmp_path / "run")
+    lines = capsys.readouterr().err.splitlines()
+    phase1 = [x for x in lines if x.startswith("phase 1: ")]
+    assert [x.split(",")[0] for x in phase1] == ["phase 1: 2/4 updates", "phase 1: 4/4 updates"]
+    assert "remaining ~" in phase1[0] and "elapsed 0:00:" in phase1[0] and "loss " in phase1[0]
+    assert phase1[-1].split(", ")[2] == "done"
+    for desc in ("phase 2 labels", "phase 2 gate", "phase 3", "calibration", "phase 3 validation"):
+        assert any(x.startswith(f"{desc}: ") for x in lines), desc
+    train(tiny_world(), cfg, tmp_path / "quiet", progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_progress_bar_on_a_terminal_and_lines_elsewhere() -> None:
+    import io
+
+    from agents.training import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    log = io.StringIO()
+    with Progress(5, "phase 1", every=2, initial=1, stream=log) as p:
+        for _ in range(4):
+            p.update(1, loss=0.5)
+    assert [x.split(",")[0] for x in log.getvalue().splitlines()] == [
+        "phase 1: 2/5 updates",
+        "phase 1: 4/5 updates",
+        "phase 1: 5/5 updates",
+    ]
+    term = Terminal()
+    with Progress(5, "phase 1", stream=term) as p:
+        p.update(5)
+    assert "\r" in term.getvalue() and "elapsed" not in term.getvalue()  # tqdm's bar, not lines
+    silent = io.StringIO()
+    with Progress(5, "phase 1", stream=silent, enabled=False) as p:
+        p.update(5)
+    assert silent.getvalue() == ""
+
+
+def test_cli_train_flags_reach_the_config(monkeypatch, tmp_path) -> None:
+    import agents.cli as cli
+    import agents.training as training
+    from coopvln_env.errors import CoopVLNError
+
+    seen = {}
+    monkeypatch.setattr(cli, "_load_world", lambda args, splits=None: "world")
+    monkeypatch.setattr(
+        training, "train", lambda world, cfg, out, phases: seen.update(cfg=cfg, phases=phases) or out
+    )
+    argv = [
+        "train",
+        "--quick",
+        "--threads",
+        "2",
+        "--gate-loss",
+        "plain",
+        "--phases",
+        "1,2",
+        "--out",
+        str(tmp_path),
+    ]
+    assert cli.main(argv) == 0
+    assert seen["cfg"].threads == 2 and seen["cfg"].gate_loss == "plain" and seen["phases"] == (1, 2)
+    cli.main(["train", "--quick", "--out", str(tmp_path)])
+    assert seen["cfg"].threads == 1 and seen["cfg"].gate_loss == "balanced"
+    args = cli.build_parser().parse_args(["train", "--phases", "1,x"])
+    with pytest.raises(CoopVLNError, match="--phases"):
+        cli.cmd_train(args)

@@ -73,6 +73,33 @@ def test_broken_copies_of_real_files_fail_with_the_file_named(tmp_path, connecti
     assert proc.returncode == 2 and "unknown scan 'XXXXXXXXXXX'" in proc.stderr
 
 
+def test_policy_random_without_a_run_is_an_error_not_a_random_walk(line_world_dirs):
+    """``random`` is the matched-rate gate of a run; without ``--run`` it must not mean the random walk."""
+    conn, r2r, feats = line_world_dirs
+    proc = run_cli("eval", "--policy", "random", "--connectivity", conn, "--r2r", r2r, check=False)
+    assert proc.returncode == 2 and "--run" in proc.stderr and "random-walk" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_only_package_errors_are_one_line_messages(monkeypatch, capsys):
+    """CoopVLNError -> one line and exit 2; any other exception is a bug and propagates (exit 1)."""
+    from agents import cli
+    from coopvln_env.errors import ConfigError
+
+    def bad_input(args):
+        raise ConfigError("the input is bad")
+
+    def bug(args):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(cli, "cmd_bench_env", bad_input)
+    assert cli.main(["bench", "env"]) == 2
+    assert capsys.readouterr().err.strip() == "coopvln: error: the input is bad"
+    monkeypatch.setattr(cli, "cmd_bench_env", bug)
+    with pytest.raises(ValueError, match="a bug"):
+        cli.main(["bench", "env"])
+
+
 def test_missing_directory_is_a_clear_error(tmp_path):
     proc = run_cli("data", "stats", "--connectivity", tmp_path / "absent", check=False)
     assert (
@@ -118,10 +145,10 @@ def test_eval_stop_baseline_matches_the_standard_evaluator(connectivity_dir, r2r
         )
 
 
-def test_eval_random_writes_trajectories_that_score_offline(tmp_path, line_world_dirs):
+def test_eval_random_walk_writes_trajectories_that_score_offline(tmp_path, line_world_dirs):
     conn, r2r, feats = line_world_dirs
     flags = ["--connectivity", conn, "--r2r", r2r, "--features", feats, "--split", "val_unseen"]
-    out = json.loads(run_cli("eval", "--policy", "random", *flags, "--out", tmp_path, "--json").stdout)
+    out = json.loads(run_cli("eval", "--policy", "random-walk", *flags, "--out", tmp_path, "--json").stdout)
     assert out["episodes"] == 6 and 0.0 <= out["metrics"]["agent_0"]["SR"] <= 1.0
     for agent in ("agent_0", "agent_1"):
         sub = tmp_path / f"val_unseen_{agent}.json"
@@ -173,6 +200,6 @@ def test_train_quick_then_eval_beats_the_model_free_baselines(tmp_path):
     assert learned["episodes"] == 900 and learned["messages"]["per_episode"]["agent_0"] <= 3
     assert "gate" in learned
     sr = learned["metrics"]["agent_0"]["SR"]
-    for baseline in ("random", "stop"):
+    for baseline in ("random-walk", "stop"):
         base = json.loads(run_cli("eval", "--policy", baseline, "--split", "val_unseen", "--json").stdout)
         assert sr >= base["metrics"]["agent_0"]["SR"] + 0.05, (baseline, sr, base["metrics"]["agent_0"]["SR"])

@@ -114,7 +114,7 @@ def test_unknown_options_are_errors(line_world_obj):
 
 
 def _act(env, **override):
-    base = {"move": env.core.K, "send": 0, "message": np.zeros(env.core.msg_dim, np.float32)}
+    base = {"move": env.core.STOP, "send": 0, "message": np.zeros(env.core.msg_dim, np.float32)}
     return {a: {**base, **override.get(a, {})} for a in env.agents}
 
 
@@ -298,3 +298,25 @@ def test_huge_but_finite_messages_are_legal(line_world_obj):
     big = np.full((2, 2, 512), 3e38, np.float32)
     obs, *_ = core.step({"move": np.zeros((2, 2), int), "send": np.ones((2, 2), int), "message": big})
     assert np.all(obs["message"] == np.float32(3e38))
+
+
+def test_core_infos_cannot_move_agents(line_world_obj):
+    """Infos are read-only: writing ``infos["viewpoint"]`` must not teleport agents (issue 12)."""
+    from coopvln_env.core import EnvConfig, VectorCoopVLN
+
+    core = VectorCoopVLN(line_world_obj, num_envs=2, config=EnvConfig(split="val_unseen"))
+    _, infos = core.reset(seed=0)
+    _, _, _, _, step_infos = core.step(
+        {
+            "move": np.zeros((2, 2), int),
+            "send": np.zeros((2, 2), int),
+            "message": np.zeros((2, 2, 512), np.float32),
+        }
+    )
+    for info in (infos, step_infos):
+        for key, value in info.items():
+            with pytest.raises(ValueError, match="read-only"):
+                value[...] = 0
+                pytest.fail(f"infos[{key!r}] is writable")
+    before = core.node.copy()
+    assert np.array_equal(step_infos["viewpoint"].reshape(-1), before)

@@ -6,9 +6,10 @@ import json
 
 import pytest
 
-from coopvln_env.data.episodes import agent_start_indices, load_r2r_split
-from coopvln_env.errors import DataError
+from coopvln_env.data.episodes import agent_start_indices, load_r2r_split, read_r2r_items
+from coopvln_env.errors import ConfigError, DataError
 from coopvln_env.graph import load_connectivity_dir
+from coopvln_env.stats import split_stats, summary
 from tests.helpers import line_world
 
 
@@ -70,3 +71,33 @@ def test_missing_and_malformed_split(tmp_path):
     (r2r / "R2R_val_seen.json").write_text('[{"scan": ')
     with pytest.raises(DataError, match="malformed JSON"):
         load_r2r_split(r2r / "R2R_val_seen.json", graphs)
+
+
+def test_split_that_is_not_a_list_or_not_a_file(tmp_path):
+    conn, r2r = line_world(tmp_path)
+    graphs = load_connectivity_dir(conn)
+    (r2r / "R2R_obj.json").write_text('{"scan": "line"}')
+    with pytest.raises(DataError, match="must hold a JSON list, got dict") as err:
+        load_r2r_split(r2r / "R2R_obj.json", graphs)
+    assert "R2R_obj.json" in str(err.value)
+    (r2r / "R2R_dir.json").mkdir()
+    with pytest.raises(DataError, match="is a directory") as err:
+        load_r2r_split(r2r / "R2R_dir.json", graphs)
+    assert "R2R_dir.json" in str(err.value)
+
+
+def test_bad_pairing_arguments_are_package_errors():
+    with pytest.raises(ConfigError, match="num_agents"):
+        agent_start_indices(5, 0)
+    with pytest.raises(DataError, match="at least one viewpoint"):
+        agent_start_indices(0, 2)
+
+
+def test_split_stats_summaries(tmp_path):
+    conn, r2r = line_world(tmp_path)
+    items = read_r2r_items(r2r / "R2R_train.json")
+    s = split_stats(items, load_connectivity_dir(conn), percentiles=(95,))
+    assert (s["paths"], s["instructions"], s["scans"]) == (3, 9, 1)
+    assert s["path_viewpoints"] == {"min": 5.0, "median": 6.0, "mean": 5.6667, "p95": 6.0, "max": 6.0}
+    assert s["start_goal_distance_m"]["max"] == pytest.approx(10.0)
+    assert summary([]) == {} and list(summary([1, 2], (50,))) == ["min", "median", "mean", "p50", "max"]

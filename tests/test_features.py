@@ -29,6 +29,7 @@ from coopvln_env.features import (
     read_hdf5_features,
     read_npz_features,
 )
+from coopvln_env.graph import load_connectivity
 
 h5py = pytest.importorskip("h5py")
 
@@ -278,6 +279,28 @@ def test_hdf5_not_an_hdf5_file(tmp_path: Path, keys: list[tuple[str, str]]) -> N
         load_features(path, keys)
 
 
+@pytest.mark.parametrize("stored", ["int32", "uint8"])
+def test_hdf5_integer_features_are_refused(
+    tmp_path: Path, keys: list[tuple[str, str]], hdf5_rows: dict, stored: str
+) -> None:
+    """Quantised (integer) features must not be cast and read as if they were raw floats."""
+    path = tmp_path / "int.h5"
+    with h5py.File(path, "w") as handle:
+        for (scan, viewpoint), block in hdf5_rows.items():
+            handle.create_dataset(f"{scan}_{viewpoint}", data=(block * 10).astype(stored))
+    with pytest.raises(DataError, match=f"stored as {stored}, expected a float") as info:
+        read_hdf5_features(path, keys, dim=768)
+    assert str(path) in str(info.value) and keys[0][1] in str(info.value)
+
+
+def test_hdf5_first_row_sets_the_width(tmp_path: Path, keys: list[tuple[str, str]], hdf5_rows: dict) -> None:
+    rows = dict(hdf5_rows)
+    rows[keys[3]] = np.zeros((36, 768))
+    with pytest.raises(DataError, match="width 768, but the first row read has width 1768") as info:
+        read_hdf5_features(write_hdf5(tmp_path / "f.h5", rows), keys)
+    assert keys[3][1] in str(info.value)
+
+
 # ---------------------------------------------------------------------------------------------
 # Procedural .npz
 
@@ -311,6 +334,23 @@ def test_npz_malformed(tmp_path: Path, keys: list[tuple[str, str]]) -> None:
     with pytest.raises(DataError, match="NaN") as info:
         read_npz_features(path, keys)
     assert keys[2][1] in str(info.value)
+
+
+def test_npz_integer_features_are_refused(tmp_path: Path, keys: list[tuple[str, str]]) -> None:
+    path = tmp_path / "int.npz"
+    np.savez(path, keys=np.array([f"{s}_{v}" for s, v in keys]), features=np.ones((4, 36, 4), np.int32))
+    with pytest.raises(DataError, match="'features' are stored as int32") as info:
+        read_npz_features(path, keys)
+    assert str(path) in str(info.value)
+
+
+def test_npz_repeated_key(tmp_path: Path, keys: list[tuple[str, str]]) -> None:
+    path = tmp_path / "dup.npz"
+    names = [f"{s}_{v}" for s, v in [*keys, keys[1]]]
+    np.savez(path, keys=np.array(names), features=np.zeros((5, 36, 4), np.float32))
+    with pytest.raises(DataError, match="repeats an earlier row") as info:
+        read_npz_features(path, keys)
+    assert keys[1][1] in str(info.value)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -445,6 +485,31 @@ def test_geometric_errors(tmp_path: Path) -> None:
     assert f"{SCAN_B}_connectivity.json" in str(info.value)
     with pytest.raises(ConfigError, match="dim"):
         load_features("geometric", [(SCAN_A, ids[0])], connectivity_dir=tmp_path, dim=16)
+
+
+def test_geometric_features_and_graph_read_the_file_through_one_parser(tmp_path: Path) -> None:
+    """A malformed connectivity file fails with the same message for the graph and the features."""
+    ids = write_toy_connectivity(tmp_path)
+    path = tmp_path / f"{SCAN_A}_connectivity.json"
+    entries = json.loads(path.read_text())
+    entries[1]["pose"] = entries[1]["pose"][:15]
+    path.write_text(json.dumps(entries))
+    with pytest.raises(DataError, match="16 numbers") as from_features:
+        load_features("geometric", [(SCAN_A, ids[0])], connectivity_dir=tmp_path)
+    with pytest.raises(DataError, match="16 numbers") as from_graph:
+        load_connectivity(path)
+    assert str(from_features.value) == str(from_graph.value) and str(path) in str(from_graph.value)
+
+
+def test_geometric_features_need_the_visible_rows(tmp_path: Path) -> None:
+    ids = write_toy_connectivity(tmp_path)
+    path = tmp_path / f"{SCAN_A}_connectivity.json"
+    entries = [{k: v for k, v in e.items() if k != "visible"} for e in json.loads(path.read_text())]
+    path.write_text(json.dumps(entries))
+    assert load_connectivity(path).num_nodes == 3  # the graph does not need them
+    with pytest.raises(DataError, match="'visible'") as info:
+        load_features("geometric", [(SCAN_A, ids[0])], connectivity_dir=tmp_path)
+    assert str(path) in str(info.value)
 
 
 REAL_SCANS = ["17DRP5sb8fy", "2n8kARJN3HM", "B6ByNegPMKs", "2azQ1b91cZZ"]

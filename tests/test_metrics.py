@@ -12,13 +12,13 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from coopvln_env.errors import DataError
+from coopvln_env.errors import DataError, MetricsInputError
 from coopvln_env.metrics import (
     METRIC_KEYS,
-    SUCCESS_RADIUS_M,
     aggregate,
     cls,
     collapse_repeats,
+    communication_by_agent,
     communication_metrics,
     dtw,
     episode_metrics,
@@ -31,6 +31,7 @@ from coopvln_env.metrics import (
     score_submission,
     score_submission_by_episode,
     sdtw,
+    send_rate_by_step,
     spl,
     success,
     trajectory_length,
@@ -38,6 +39,7 @@ from coopvln_env.metrics import (
     viewpoint_indices,
     write_submission,
 )
+from coopvln_env.task import SUCCESS_RADIUS_M
 
 # --------------------------------------------------------------------------------------------
 # The google-research doctests on the 4x3 unit grid
@@ -205,6 +207,25 @@ def test_communication_metrics() -> None:
         messages_per_episode([-1])
     with pytest.raises(ValueError, match="non-empty"):
         messages_per_episode([])
+
+
+def test_communication_by_agent_and_send_rate_by_step() -> None:
+    """The per-agent block closed-loop evaluation reports, and the per-step firing rate."""
+    sent = np.array([[3, 0], [1, 2]])
+    steps = np.array([[6, 4], [5, 5]])
+    assert communication_by_agent(sent, steps, ["agent_0", "agent_1"]) == {
+        "total": 6,
+        "per_episode": {"agent_0": 2.0, "agent_1": 1.0},
+        "per_step": {"agent_0": 4 / 11, "agent_1": 2 / 9},
+    }
+    with pytest.raises(MetricsInputError, match="episodes, 3"):
+        communication_by_agent(sent, steps, ["agent_0", "agent_1", "agent_2"])
+    send = np.array([[[1, 0], [1, 1]], [[0, 0], [1, 0]]], dtype=bool)  # (P=2, T=2, N=2)
+    active = np.array([[[1, 1], [1, 0]], [[1, 1], [0, 0]]], dtype=bool)
+    assert send_rate_by_step(send, active).tolist() == [1 / 4, 1.0]  # an inactive agent's send is not counted
+    assert send_rate_by_step(send[..., 1], active[..., 1]).tolist() == [0.0, 0.0]
+    with pytest.raises(MetricsInputError, match="share"):
+        send_rate_by_step(send, active[:, :1])
 
 
 # --------------------------------------------------------------------------------------------

@@ -11,7 +11,19 @@ import pytest
 
 from coopvln_env.errors import DataError
 from coopvln_env.graph import load_connectivity, load_connectivity_dir
-from coopvln_env.graph.geometry import angle_features, candidate_order, start_view_index, view_of_direction
+from coopvln_env.graph.geometry import (
+    HEADING_CENTRES,
+    NUM_ELEVATIONS,
+    NUM_HEADINGS,
+    NUM_VIEWS,
+    VIEW_HEADINGS,
+    angle_features,
+    candidate_order,
+    start_view_index,
+    view_of_direction,
+    wrap_angle,
+    wrap_heading,
+)
 from tests.helpers import write_connectivity
 
 
@@ -119,3 +131,43 @@ def test_missing_and_unparseable_files(tmp_path):
     write_connectivity(tmp_path / "ok", "a", [(0, 0, 0), (0, 1, 0)], [(0, 1)])
     with pytest.raises(DataError, match="no connectivity file for scan"):
         load_connectivity_dir(tmp_path / "ok", scans=["a", "zzz"])
+
+
+def test_unreadable_connectivity_files_name_the_file(tmp_path):
+    """Every JSON failure comes from the one reader (coopvln_env.io.read_json) as a DataError."""
+    folder = tmp_path / "x_connectivity.json"
+    folder.mkdir()
+    with pytest.raises(DataError, match="is a directory") as err:
+        load_connectivity(folder)
+    assert str(folder) in str(err.value)
+    obj = tmp_path / "y_connectivity.json"
+    obj.write_text('{"image_id": "vp0"}')
+    with pytest.raises(DataError, match="must hold a JSON list, got dict") as err:
+        load_connectivity(obj)
+    assert str(obj) in str(err.value)
+    latin = tmp_path / "z_connectivity.json"
+    latin.write_bytes(b'[{"image_id": "\xe9"}]')
+    with pytest.raises(DataError, match="not UTF-8") as err:
+        load_connectivity(latin)
+    assert str(latin) in str(err.value)
+    with pytest.raises(DataError, match="expected a file named"):
+        load_connectivity(tmp_path / "graph.json")
+
+
+def test_visible_rows_are_all_or_nothing(tmp_path):
+    path = write_connectivity(tmp_path, "vis", [(0, 0, 0), (0, 2, 0), (2, 2, 0)], [(0, 1), (1, 2)])
+    entries = json.loads(path.read_text())
+    del entries[1]["visible"]
+    path.write_text(json.dumps(entries))
+    with pytest.raises(DataError, match="'visible' must be given for every entry or for none") as err:
+        load_connectivity(path)
+    assert "vp1" in str(err.value)
+
+
+def test_geometry_constants_and_wrapping():
+    assert NUM_VIEWS == NUM_HEADINGS * NUM_ELEVATIONS == 36
+    np.testing.assert_array_equal(HEADING_CENTRES, VIEW_HEADINGS[:NUM_HEADINGS])
+    assert wrap_angle(-math.pi) == math.pi and wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert wrap_heading(-math.pi / 2) == pytest.approx(3 * math.pi / 2) and wrap_heading(2 * math.pi) == 0.0
+    for h in (-7.5, -1e-17, 0.0, 1.0, 6.5, 100.25):
+        assert wrap_heading(h) == h % (2 * math.pi)  # bit for bit: R2R headings keep their value

@@ -16,6 +16,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
+from coopvln_env.data.tokenizer import tokenize
 from coopvln_env.errors import ConfigError, DataError
 from coopvln_env.procedural import (
     GENERATOR_VERSION,
@@ -29,11 +30,10 @@ from coopvln_env.procedural import (
     feature_layout,
     generate_world,
     mentions,
-    r2r_tokens,
     world_dir,
 )
 from coopvln_env.procedural import writer as writer_module
-from coopvln_env.procedural.features import DIM, VISIBLE_THRESHOLD
+from coopvln_env.procedural.catalog import DIM, VISIBLE_THRESHOLD
 
 SMALL = {
     "train_houses": 3,
@@ -48,6 +48,17 @@ CONNECTIVITY_KEYS = {"image_id", "pose", "included", "unobstructed", "visible", 
 
 def small_config(**overrides) -> ProceduralConfig:
     return ProceduralConfig(**(SMALL | {"seed": 7} | overrides))
+
+
+def tiny_config() -> ProceduralConfig:
+    """One house per group and a handful of paths: for tests that generate in a subprocess or twice."""
+    return small_config(
+        train_houses=1,
+        unseen_houses=1,
+        paths_per_house=4,
+        val_seen_paths_per_house=1,
+        unseen_paths_per_house=3,
+    )
 
 
 def file_digests(root: Path) -> dict[str, str]:
@@ -146,13 +157,7 @@ def test_same_seed_gives_identical_files_and_other_seed_differs(tmp_path):
 
 
 def test_output_does_not_depend_on_python_hash_seed(tmp_path):
-    cfg = small_config(
-        train_houses=1,
-        unseen_houses=1,
-        paths_per_house=4,
-        val_seen_paths_per_house=1,
-        unseen_paths_per_house=3,
-    )
+    cfg = tiny_config()
     here = file_digests(generate_world(cfg, tmp_path / "here"))
     code = (
         "import sys; from coopvln_env.procedural import ProceduralConfig, generate_world;"
@@ -342,7 +347,7 @@ def test_instructions_are_groundable(splits, features):
 
 def test_instruction_style(splits):
     texts = [t for s in SPLITS for it in splits[s] for t in it["instructions"]]
-    tokens = np.array([len(r2r_tokens(t)) for t in texts])
+    tokens = np.array([len(tokenize(t)) for t in texts])
     assert tokens.min() >= 5 and tokens.max() <= 80
     assert 22 <= tokens.mean() <= 36
     for t in texts:
@@ -372,13 +377,7 @@ def test_turn_around_matches_start_heading(splits, graphs):
 
 
 def test_cache_reuse_and_atomic_write(tmp_path, monkeypatch):
-    cfg = small_config(
-        train_houses=1,
-        unseen_houses=1,
-        paths_per_house=4,
-        val_seen_paths_per_house=1,
-        unseen_paths_per_house=3,
-    )
+    cfg = tiny_config()
     path = ensure_procedural_world(cfg, cache_dir=tmp_path)
     assert path == world_dir(cfg, tmp_path) and (path / "world.json").is_file()
     stamp = (path / "world.json").stat().st_mtime_ns

@@ -18,7 +18,7 @@ from coopvln_env.data.tokenizer import (
     Vocab,
     tokenize,
 )
-from coopvln_env.errors import DataError
+from coopvln_env.errors import ConfigError, DataError
 
 
 @pytest.mark.parametrize(
@@ -245,3 +245,21 @@ def test_real_instructions_encode(train_instructions: list[str]) -> None:
     assert (ids[np.arange(500), lengths - 1] == EOS_ID).all()
     assert (ids[mask == 0] == PAD_ID).all()
     assert np.mean(ids[mask == 1] == UNK_ID) < 0.01  # the train vocabulary covers train text
+
+
+def test_load_a_directory_names_it(tmp_path: Path) -> None:
+    folder = tmp_path / "vocab.txt"
+    folder.mkdir()
+    with pytest.raises(DataError, match="vocabulary file is a directory") as err:
+        Vocab.load(folder)
+    assert err.value.path == folder
+
+
+def test_argument_errors_are_package_errors() -> None:
+    v = Vocab(["walk"])
+    with pytest.raises(ConfigError, match="max_len"):
+        v.encode("walk", max_len=-1)
+    with pytest.raises(ConfigError, match="max_len"):
+        v.encode_batch(["walk"], max_len=1)
+    with pytest.raises(DataError, match="outside"):
+        v.decode([99])

@@ -13,6 +13,7 @@ from agents.gating.base import Gate, GateInputs, enforce_budget
 from agents.gating.heuristics import AlwaysGate, EntropyGate, LateGate, NoneGate, RandomGate
 from agents.gating.learned import DEFAULT_TAU, GateMLP, LearnedGate
 from agents.gating.reinforce import ReinforceGate, TalkHead, discounted_returns, reinforce_loss
+from coopvln_env.errors import ConfigError
 
 GATE_NAMES = ("learned", "random", "entropy", "always", "none", "late", "reinforce")
 
@@ -50,17 +51,17 @@ def make_gate(
         greedy: the reinforce gate takes the argmax (evaluation) instead of sampling.
 
     Raises:
-        ValueError: unknown name, unknown extra keyword, or a missing required argument.
+        ConfigError: unknown name, unknown extra keyword, or a missing required argument.
     """
     if unused:
-        raise ValueError(f"make_gate got unknown arguments {sorted(unused)}")
+        raise ConfigError(f"make_gate got unknown arguments {sorted(unused)}")
     if name == "none":
         return NoneGate()
     if name == "always":
         return AlwaysGate()
     if name == "random":
         if rate is None:
-            raise ValueError("the random gate needs its firing rate (rate=...)")
+            raise ConfigError("the random gate needs its firing rate (rate=...)")
         return RandomGate(rate, seed=seed)
     if name == "entropy":
         return EntropyGate(threshold if threshold is not None else 1.0)
@@ -69,16 +70,16 @@ def make_gate(
     if name == "learned":
         if mlp is None:
             if hidden_dim is None:
-                raise ValueError("a fresh learned gate needs hidden_dim")
+                raise ConfigError("a fresh learned gate needs hidden_dim")
             mlp = GateMLP(hidden_dim)
         return LearnedGate(mlp, tau=tau)
     if name == "reinforce":
         if head is None:
             if hidden_dim is None:
-                raise ValueError("a fresh reinforce gate needs hidden_dim")
+                raise ConfigError("a fresh reinforce gate needs hidden_dim")
             head = TalkHead(hidden_dim)
         return ReinforceGate(head, greedy=greedy, seed=seed)
-    raise ValueError(f"unknown gate {name!r}; choose one of {GATE_NAMES}")
+    raise ConfigError(f"unknown gate {name!r}; choose one of {GATE_NAMES}")
 
 
 __all__ = [

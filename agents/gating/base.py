@@ -19,6 +19,10 @@ import torch
 from torch import Tensor
 
 from agents.models.backbone import masked_entropy
+from coopvln_env.errors import ConfigError
+
+GateArray = Tensor | np.ndarray
+"""What a gate input may be: a tensor (training, the agent) or an array (tests, one env)."""
 
 
 def _tensor(x: Any, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> Tensor:
@@ -45,13 +49,13 @@ class GateInputs:
         active: S bool: agents still navigating (None: all).
     """
 
-    send_mask: Any
-    budget_left: Any
-    step: Any
-    hidden: Any = None
-    logits: Any = None
-    moves: Any = None
-    active: Any = None
+    send_mask: GateArray
+    budget_left: GateArray
+    step: GateArray
+    hidden: GateArray | None = None
+    logits: GateArray | None = None
+    moves: GateArray | None = None
+    active: GateArray | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -125,5 +129,5 @@ class Gate:
 def entropy_of(flat: GateInputs) -> Tensor:
     """(B,) entropy of the move distribution, from the logits of a flat input."""
     if flat.logits is None:
-        raise ValueError("this gate needs the move logits (GateInputs.logits)")
+        raise ConfigError("this gate needs the move logits (GateInputs.logits)")
     return masked_entropy(flat.logits)

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from agents.gating.base import Gate, GateInputs, entropy_of
+from coopvln_env.errors import ConfigError, DataError
 
 
 class NoneGate(Gate):
@@ -50,7 +51,7 @@ class RandomGate(Gate):
 
     def __init__(self, rate: float, seed: int = 0):
         if not 0.0 <= rate <= 1.0:
-            raise ValueError(f"RandomGate rate must be in [0, 1], got {rate}")
+            raise ConfigError(f"RandomGate rate must be in [0, 1], got {rate}")
         self.rate = float(rate)
         self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
@@ -102,7 +103,7 @@ class EntropyGate(Gate):
         """Set the threshold so that a share ``rate`` of ``entropies`` lies above it; returns it."""
         e = np.asarray(entropies, dtype=np.float64).ravel()
         if e.size == 0:
-            raise ValueError("EntropyGate.calibrate needs at least one entropy value")
+            raise DataError("EntropyGate.calibrate needs at least one entropy value")
         if rate <= 0.0:
             self.threshold = math.inf
         elif rate >= 1.0:
@@ -163,7 +164,7 @@ class LateGate(Gate):
             elif x.logits is not None:
                 moves = x.logits.argmax(dim=-1)
             else:
-                raise ValueError("LateGate(on_stop=True) needs the moves or the logits")
+                raise ConfigError("LateGate(on_stop=True) needs the moves or the logits")
             late = late | (moves == self.stop_index)
         return late.long()
 

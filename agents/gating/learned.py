@@ -13,6 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from agents.gating.base import Gate, GateInputs
+from coopvln_env.errors import ConfigError
 
 DEFAULT_TAU = 0.4
 
@@ -69,7 +70,7 @@ class LearnedGate(Gate):
 
     def _decide(self, x: GateInputs) -> Tensor:
         if x.hidden is None:
-            raise ValueError("the learned gate needs the hidden state (GateInputs.hidden)")
+            raise ConfigError("the learned gate needs the hidden state (GateInputs.hidden)")
         with torch.no_grad():
             p = torch.sigmoid(self.mlp(x.hidden, x.budget_left))
         return (p > self.tau).long()

@@ -23,6 +23,7 @@ import torch
 from torch import Tensor, nn
 
 from agents.gating.base import Gate, GateInputs
+from coopvln_env.errors import ConfigError
 
 VALUE_COEFF = 0.01
 SILENT, TALK = 0, 1
@@ -78,7 +79,7 @@ class ReinforceGate(Gate):
     def sample(self, x: GateInputs) -> GateSample:
         """Differentiable sample on a flat input (log-prob and value carry gradients)."""
         if x.hidden is None:
-            raise ValueError("the reinforce gate needs the hidden state (GateInputs.hidden)")
+            raise ConfigError("the reinforce gate needs the hidden state (GateInputs.hidden)")
         allowed = x.may_send()
         logp, value = self.head(x.hidden, allowed)
         if self.greedy:

@@ -29,6 +29,7 @@ from torch import Tensor, nn
 
 from agents.models.config import BackboneConfig
 from agents.models.encoders import InstructionEncoder, build_encoder
+from coopvln_env.errors import ConfigError
 
 MASKED_LOGIT = -1e9
 """Logit of an illegal move: finite (so entropies stay finite) and never the argmax."""
@@ -120,7 +121,7 @@ class CrossModalAttention(nn.Module):
     def __init__(self, query_dim: int, visual_dim: int, text_dim: int, context_dim: int, num_heads: int = 1):
         super().__init__()
         if text_dim % num_heads:
-            raise ValueError(f"num_heads ({num_heads}) must divide text_dim ({text_dim})")
+            raise ConfigError(f"num_heads ({num_heads}) must divide text_dim ({text_dim})")
         self.num_heads = num_heads
         self.head_dim = text_dim // num_heads
         self.query = nn.Linear(query_dim, text_dim)

@@ -11,6 +11,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from coopvln_env.errors import ConfigError
+
 ENCODER_KINDS = ("gru", "transformer", "minilm")
 QUERY_KINDS = ("view", "view+hidden")
 
@@ -77,26 +79,26 @@ class BackboneConfig:
         positive = [f.name for f in dataclasses.fields(self) if f.type in ("int", int)]
         for name in positive:
             if getattr(self, name) <= 0:
-                raise ValueError(f"BackboneConfig.{name} must be > 0, got {getattr(self, name)}")
+                raise ConfigError(f"BackboneConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.encoder not in ENCODER_KINDS:
-            raise ValueError(f"BackboneConfig.encoder must be one of {ENCODER_KINDS}, got {self.encoder!r}")
+            raise ConfigError(f"BackboneConfig.encoder must be one of {ENCODER_KINDS}, got {self.encoder!r}")
         if self.query not in QUERY_KINDS:
-            raise ValueError(f"BackboneConfig.query must be one of {QUERY_KINDS}, got {self.query!r}")
+            raise ConfigError(f"BackboneConfig.query must be one of {QUERY_KINDS}, got {self.query!r}")
         if self.msg_dim != self.context_dim:
-            raise ValueError(
+            raise ConfigError(
                 f"BackboneConfig.msg_dim ({self.msg_dim}) must equal context_dim ({self.context_dim}): "
                 "the message an agent broadcasts is its context c(t); set the env's msg_dim to context_dim"
             )
         if self.text_dim % self.attention_heads:
-            raise ValueError(
+            raise ConfigError(
                 f"attention_heads ({self.attention_heads}) must divide text_dim ({self.text_dim})"
             )
         if self.encoder == "transformer" and self.text_dim % self.encoder_heads:
-            raise ValueError(f"encoder_heads ({self.encoder_heads}) must divide text_dim ({self.text_dim})")
+            raise ConfigError(f"encoder_heads ({self.encoder_heads}) must divide text_dim ({self.text_dim})")
         if not 0.0 <= self.dropout < 1.0:
-            raise ValueError(f"BackboneConfig.dropout must be in [0, 1), got {self.dropout}")
+            raise ConfigError(f"BackboneConfig.dropout must be in [0, 1), got {self.dropout}")
         if self.minilm_mode not in ("tokens", "sentence"):
-            raise ValueError(
+            raise ConfigError(
                 f"BackboneConfig.minilm_mode must be 'tokens' or 'sentence', got {self.minilm_mode!r}"
             )
 
@@ -106,12 +108,10 @@ class BackboneConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> BackboneConfig:
-        """Inverse of :meth:`to_dict`; an unknown key is an error naming it."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown BackboneConfig fields {unknown}")
-        return cls(**data)
+        """Inverse of :meth:`to_dict`; an unknown key is a ConfigError naming it."""
+        from coopvln_env.config_fields import dataclass_from_mapping
+
+        return dataclass_from_mapping(cls, data)
 
     def replace(self, **changes: Any) -> BackboneConfig:
         """A copy with some fields changed (validated again)."""

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.training.config import ConfigMismatchError, TrainConfig
+from agents.training.config import TrainConfig
+from agents.training.errors import ConfigMismatchError, MissingCheckpointError, NotACheckpointError
 from coopvln_env.io import atomic_write, atomic_write_text
 
 logger = logging.getLogger(__name__)
@@ -28,10 +29,13 @@ CHECKPOINT_FORMAT = 1
 
 RESUME_NEUTRAL_FIELDS = frozenset({"device", "threads", "log_every", "checkpoint_every"})
 """Config fields that may change between an interrupted run and its resumption (they change
-where and how fast it runs, not what it computes)."""
+where and how fast it runs, not what it computes; another ``threads`` or ``device`` changes
+only the rounding of sums, so the resumed run is then close to, not bit-identical with, an
+uninterrupted one)."""
 
 
 def atomic_write_json(path: Path, data: Any) -> Path:
+    """``data`` as sorted, indented JSON, written atomically (numpy values become plain ones)."""
     return atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
 
 
@@ -82,16 +86,16 @@ def load_checkpoint(
     """Load a checkpoint; with ``config``, check that it was made with the same config.
 
     Raises:
-        FileNotFoundError: no such file.
+        MissingCheckpointError: no such file (a FileNotFoundError too).
         ConfigMismatchError: the saved config differs (the message names the fields).
-        ValueError: not a checkpoint of this package.
+        NotACheckpointError: not a checkpoint of this package.
     """
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"checkpoint not found: {path}")
+        raise MissingCheckpointError(f"checkpoint not found: {path}")
     data = torch.load(path, map_location=map_location, weights_only=False)
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT or "config" not in data:
-        raise ValueError(f"{path} is not a coopvln agents checkpoint (format {CHECKPOINT_FORMAT})")
+        raise NotACheckpointError(f"{path} is not a coopvln agents checkpoint (format {CHECKPOINT_FORMAT})")
     if config is not None:
         diff = config_differences(data["config"], config)
         if diff:

@@ -14,25 +14,16 @@ from pathlib import Path
 from typing import Any
 
 from agents.models.config import BackboneConfig
+from agents.training.errors import ConfigMismatchError
+from coopvln_env.errors import ConfigError
 
 PHASE1_MODES = ("teacher", "student", "mixed")
 STUDENT_ACTIONS = ("sample", "argmax")
 GATE_KINDS = ("learned", "reinforce")
 FINISHED_PARTNER_RULES = ("exclude", "zero")
+GATE_LOSSES = ("balanced", "plain")
 
-
-class ConfigMismatchError(ValueError):
-    """A run directory or checkpoint was made with another config; names the differing fields."""
-
-    def __init__(self, where: str, differences: dict[str, tuple[Any, Any]]):
-        self.differences = differences
-        lines = ", ".join(
-            f"{k}: saved {a!r} != requested {b!r}" for k, a, b in ((k, *v) for k, v in differences.items())
-        )
-        super().__init__(
-            f"{where} was made with a different config ({len(differences)} field(s) differ: {lines}); "
-            "use another output directory, or the saved config"
-        )
+__all__ = ["GATE_KINDS", "GATE_LOSSES", "PHASE1_MODES", "ConfigMismatchError", "TrainConfig"]
 
 
 @dataclass(frozen=True)
@@ -47,7 +38,11 @@ class TrainConfig:
         max_steps: moves per agent before truncation (the environment's ``max_steps``).
         num_envs: episodes stepped together, i.e. the batch of one update.
         device: torch device (``"cpu"``, ``"cuda"``).
-        threads: torch CPU threads (the project's machines have 2 cores).
+        threads: torch CPU threads. 1 by default: on a shared 2-core host two intra-op threads
+            per process oversubscribe the cores (a quick run measured 1,220 s against 73-91 s
+            with one thread), and one thread gives the same numbers on every host. Resuming
+            with another value is allowed, but the last bits of the sums change (so the run is
+            no longer bit-identical to an uninterrupted one).
         obs_mode: ``"indices"`` (features gathered from the table on the model's device; less
             copying) or ``"features"`` (feature vectors in observations).
         model: backbone sizes; ``feature_dim``, ``angle_dim``, ``max_candidates``,
@@ -73,6 +68,9 @@ class TrainConfig:
         tau: the gate's decision threshold (p_send > tau).
         gate_kind: ``"learned"`` (hindsight BCE, the paper) or ``"reinforce"`` (IC3Net-style
             REINFORCE gate trained in phase 2 instead, with the navigation policy frozen).
+        gate_loss: the phase-2 BCE of the learned gate: ``"balanced"`` (positives weighted by
+            #neg / #pos, so that "never send" is not the optimum; fires often) or ``"plain"``
+            (the paper's unweighted BCE; for the ablation, it fires rarely at tau = 0.4).
         reinforce_updates: phase-2 updates of the REINFORCE gate.
         reinforce_lr: its learning rate (RMSprop, as IC3Net).
         message_cost: per-message cost subtracted from the sender's reward (REINFORCE only).
@@ -98,7 +96,7 @@ class TrainConfig:
     max_steps: int = 20
     num_envs: int = 64
     device: str = "cpu"
-    threads: int = 2
+    threads: int = 1
     obs_mode: str = "indices"
     model: BackboneConfig = field(default_factory=BackboneConfig)
     phase1_mode: str = "teacher"
@@ -114,6 +112,7 @@ class TrainConfig:
     gate_val_fraction: float = 0.2
     tau: float = 0.4
     gate_kind: str = "learned"
+    gate_loss: str = "balanced"
     reinforce_updates: int = 100
     reinforce_lr: float = 1e-3
     message_cost: float = 0.0
@@ -128,8 +127,8 @@ class TrainConfig:
     log_every: int = 10
 
     def __post_init__(self) -> None:
-        def bad(name: str, why: str) -> ValueError:
-            return ValueError(f"TrainConfig.{name}={getattr(self, name)!r}: {why}")
+        def bad(name: str, why: str) -> ConfigError:
+            return ConfigError(f"TrainConfig.{name}={getattr(self, name)!r}: {why}")
 
         if self.budget is not None and (isinstance(self.budget, bool) or self.budget < 0):
             raise bad("budget", "must be an int >= 0 or None (unlimited)")
@@ -160,6 +159,7 @@ class TrainConfig:
             ("phase3_mode", PHASE1_MODES),
             ("student_action", STUDENT_ACTIONS),
             ("gate_kind", GATE_KINDS),
+            ("gate_loss", GATE_LOSSES),
             ("finished_partner", FINISHED_PARTNER_RULES),
             ("obs_mode", ("indices", "features")),
         ):
@@ -216,7 +216,7 @@ class TrainConfig:
             return cls.quick(**overrides)
         if name == "default":
             return cls(**overrides)
-        raise ValueError(f"unknown TrainConfig preset {name!r}; choose 'default' or 'quick'")
+        raise ConfigError(f"unknown TrainConfig preset {name!r}; choose 'default' or 'quick'")
 
     # ------------------------------------------------------------ (de)serialise
     def to_dict(self) -> dict[str, Any]:
@@ -226,14 +226,10 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown TrainConfig fields {unknown}")
-        data = dict(data)
-        if isinstance(data.get("model"), dict):
-            data["model"] = BackboneConfig.from_dict(data["model"])
-        return cls(**data)
+        """Inverse of :meth:`to_dict`; an unknown key (here or in ``model``) is a ConfigError naming it."""
+        from coopvln_env.config_fields import dataclass_from_mapping
+
+        return dataclass_from_mapping(cls, data, nested={"model": BackboneConfig.from_dict})
 
     def replace(self, **changes: Any) -> TrainConfig:
         return dataclasses.replace(self, **changes)

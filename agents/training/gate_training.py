@@ -1,9 +1,11 @@
 """Supervised training of the hindsight gate on (h_i(t), b_rem(t), y_i(t)) tuples.
 
-Class-balanced BCE: positives are rare (an agent wrong while its partner is right), so an
-unweighted loss is minimised by never sending; ``pos_weight = #neg / #pos`` gives both classes
-the same total weight. The held-out set is split by *episode* (all steps of one episode on
-the same side), since steps of one episode share most of their hidden state.
+Two losses (``TrainConfig.gate_loss``). ``"balanced"`` (default): positives are rare (an
+agent wrong while its partner is right), so an unweighted loss is minimised by never
+sending; ``pos_weight = #neg / #pos`` gives both classes the same total weight. ``"plain"``:
+the paper's unweighted BCE, kept for the ablation, since the weighting decides the firing
+rate. The held-out set is split by *episode* (all steps of one episode on the same side),
+since steps of one episode share most of their hidden state.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import torch
 from torch import nn
 
 from agents.gating.learned import GateMLP
+from agents.training.config import GATE_LOSSES
+from coopvln_env.errors import ConfigError, DataError
 
 logger = logging.getLogger(__name__)
 
@@ -37,7 +41,7 @@ class GateReport:
             recall, firing rate (share of steps with p > tau), and the chance levels
             (majority-class accuracy, balanced accuracy 0.5).
         counts: sizes and positive rates of both parts.
-        pos_weight: the BCE positive weight used.
+        pos_weight: the BCE positive weight used (1.0 for the plain loss).
     """
 
     train_loss: list[float] = field(default_factory=list)
@@ -71,6 +75,18 @@ def split_by_group(groups: np.ndarray, val_fraction: float, seed: int) -> tuple[
     return ~val, val
 
 
+def gate_loss_fn(labels: np.ndarray, loss: str, device: torch.device) -> tuple[nn.Module, float]:
+    """The BCE of ``loss`` for training labels ``labels`` (S,), and its positive weight."""
+    if loss == "plain":
+        return nn.BCEWithLogitsLoss(), 1.0
+    if loss != "balanced":
+        raise ConfigError(f"gate loss must be one of {GATE_LOSSES}, got {loss!r}")
+    n_pos = float(labels.sum())
+    n_neg = float(len(labels)) - n_pos
+    pos_weight = n_neg / n_pos if n_pos > 0 else 1.0
+    return nn.BCEWithLogitsLoss(pos_weight=torch.tensor(pos_weight, device=device)), pos_weight
+
+
 def classification_metrics(prob: np.ndarray, y: np.ndarray, tau: float) -> dict[str, float]:
     """Accuracy, balanced accuracy, precision, recall and firing rate at threshold ``tau``."""
     pred = prob > tau
@@ -95,6 +111,85 @@ def classification_metrics(prob: np.ndarray, y: np.ndarray, tau: float) -> dict[
     }
 
 
+@dataclass
+class GateSamples:
+    """One part (fit, dev or held-out) of the gate's training tuples, as tensors on the device."""
+
+    hidden: torch.Tensor
+    budget_left: torch.Tensor
+    labels: torch.Tensor
+
+    @classmethod
+    def take(cls, mask: np.ndarray, hidden, budget_left, labels, device: torch.device) -> GateSamples:
+        return cls(*(torch.as_tensor(a[mask], device=device) for a in (hidden, budget_left, labels)))
+
+    def logits(self, mlp: GateMLP) -> torch.Tensor:
+        return mlp(self.hidden, self.budget_left)
+
+
+def split_parts(groups: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, ...]:
+    """Masks ``(fit, dev, held_out)`` over the samples; every episode lies in one part.
+
+    Early stopping reads the dev part (taken from the training episodes), so that the held-out
+    numbers stay untouched by model selection. With one episode, everything is all three.
+    """
+    train, held_out = split_by_group(groups, val_fraction, seed)
+    if not held_out.any():
+        held_out = train.copy()
+    fit, dev = train.copy(), train.copy()
+    if len(np.unique(groups[train])) > 4:
+        inner_fit, inner_dev = split_by_group(groups[train], 0.15, seed + 1)
+        fit[train], dev[train] = inner_fit, inner_dev
+    return fit, dev, held_out
+
+
+def checked_samples(hidden, budget_left, labels, groups) -> tuple[np.ndarray, ...]:
+    """The four sample arrays as float32 / flat arrays, checked to hold the same samples."""
+    hidden = np.asarray(hidden, dtype=np.float32)
+    budget_left = np.asarray(budget_left, dtype=np.float32).reshape(-1)
+    labels = np.asarray(labels, dtype=np.float32).reshape(-1)
+    groups = np.asarray(groups).reshape(-1)
+    if not (len(hidden) == len(budget_left) == len(labels) == len(groups)):
+        raise DataError("hidden, budget_left, labels and groups must hold the same number of samples")
+    if len(labels) == 0:
+        raise DataError("no gate training samples (did every rollout end before a partner acted?)")
+    return hidden, budget_left, labels, groups
+
+
+def part_counts(labels: np.ndarray, groups: np.ndarray, fit, dev, held_out) -> dict[str, float]:
+    """Sizes and positive rates of the parts (the report's ``counts``)."""
+    return {
+        "train_samples": int(fit.sum()),
+        "dev_samples": int(dev.sum()),
+        "val_samples": int(held_out.sum()),
+        "train_positive_rate": float(labels[fit].mean()),
+        "val_positive_rate": float(labels[held_out].mean()),
+        "episodes": int(len(np.unique(groups))),
+    }
+
+
+def fit_epoch(
+    mlp: GateMLP,
+    opt: torch.optim.Optimizer,
+    loss_fn: nn.Module,
+    part: GateSamples,
+    order: torch.Tensor,
+    batch_size: int,
+) -> float:
+    """One pass over ``part`` in minibatches of ``order``; the mean training loss per sample."""
+    mlp.train()
+    total, seen = 0.0, 0
+    for start in range(0, len(order), batch_size):
+        idx = order[start : start + batch_size]
+        batch_loss = loss_fn(mlp(part.hidden[idx], part.budget_left[idx]), part.labels[idx])
+        opt.zero_grad(set_to_none=True)
+        batch_loss.backward()
+        opt.step()
+        total += float(batch_loss.detach()) * len(idx)
+        seen += len(idx)
+    return total / max(seen, 1)
+
+
 def train_gate(
     hidden: np.ndarray,
     budget_left: np.ndarray,
@@ -111,8 +206,9 @@ def train_gate(
     device: str | torch.device = "cpu",
     mlp: GateMLP | None = None,
     progress: Any = None,
+    loss: str = "balanced",
 ) -> tuple[GateMLP, GateReport]:
-    """Train a GateMLP with class-balanced BCE and measure it on held-out episodes.
+    """Train a GateMLP with (class-balanced) BCE and measure it on held-out episodes.
 
     Args:
         hidden: (S, H) hidden states h_i(t).
@@ -127,95 +223,56 @@ def train_gate(
         device: where to train.
         mlp: an existing MLP to continue training.
         progress: an optional callable(epoch, train_loss, val_loss) for logging.
+        loss: ``"balanced"`` (pos_weight = #neg / #pos) or ``"plain"`` (unweighted BCE).
 
     Returns:
         ``(mlp, report)``.
+
+    Raises:
+        DataError: the arrays disagree in length, or there is no sample.
+        ConfigError: an unknown ``loss``.
     """
-    hidden = np.asarray(hidden, dtype=np.float32)
-    budget_left = np.asarray(budget_left, dtype=np.float32).reshape(-1)
-    labels = np.asarray(labels, dtype=np.float32).reshape(-1)
-    groups = np.asarray(groups).reshape(-1)
-    if not (len(hidden) == len(budget_left) == len(labels) == len(groups)):
-        raise ValueError("hidden, budget_left, labels and groups must hold the same number of samples")
-    if len(labels) == 0:
-        raise ValueError("no gate training samples (did every rollout end before a partner acted?)")
-    tr, va = split_by_group(groups, val_fraction, seed)
-    if not va.any():
-        va = tr.copy()
-    # Early stopping reads a dev part of the training episodes, so that the held-out numbers
-    # reported below stay untouched by model selection.
-    fit, hold = tr.copy(), tr.copy()
-    if len(np.unique(groups[tr])) > 4:
-        inner_fit, inner_dev = split_by_group(groups[tr], 0.15, seed + 1)
-        fit[tr], hold[tr] = inner_fit, inner_dev
+    hidden, budget_left, labels, groups = checked_samples(hidden, budget_left, labels, groups)
+    fit, hold, va = split_parts(groups, val_fraction, seed)
     dev = torch.device(device)
     if mlp is None:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             mlp = GateMLP(hidden.shape[1], width)
     mlp = mlp.to(dev)
-    n_pos = float(labels[fit].sum())
-    n_neg = float(fit.sum()) - n_pos
-    pos_weight = n_neg / n_pos if n_pos > 0 else 1.0
-    loss_fn = nn.BCEWithLogitsLoss(pos_weight=torch.tensor(pos_weight, device=dev))
+    loss_fn, pos_weight = gate_loss_fn(labels[fit], loss, dev)
     opt = torch.optim.Adam(mlp.parameters(), lr=lr)
-    x_tr = torch.as_tensor(hidden[fit], device=dev)
-    b_tr = torch.as_tensor(budget_left[fit], device=dev)
-    y_tr = torch.as_tensor(labels[fit], device=dev)
-    x_dv = torch.as_tensor(hidden[hold], device=dev)
-    b_dv = torch.as_tensor(budget_left[hold], device=dev)
-    y_dv = torch.as_tensor(labels[hold], device=dev)
-    x_va = torch.as_tensor(hidden[va], device=dev)
-    b_va = torch.as_tensor(budget_left[va], device=dev)
-    y_va = torch.as_tensor(labels[va], device=dev)
+    train_part, dev_part, val_part = (
+        GateSamples.take(mask, hidden, budget_left, labels, dev) for mask in (fit, hold, va)
+    )
     report = GateReport(pos_weight=pos_weight)
     rng = np.random.default_rng([seed, 11])
     best = (-float("inf"), -1, None)
     for epoch in range(epochs):
-        mlp.train()
-        order = torch.as_tensor(rng.permutation(len(y_tr)), device=dev)
-        total, seen = 0.0, 0
-        for start in range(0, len(order), batch_size):
-            idx = order[start : start + batch_size]
-            loss = loss_fn(mlp(x_tr[idx], b_tr[idx]), y_tr[idx])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(idx)
-            seen += len(idx)
+        order = torch.as_tensor(rng.permutation(len(train_part.labels)), device=dev)
+        report.train_loss.append(fit_epoch(mlp, opt, loss_fn, train_part, order, batch_size))
         mlp.eval()
         with torch.no_grad():
-            val_loss = float(loss_fn(mlp(x_va, b_va), y_va))
-            dev_logit = mlp(x_dv, b_dv)
-            dev_loss = float(loss_fn(dev_logit, y_dv))
-            dev_bacc = classification_metrics(torch.sigmoid(dev_logit).cpu().numpy(), labels[hold], tau)[
-                "balanced_accuracy"
-            ]
-        score = dev_bacc if np.isfinite(dev_bacc) else -dev_loss
+            report.val_loss.append(float(loss_fn(val_part.logits(mlp), val_part.labels)))
+            dev_logit = dev_part.logits(mlp)
+            report.dev_loss.append(float(loss_fn(dev_logit, dev_part.labels)))
+            dev_prob = torch.sigmoid(dev_logit).cpu().numpy()
+        dev_bacc = classification_metrics(dev_prob, labels[hold], tau)["balanced_accuracy"]
+        score = dev_bacc if np.isfinite(dev_bacc) else -report.dev_loss[-1]
         if score > best[0]:
             best = (score, epoch, {k: v.detach().clone() for k, v in mlp.state_dict().items()})
-        report.train_loss.append(total / max(seen, 1))
-        report.val_loss.append(val_loss)
-        report.dev_loss.append(dev_loss)
         if progress is not None:
-            progress(epoch, report.train_loss[-1], val_loss)
+            progress(epoch, report.train_loss[-1], report.val_loss[-1])
     if best[2] is not None:
         mlp.load_state_dict(best[2])
     report.best_epoch = best[1] + 1
     mlp.eval()
     with torch.no_grad():
-        p_va = torch.sigmoid(mlp(x_va, b_va)).cpu().numpy()
-        p_tr = torch.sigmoid(mlp(x_tr, b_tr)).cpu().numpy()
+        p_va = torch.sigmoid(val_part.logits(mlp)).cpu().numpy()
+        p_tr = torch.sigmoid(train_part.logits(mlp)).cpu().numpy()
     report.val = classification_metrics(p_va, labels[va], tau)
     report.val["train_balanced_accuracy"] = classification_metrics(p_tr, labels[fit], tau)[
         "balanced_accuracy"
     ]
-    report.counts = {
-        "train_samples": int(fit.sum()),
-        "dev_samples": int(hold.sum()),
-        "val_samples": int(va.sum()),
-        "train_positive_rate": float(labels[fit].mean()),
-        "val_positive_rate": float(labels[va].mean()),
-        "episodes": int(len(np.unique(groups))),
-    }
+    report.counts = part_counts(labels, groups, fit, hold, va)
     return mlp, report

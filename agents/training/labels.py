@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from coopvln_env.errors import ConfigError, DataError
+
 
 def hindsight_labels(
     predicted: np.ndarray, teacher: np.ndarray, active: np.ndarray, finished_partner: str = "exclude"
@@ -38,11 +40,11 @@ def hindsight_labels(
     teacher = np.asarray(teacher)
     active = np.asarray(active, dtype=bool)
     if predicted.shape != teacher.shape or predicted.shape != active.shape or predicted.ndim != 3:
-        raise ValueError(
+        raise DataError(
             f"predicted, teacher and active must share one (T, E, N) shape; got {predicted.shape}, {teacher.shape}, {active.shape}"
         )
     if finished_partner not in ("exclude", "zero"):
-        raise ValueError(f"finished_partner must be 'exclude' or 'zero', got {finished_partner!r}")
+        raise ConfigError(f"finished_partner must be 'exclude' or 'zero', got {finished_partner!r}")
     right = (predicted == teacher) & active
     wrong = (predicted != teacher) & active
     n = active.shape[-1]

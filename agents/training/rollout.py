@@ -1,28 +1,43 @@
-"""Batched rollouts on the vectorized core: one batch of E episodes, stepped to the end.
+"""The one batched rollout of the training: E whole episodes of the core, stepped to the end.
 
-Every phase is a variation of one loop (teacher or own moves, gate on or off, gradients or
-not, what to keep), so it is written once here. Episodes are started explicitly with
-``reset(options={"episode_indices": ...})`` on a core built with ``autoreset=False``: a batch
-is exactly E whole episodes, and the backward pass runs through each of them (at most
-``max_steps`` steps), so the instruction encoder gets the gradient of every step.
+Every phase runs the same loop (observe, forward, choose moves, choose sends, advance, step
+the env) and differs only in how moves and sends are chosen and in what it reads from each
+step, so the loop is written once, as :class:`BatchRollout`, and the differences are passed
+in as small functions (:data:`MOVE_CHOICES`, :func:`gate_sends`, :class:`TalkSampler`). A
+caller iterates over the steps and reads what it needs, CleanRL-style::
+
+    episodes = BatchRollout(core, agent, episode_indices, choose_move=teacher_moves)
+    for step in episodes:
+        ce = F.cross_entropy(step.result.output.logits, step.teacher, reduction="none")
+    episodes.success  # (E, N) once the loop is done
+
+Each step is handed to the caller after the moves and sends are chosen and before the agent
+advances, so a loss built in the loop body joins the autograd graph in the order the
+phases have always used (the backward pass, hence every bit of the weights, depends on it).
+
+Episodes are started explicitly with ``reset(options={"episode_indices": ...})`` on a core
+built with ``autoreset=False``: a batch is exactly E whole episodes, and the backward pass
+runs through each of them (at most ``max_steps`` steps), so the instruction encoder gets the
+gradient of every step.
 """
 
 from __future__ import annotations
 
 import time
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor
 
-from agents.agent import CoopAgent
-
-MOVE_SOURCES = ("teacher", "sample", "argmax")
+from agents.agent import CoopAgent, StepResult
+from agents.gating.base import GateInputs
+from agents.gating.reinforce import ReinforceGate
+from coopvln_env.core import VectorCoopVLN
 
 
 class PhaseTimer:
@@ -51,34 +66,6 @@ class PhaseTimer:
             self.seconds[k] += v
 
 
-@dataclass
-class BatchResult:
-    """What one batch rollout returns.
-
-    Attributes:
-        loss: mean cross-entropy against the teacher over active agent-steps (a tensor with a
-            graph when gradients were on), or None when not asked.
-        steps: number of active agent-steps.
-        success: (E, N) bool, agents that stopped within the success radius.
-        final_distance: (E, N) geodesic distance to the goal where each agent ended (its stop,
-            or its position at the step cap; the evaluator's NE).
-        arrays: per-step arrays stacked to (T, E, N, ...) for the names asked in ``collect``:
-            ``predicted`` (argmax), ``teacher``, ``active``, ``hidden``, ``entropy``,
-            ``confidence``, ``send``, ``budget_left``, ``reward``, ``move``.
-        tensors: per-step tensors kept with their graph (``log_prob``, ``value`` of a
-            REINFORCE gate), stacked to (T, B).
-        episode_indices: (E,) the split episodes of the batch.
-    """
-
-    loss: Tensor | None
-    steps: int
-    success: np.ndarray
-    final_distance: np.ndarray | None = None
-    arrays: dict[str, np.ndarray] = field(default_factory=dict)
-    tensors: dict[str, Tensor] = field(default_factory=dict)
-    episode_indices: np.ndarray | None = None
-
-
 def episode_batch(seed: int, stream: int, update: int, batch: int, num_episodes: int) -> np.ndarray:
     """Episode indices of update ``update``: consecutive slices of seeded permutations.
 
@@ -86,7 +73,7 @@ def episode_batch(seed: int, stream: int, update: int, batch: int, num_episodes:
     it would have drawn; every episode is seen once per pass over the split.
     """
     start = update * batch
-    out = []
+    out: list[int] = []
     while len(out) < batch:
         epoch, offset = divmod(start + len(out), num_episodes)
         perm = np.random.default_rng([seed, stream, epoch]).permutation(num_episodes)
@@ -95,142 +82,178 @@ def episode_batch(seed: int, stream: int, update: int, batch: int, num_episodes:
     return np.asarray(out, dtype=np.int64)
 
 
-def run_batch(
-    core,
-    agent: CoopAgent,
-    episode_indices: np.ndarray,
-    *,
-    move_source: str = "argmax",
-    gate: bool = False,
-    loss: bool = False,
-    collect: tuple[str, ...] = (),
-    reinforce_gate=None,
-    timer: PhaseTimer | None = None,
-) -> BatchResult:
-    """Roll out E whole episodes (E = ``core.num_envs``) and return what was asked.
+# ------------------------------------------------------------------ how moves are chosen
+MoveChoice = Callable[[CoopAgent, StepResult, Tensor], Tensor]
+"""``(agent, result, teacher) -> moves`` (B,), for the agents of one step."""
+
+
+def teacher_moves(agent: CoopAgent, result: StepResult, teacher: Tensor) -> Tensor:
+    """Teacher forcing: every agent takes the oracle's move."""
+    return teacher
+
+
+def greedy_moves(agent: CoopAgent, result: StepResult, teacher: Tensor) -> Tensor:
+    """The model's argmax move (closed-loop evaluation, argmax student forcing)."""
+    return agent.choose_moves(result, greedy=True)
+
+
+def sampled_moves(agent: CoopAgent, result: StepResult, teacher: Tensor) -> Tensor:
+    """A move sampled from the model's softmax with the agent's own generator."""
+    return agent.choose_moves(result, greedy=False)
+
+
+MOVE_CHOICES: dict[str, MoveChoice] = {
+    "teacher": teacher_moves,
+    "argmax": greedy_moves,
+    "sample": sampled_moves,
+}
+"""The move sources a TrainConfig names (``phase*_mode`` and ``student_action``)."""
+
+
+# ------------------------------------------------------------------ how sends are chosen
+SendChoice = Callable[[CoopAgent, StepResult, Tensor], Tensor]
+"""``(agent, result, moves) -> sends`` (B,) in {0, 1}, within budget and send mask."""
+
+
+def gate_sends(agent: CoopAgent, result: StepResult, moves: Tensor) -> Tensor:
+    """The agent's own gate decides (a NoneGate never sends)."""
+    return agent.decide_send(result, moves)
+
+
+class TalkSampler:
+    """Sends sampled from a REINFORCE gate, keeping each step's log-prob and value with their graph.
 
     Args:
-        core: a ``VectorCoopVLN`` with ``autoreset=False``.
-        agent: the CoopAgent (its backbone in train or eval mode as the caller set it).
-        episode_indices: (E,) split episodes to run.
-        move_source: ``"teacher"`` (teacher forcing), ``"sample"`` or ``"argmax"`` (the model's
-            own move: student forcing when ``loss`` is on, closed-loop evaluation otherwise).
-        gate: let the agent's gate decide sends (else nobody sends).
-        loss: accumulate the cross-entropy against the oracle's move at every active step.
-        collect: per-step arrays to keep (see :class:`BatchResult`).
-        reinforce_gate: a ReinforceGate whose samples (with log-probs and values) replace the
-            agent's gate; its tensors are returned in ``tensors``.
-        timer: where the time of each part goes.
+        gate: the ReinforceGate being trained (sampling, not greedy).
     """
-    if move_source not in MOVE_SOURCES:
-        raise ValueError(f"move_source must be one of {MOVE_SOURCES}, got {move_source!r}")
-    timer = timer or PhaseTimer()
-    e, n = core.num_envs, core.num_agents
-    b = e * n
-    with_message = core.config.message_source == "action"
-    dev = agent.device
-    with timer("env"):
-        obs, infos = core.reset(options={"episode_indices": episode_indices})
-    agent.reset(None)
-    total = torch.zeros((), device=dev)
-    count = 0
-    kept: dict[str, list[np.ndarray]] = {name: [] for name in collect}
-    kept_t: dict[str, list[Tensor]] = defaultdict(list)
-    for _ in range(core.config.max_steps):
+
+    def __init__(self, gate: ReinforceGate):
+        self.gate = gate
+        self.log_prob: list[Tensor] = []
+        self.value: list[Tensor] = []
+
+    def __call__(self, agent: CoopAgent, result: StepResult, moves: Tensor) -> Tensor:
+        sample = self.gate.sample(
+            GateInputs(
+                send_mask=result.send_mask,
+                budget_left=result.budget_left,
+                step=result.step,
+                hidden=result.output.hidden.detach(),
+                active=result.active,
+            ).flat(device=agent.device)
+        )
+        self.log_prob.append(sample.log_prob)
+        self.value.append(sample.value)
+        return sample.send
+
+
+# ------------------------------------------------------------------ the rollout
+@dataclass
+class Step:
+    """One step of a batch, after the moves and sends are chosen, before the env takes it.
+
+    Attributes:
+        result: the agent's forward pass (logits and hidden state with their graph).
+        teacher: (B,) the oracle's move at the state of this step (B = E*N).
+        moves: (B,) the moves taken (STOP for agents that have finished).
+        sends: (B,) the sends asked for.
+        num_envs, num_agents: E and N, for :meth:`grid`.
+    """
+
+    result: StepResult
+    teacher: Tensor
+    moves: Tensor
+    sends: Tensor
+    num_envs: int
+    num_agents: int
+
+    @property
+    def active(self) -> Tensor:
+        """(B,) bool: agents that act at this step."""
+        return self.result.active
+
+    def grid(self, values: Tensor) -> np.ndarray:
+        """A (B, ...) tensor as a detached (E, N, ...) numpy array."""
+        return values.detach().cpu().numpy().reshape(self.num_envs, self.num_agents, *values.shape[1:])
+
+
+class BatchRollout:
+    """E whole episodes (E = ``core.num_envs``) run by one agent; iterate to get each :class:`Step`.
+
+    Args:
+        core: a core built with ``autoreset=False`` (see :func:`agents.training.run.make_core`).
+        agent: the CoopAgent (its backbone in train or eval mode as the caller set it; torch's
+            grad mode is the caller's too).
+        episode_indices: (E,) the split episodes to run.
+        choose_move: how moves are chosen (:data:`MOVE_CHOICES`).
+        choose_send: how sends are chosen (:func:`gate_sends` or a :class:`TalkSampler`).
+        timer: where the time of the env, the data and the forward pass goes.
+
+    Attributes (once the iteration has ended):
+        rewards: the env's (E, N) rewards of every step taken.
+        success: (E, N) bool, agents that stopped within the success radius.
+        final_distance: (E, N) geodesic distance to the goal where each agent ended (its stop,
+            or its position at the step cap; the evaluator's NE).
+    """
+
+    def __init__(
+        self,
+        core: VectorCoopVLN,
+        agent: CoopAgent,
+        episode_indices: np.ndarray,
+        choose_move: MoveChoice,
+        choose_send: SendChoice = gate_sends,
+        timer: PhaseTimer | None = None,
+    ):
+        self.core = core
+        self.agent = agent
+        self.episode_indices = np.asarray(episode_indices)
+        self.choose_move = choose_move
+        self.choose_send = choose_send
+        self.timer = timer or PhaseTimer()
+        self.rewards: list[np.ndarray] = []
+        self.infos: dict[str, Any] = {}
+
+    def __iter__(self) -> Iterator[Step]:
+        core, agent, timer = self.core, self.agent, self.timer
+        e, n = core.num_envs, core.num_agents
+        with_message = core.config.message_source == "action"
         with timer("env"):
-            teacher_np = core.oracle.teacher_moves()
-        t0 = time.perf_counter()
-        data0 = agent.input_seconds
-        res = agent.forward(obs)
-        data_s = agent.input_seconds - data0
-        timer.add("data", data_s)
-        timer.add("forward", time.perf_counter() - t0 - data_s)
-        t0 = time.perf_counter()
-        active = res.active
-        teacher = torch.as_tensor(teacher_np.reshape(b), device=dev)
-        if loss:
-            ce = F.cross_entropy(res.output.logits, teacher, reduction="none")
-            total = total + (ce * active.to(ce.dtype)).sum()
-        count += int(active.sum())
-        if move_source == "teacher":
-            moves = teacher
-        else:
-            moves = agent.choose_moves(res, greedy=move_source == "argmax")
-        moves = torch.where(active, moves, torch.full_like(moves, core.STOP))
-        if reinforce_gate is not None:
-            from agents.gating.base import GateInputs
+            obs, self.infos = core.reset(options={"episode_indices": self.episode_indices})
+        agent.reset(None)
+        for _ in range(core.config.max_steps):
+            with timer("env"):
+                teacher_np = core.oracle.teacher_moves()
+            t0 = time.perf_counter()
+            data0 = agent.input_seconds
+            result = agent.forward(obs)
+            data_s = agent.input_seconds - data0
+            timer.add("data", data_s)
+            timer.add("forward", time.perf_counter() - t0 - data_s)
+            with timer("forward"):
+                teacher = torch.as_tensor(teacher_np.reshape(e * n), device=agent.device)
+                moves = self.choose_move(agent, result, teacher)
+                moves = torch.where(result.active, moves, torch.full_like(moves, core.STOP))
+                sends = self.choose_send(agent, result, moves)
+            yield Step(result, teacher, moves, sends, e, n)
+            with timer("forward"):
+                agent.advance(result, moves, sends)
+            with timer("env"):
+                actions = {
+                    "move": moves.cpu().numpy().reshape(e, n),
+                    "send": sends.cpu().numpy().reshape(e, n),
+                }
+                if with_message:
+                    actions["message"] = result.output.context.detach().cpu().numpy().reshape(e, n, -1)
+                obs, rewards, _, _, self.infos = core.step(actions)
+            self.rewards.append(np.asarray(rewards, dtype=np.float32))
+            if not self.infos["active"].any():
+                break
 
-            gs = reinforce_gate.sample(
-                GateInputs(
-                    send_mask=res.send_mask,
-                    budget_left=res.budget_left,
-                    step=res.step,
-                    hidden=res.output.hidden.detach(),
-                    active=active,
-                ).flat(device=dev)
-            )
-            sends = gs.send
-            kept_t["log_prob"].append(gs.log_prob)
-            kept_t["value"].append(gs.value)
-        elif gate:
-            sends = agent.decide_send(res, moves)
-        else:
-            sends = torch.zeros_like(moves)
-        timer.add("forward", time.perf_counter() - t0)
-        if collect:
-            with timer("collect"):
-                _keep(kept, res, moves, sends, teacher_np, e, n)
-        with timer("forward"):
-            agent.advance(res, moves, sends)
-        with timer("env"):
-            actions = {"move": moves.cpu().numpy().reshape(e, n), "send": sends.cpu().numpy().reshape(e, n)}
-            if with_message:
-                actions["message"] = res.output.context.detach().cpu().numpy().reshape(e, n, -1)
-            obs, rewards, _, _, infos = core.step(actions)
-        if "reward" in kept:
-            kept["reward"].append(np.asarray(rewards, dtype=np.float32))
-        if not infos["active"].any():
-            break
-    arrays = {k: np.stack(v) for k, v in kept.items() if v}
-    tensors = {k: torch.stack(v) for k, v in kept_t.items()}
-    return BatchResult(
-        loss=total / max(count, 1) if loss else None,
-        steps=count,
-        success=np.asarray(infos["success"]).copy(),
-        final_distance=np.asarray(infos["distance_to_goal"]).copy(),
-        arrays=arrays,
-        tensors=tensors,
-        episode_indices=np.asarray(episode_indices),
-    )
+    @property
+    def success(self) -> np.ndarray:
+        return np.asarray(self.infos["success"]).copy()
 
-
-def _keep(
-    kept: dict[str, list[np.ndarray]], res, moves: Tensor, sends: Tensor, teacher: np.ndarray, e: int, n: int
-) -> None:
-    logits = res.output.logits.detach()
-    for name in kept:
-        if name == "predicted":
-            kept[name].append(logits.argmax(dim=-1).cpu().numpy().reshape(e, n))
-        elif name == "teacher":
-            kept[name].append(teacher.copy())
-        elif name == "active":
-            kept[name].append(res.active.cpu().numpy().reshape(e, n))
-        elif name == "hidden":
-            kept[name].append(res.output.hidden.detach().cpu().numpy().reshape(e, n, -1))
-        elif name == "entropy":
-            logp = torch.log_softmax(logits, dim=-1)
-            kept[name].append((-(logp.exp() * logp).sum(-1)).cpu().numpy().reshape(e, n))
-        elif name == "confidence":
-            kept[name].append(torch.softmax(logits, dim=-1).max(dim=-1).values.cpu().numpy().reshape(e, n))
-        elif name == "send":
-            kept[name].append(sends.cpu().numpy().reshape(e, n))
-        elif name == "send_allowed":
-            kept[name].append((res.send_mask[:, 1] & res.active).cpu().numpy().reshape(e, n))
-        elif name == "budget_left":
-            kept[name].append(res.budget_left.cpu().numpy().reshape(e, n))
-        elif name == "move":
-            kept[name].append(moves.cpu().numpy().reshape(e, n))
-        elif name == "reward":
-            pass  # appended after the env step
-        else:
-            raise ValueError(f"unknown array to collect: {name!r}")
+    @property
+    def final_distance(self) -> np.ndarray:
+        return np.asarray(self.infos["distance_to_goal"]).copy()

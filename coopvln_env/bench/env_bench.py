@@ -10,6 +10,7 @@ are what carries over between machines.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -22,13 +23,24 @@ from coopvln_env.core.vector_env import VectorCoopVLN
 logger = logging.getLogger(__name__)
 
 
-def default_shared_data() -> Path:
-    """``../shared/data`` beside the project root (or beside the working directory)."""
-    for root in (Path.cwd(), Path(__file__).resolve().parents[3]):
-        cand = root.parent / "shared" / "data"
-        if cand.is_dir():
-            return cand
-    return Path.cwd().parent / "shared" / "data"
+DATA_ENV = "COOPVLN_DATA"
+"""Environment variable naming a data root with ``matterport/connectivity`` and ``r2r`` beneath it."""
+
+
+def real_data_dirs(connectivity_dir=None, r2r_dir=None) -> tuple[Path, Path] | None:
+    """The real-data directories to benchmark: the explicit ones, else those under ``$COOPVLN_DATA``.
+
+    None when neither names existing directories (the bench then runs the procedural world only).
+    """
+    root = os.environ.get(DATA_ENV)
+    if connectivity_dir is None and root:
+        connectivity_dir = Path(root) / "matterport" / "connectivity"
+    if r2r_dir is None and root:
+        r2r_dir = Path(root) / "r2r"
+    if connectivity_dir is None or r2r_dir is None:
+        return None
+    conn, r2r = Path(connectivity_dir), Path(r2r_dir)
+    return (conn, r2r) if conn.is_dir() and r2r.is_dir() else None
 
 
 BATCHES = (1, 64, 1024)
@@ -74,7 +86,7 @@ def _time_vector(world, batch: int, mode: str, dtype: str, seconds: float) -> tu
     )
     core = VectorCoopVLN(world, num_envs=batch, config=cfg, seed=0)
     rng = np.random.default_rng(0)
-    moves, sends = _actions(rng, (batch, core.num_agents), core.K, 64)
+    moves, sends = _actions(rng, (batch, core.num_agents), core.max_candidates, 64)
     msg = np.zeros((batch, core.num_agents, core.msg_dim), dtype=np.float32)
     core.reset(seed=0)
     for i in range(3):  # warm-up
@@ -204,21 +216,27 @@ def bench_world(world, label: str, seconds: float, batches=BATCHES) -> list[dict
 
 
 def run_env_bench(quick: bool = False, connectivity_dir=None, r2r_dir=None) -> list[dict]:
-    """Rows for the real val_unseen episodes (geometric features) and the procedural world."""
+    """Rows for the real val_unseen episodes (geometric features, see :func:`real_data_dirs`)
+    and the procedural world."""
     from coopvln_env.worlds import load_world
 
     seconds = 0.15 if quick else 0.8
     rows: list[dict] = []
-    shared = default_shared_data()
-    conn = Path(connectivity_dir) if connectivity_dir else shared / "matterport" / "connectivity"
-    r2r = Path(r2r_dir) if r2r_dir else shared / "r2r"
-    if conn.is_dir() and r2r.is_dir():
+    dirs = real_data_dirs(connectivity_dir, r2r_dir)
+    if dirs is not None:
         world = load_world(
-            "r2r", connectivity_dir=conn, r2r_dir=r2r, features="geometric", splits=["train", "val_unseen"]
+            "r2r",
+            connectivity_dir=dirs[0],
+            r2r_dir=dirs[1],
+            features="geometric",
+            splits=["train", "val_unseen"],
         )
         rows += bench_world(world, "r2r_val_unseen_geometric", seconds)
     else:
-        logger.warning("real data not found at %s / %s: benchmarking the procedural world only", conn, r2r)
+        logger.warning(
+            "no real data (pass --connectivity and --r2r, or set $%s): benchmarking the procedural world only",
+            DATA_ENV,
+        )
     rows += bench_world(load_world("procedural"), "procedural", seconds)
     return rows
 

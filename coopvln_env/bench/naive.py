@@ -14,9 +14,17 @@ import math
 import networkx as nx
 import numpy as np
 
+from coopvln_env.agent_ids import agent_ids
 from coopvln_env.data.episodes import agent_start_indices
-from coopvln_env.metrics import SUCCESS_RADIUS_M
-from coopvln_env.graph.geometry import candidate_order, start_view_index, view_of_direction
+from coopvln_env.graph.geometry import (
+    HEADING_CENTRES,
+    NUM_HEADINGS,
+    candidate_order,
+    start_view_index,
+    view_of_direction,
+    wrap_heading,
+)
+from coopvln_env.task import SUCCESS_RADIUS_M
 
 
 class NaiveCoopVLN:
@@ -26,7 +34,7 @@ class NaiveCoopVLN:
         self.config = cfg = config
         self.world = world
         self.episodes = world.episodes(cfg.split)
-        self.agents = [f"agent_{i}" for i in range(cfg.num_agents)]
+        self.agents = agent_ids(cfg.num_agents)
         self.graphs = {s: g.to_networkx() for s, g in world.graphs.items()}
         self.dist = {s: dict(nx.all_pairs_dijkstra_path_length(self.graphs[s])) for s in world.graphs}
         self.features = {k: world.features.get(*k) for k in world.features.keys}
@@ -40,7 +48,7 @@ class NaiveCoopVLN:
             g = self.graphs[scan]
             here, p = g.nodes[vp]["position"], g.nodes[nb]["position"]
             dx, dy, dz = p[0] - here[0], p[1] - here[1], p[2] - here[2]
-            heading = math.atan2(dx, dy) % (2 * math.pi)
+            heading = float(wrap_heading(math.atan2(dx, dy)))
             elevation = math.atan2(dz, math.hypot(dx, dy))
             self._edge_cache[key] = {
                 "viewpoint": nb,
@@ -83,7 +91,7 @@ class NaiveCoopVLN:
     def _obs(self, a: str) -> dict:
         cfg, st = self.config, self.state[a]
         feats = self.features[(self.ep.scan, st["vp"])]
-        theta = (st["view"] % 12) * math.pi / 6
+        theta = float(HEADING_CENTRES[st["view"] % NUM_HEADINGS])
         k = cfg.max_candidates
         cand = np.zeros((k, feats.shape[1]), dtype=np.float32)
         ang = np.zeros((k, 4), dtype=np.float32)

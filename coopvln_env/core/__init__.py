@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
+from coopvln_env.agent_ids import agent_ids
 from coopvln_env.core.config import EnvConfig, RewardConfig
-from coopvln_env.core.vector_env import VectorCoopVLN, agent_ids
+from coopvln_env.core.vector_env import VectorCoopVLN
 
 __all__ = ["EnvConfig", "RewardConfig", "VectorCoopVLN", "agent_ids"]

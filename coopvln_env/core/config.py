@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 
+from coopvln_env.config_fields import dataclass_from_mapping
 from coopvln_env.errors import ConfigError
 
 MESSAGE_SOURCES = ("action", "observation")
@@ -112,14 +112,9 @@ class EnvConfig:
     @classmethod
     def from_kwargs(cls, **kwargs) -> EnvConfig:
         """Build from keyword options, rejecting unknown keys with the list of known ones."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(kwargs) - known)
-        if unknown:
-            raise ConfigError(f"unknown environment option(s) {unknown}; known options: {sorted(known)}")
-        if isinstance(kwargs.get("rewards"), dict):
-            rk = {f.name for f in dataclasses.fields(RewardConfig)}
-            bad = sorted(set(kwargs["rewards"]) - rk)
-            if bad:
-                raise ConfigError(f"unknown reward option(s) {bad}; known: {sorted(rk)}")
-            kwargs["rewards"] = RewardConfig(**kwargs["rewards"])
-        return cls(**kwargs)
+        return dataclass_from_mapping(
+            cls,
+            kwargs,
+            "environment option(s)",
+            nested={"rewards": lambda r: dataclass_from_mapping(RewardConfig, r, "reward option(s)")},
+        )

@@ -14,6 +14,7 @@ import numpy as np
 from coopvln_env.data.episodes import Episode, agent_start_indices
 from coopvln_env.errors import ConfigError, DataError
 from coopvln_env.graph.geometry import (
+    HEADING_CENTRES,
     NUM_HEADINGS,
     NUM_VIEWS,
     VIEW_ELEVATIONS,
@@ -21,6 +22,8 @@ from coopvln_env.graph.geometry import (
     angle_features,
     start_view_index,
 )
+from coopvln_env.graph.navgraph import NavGraph
+from coopvln_env.worlds import World
 
 
 @dataclass(eq=False)
@@ -44,7 +47,7 @@ class GraphTables:
     teacher_move: np.ndarray  # flat int8: move index of the next hop toward the goal; K at the goal
 
 
-def build_graph_tables(world, max_candidates: int) -> GraphTables:
+def build_graph_tables(world: World, max_candidates: int) -> GraphTables:
     """Build the flat tables of ``world`` (a :class:`coopvln_env.worlds.World`)."""
     g_total = world.num_nodes
     k = max_candidates
@@ -79,16 +82,7 @@ def build_graph_tables(world, max_candidates: int) -> GraphTables:
         local[sl] = np.arange(n)
         row_base[sl] = block + np.arange(n) * n
         dist_blocks.append(g.distances.ravel())
-        # Teacher move: the candidate slot of next_hop[u, goal] in u's list; STOP (K) at the goal.
-        slot = np.full((n, n), k, dtype=np.int8)
-        nxt = g.next_hop
-        for u in range(n):
-            where = np.full(n, -1, dtype=np.int64)
-            where[g.neighbors[u, : g.degree[u]]] = np.arange(g.degree[u])
-            s = where[nxt[u]]
-            s[u] = k
-            slot[u] = s
-        move_blocks.append(slot.ravel())
+        move_blocks.append(_teacher_slots(g, k).ravel())
         block += n * n
 
     cand_valid = np.arange(k)[None, :] < degree[:, None]
@@ -97,7 +91,7 @@ def build_graph_tables(world, max_candidates: int) -> GraphTables:
     move_mask[:, k] = 1
     # Candidate angle features relative to each of the 12 snapped agent headings (EnvDrop form:
     # heading relative to the agent, elevation absolute).
-    theta = np.arange(NUM_HEADINGS) * (np.pi / 6)
+    theta = HEADING_CENTRES
     rel = headings[:, None, :] - theta[None, :, None]  # (G, 12, K)
     ang = angle_features(rel, np.broadcast_to(elevations[:, None, :], rel.shape), 4)
     ang[~np.broadcast_to(cand_valid[:, None, :], rel.shape)] = 0.0
@@ -107,15 +101,6 @@ def build_graph_tables(world, max_candidates: int) -> GraphTables:
         4,
     )
 
-    feature_row = np.full(g_total, -1, dtype=np.int64)
-    if world.features is not None:
-        for scan in world.scans:
-            g = world.graphs[scan]
-            off = world.node_offset[scan]
-            for i, vp in enumerate(g.viewpoints):
-                r = world.features.index.get((scan, vp))
-                if r is not None:
-                    feature_row[off + i] = r * NUM_VIEWS
     return GraphTables(
         num_nodes=g_total,
         max_candidates=k,
@@ -125,12 +110,39 @@ def build_graph_tables(world, max_candidates: int) -> GraphTables:
         move_mask=move_mask,
         cand_angles=np.ascontiguousarray(ang.reshape(g_total * NUM_HEADINGS, k, 4)),
         pano_angles=np.ascontiguousarray(pano),
-        feature_row=feature_row,
+        feature_row=_feature_rows(world),
         local=local,
         row_base=row_base,
         distances=np.concatenate(dist_blocks),
         teacher_move=np.concatenate(move_blocks),
     )
+
+
+def _teacher_slots(g: NavGraph, k: int) -> np.ndarray:
+    """(n, n) int8: the candidate slot of ``next_hop[u, goal]`` in u's list; STOP (K) at the goal."""
+    n = g.num_nodes
+    slot = np.full((n, n), k, dtype=np.int8)
+    for u in range(n):
+        where = np.full(n, -1, dtype=np.int64)
+        where[g.neighbors[u, : g.degree[u]]] = np.arange(g.degree[u])
+        s = where[g.next_hop[u]]
+        s[u] = k
+        slot[u] = s
+    return slot
+
+
+def _feature_rows(world: World) -> np.ndarray:
+    """(G,) first row of each node's 36 views in the flat feature table; -1 for nodes without features."""
+    feature_row = np.full(world.num_nodes, -1, dtype=np.int64)
+    if world.features is None:
+        return feature_row
+    for scan in world.scans:
+        off = world.node_offset[scan]
+        for i, vp in enumerate(world.graphs[scan].viewpoints):
+            r = world.features.index.get((scan, vp))
+            if r is not None:
+                feature_row[off + i] = r * NUM_VIEWS
+    return feature_row
 
 
 @dataclass(eq=False)
@@ -147,7 +159,7 @@ class EpisodeTables:
 
 
 def build_episode_tables(
-    world, tables: GraphTables, episodes: list[Episode], num_agents: int, instruction_len: int
+    world: World, tables: GraphTables, episodes: list[Episode], num_agents: int, instruction_len: int
 ) -> EpisodeTables:
     """Starts (asymmetric pairing), goals and encoded instructions of every episode."""
     if not episodes:

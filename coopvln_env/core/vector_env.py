@@ -13,22 +13,24 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
 
+from coopvln_env.agent_ids import agent_ids
+from coopvln_env.core.actions import ActionChecker
 from coopvln_env.core.config import EnvConfig
-from coopvln_env.core.tables import build_episode_tables, build_graph_tables
-from coopvln_env.errors import ActionError, ConfigError, DataError
-from coopvln_env.metrics import SUCCESS_RADIUS_M
+from coopvln_env.core.tables import GraphTables, build_episode_tables, build_graph_tables
+from coopvln_env.errors import ConfigError, DataError
 from coopvln_env.graph.geometry import NUM_HEADINGS, NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS
+from coopvln_env.oracle import Oracle
+from coopvln_env.task import SUCCESS_RADIUS_M
+from coopvln_env.worlds import World, derived_table
 
-_TABLE_CACHE_ATTR = "_coopvln_graph_tables"
 CANDIDATE_BLOCK_LIMIT_BYTES = 256 << 20  # per-node candidate feature blocks are kept up to this size
 
 
-def graph_tables_for(world, max_candidates: int):
-    """Build the flat graph tables once per (world, K) and keep them on the world object."""
-    cache = world.__dict__.setdefault(_TABLE_CACHE_ATTR, {})
-    if max_candidates not in cache:
-        cache[max_candidates] = build_graph_tables(world, max_candidates)
-    return cache[max_candidates]
+def graph_tables_for(world: World, max_candidates: int) -> GraphTables:
+    """The flat graph tables of ``world`` at K = ``max_candidates``, built once per world and K."""
+    return derived_table(
+        world, ("graph_tables", max_candidates), lambda: build_graph_tables(world, max_candidates)
+    )
 
 
 def _gather(table: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -42,8 +44,11 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def agent_ids(num_agents: int) -> list[str]:
-    return [f"agent_{i}" for i in range(num_agents)]
+def _read_only(a: np.ndarray, shape) -> np.ndarray:
+    """A read-only view of ``a`` in ``shape`` (the array itself stays writable for the core)."""
+    view = a.reshape(shape)
+    view.setflags(write=False)  # cheaper than assigning view.flags.writeable
+    return view
 
 
 class VectorCoopVLN:
@@ -56,7 +61,9 @@ class VectorCoopVLN:
         seed: seed of the core's generator (episode draws); ``reset(seed=...)`` re-seeds it.
     """
 
-    def __init__(self, world, num_envs: int = 1, config: EnvConfig | None = None, seed: int | None = None):
+    def __init__(
+        self, world: World, num_envs: int = 1, config: EnvConfig | None = None, seed: int | None = None
+    ):
         if not isinstance(num_envs, int) or num_envs < 1:
             raise ConfigError(f"num_envs must be an int >= 1, got {num_envs!r}")
         cfg = config or EnvConfig()
@@ -69,8 +76,8 @@ class VectorCoopVLN:
         self.agents = agent_ids(n)
         self.tables = t = graph_tables_for(world, cfg.max_candidates)
         self.episodes = world.episodes(cfg.split)
-        self.ep = build_episode_tables(world, t, self.episodes, n, cfg.instruction_len)
-        self.K = k = cfg.max_candidates
+        self.episode_tables = build_episode_tables(world, t, self.episodes, n, cfg.instruction_len)
+        self.max_candidates = k = cfg.max_candidates
         self.STOP = k
         feats = world.features.data
         self.feature_dim = d = feats.shape[-1]
@@ -81,12 +88,12 @@ class VectorCoopVLN:
         self.feature_table = flat
         self.pad_row = flat.shape[0] - 1
         missing = np.flatnonzero(t.feature_row < 0)
-        used = np.unique(np.concatenate([self.ep.start_node.ravel(), self.ep.goal]))
+        used = np.unique(np.concatenate([self.episode_tables.start_node.ravel(), self.episode_tables.goal]))
         if np.isin(used, missing).any():
             raise DataError(f"features lack viewpoints used by split {cfg.split!r}")
         self._feature_row = np.where(t.feature_row < 0, 0, t.feature_row)
         self.msg_dim = d if cfg.message_source == "observation" else cfg.msg_dim
-        self.A = cfg.angle_feat_size
+        self.angle_feat_size = cfg.angle_feat_size
         self._budget = -1 if cfg.budget is None else cfg.budget
         self._partner_mask = ~np.eye(n, dtype=bool)
         self._partner_index = np.array(
@@ -94,16 +101,23 @@ class VectorCoopVLN:
         ).reshape(n, n - 1)
         self.single_observation_space = self._make_observation_space()
         self.single_action_space = self._make_action_space()
+        self.action_checker = ActionChecker(
+            self.agents, num_envs, k, self.msg_dim, with_message=cfg.message_source == "action"
+        )
         self.np_random, self._seed = seeding.np_random(seed)
         self._next_sequential = 0
         self._alloc_state()
-        from coopvln_env.oracle import Oracle
-
         self.oracle = Oracle(self)
 
     # ----------------------------------------------------------------- spaces
     def _make_observation_space(self) -> spaces.Dict:
-        cfg, k, d, n, a = self.config, self.K, self.feature_dim, self.num_agents, self.A
+        cfg, k, d, n, a = (
+            self.config,
+            self.max_candidates,
+            self.feature_dim,
+            self.num_agents,
+            self.angle_feat_size,
+        )
         fdt = np.dtype(cfg.feature_dtype)
         rows = self.feature_table.shape[0]
         s: dict[str, spaces.Space] = {}
@@ -131,15 +145,18 @@ class VectorCoopVLN:
         return spaces.Dict(s)
 
     def _make_action_space(self) -> spaces.Dict:
-        s: dict[str, spaces.Space] = {"move": spaces.Discrete(self.K + 1), "send": spaces.Discrete(2)}
+        s: dict[str, spaces.Space] = {
+            "move": spaces.Discrete(self.max_candidates + 1),
+            "send": spaces.Discrete(2),
+        }
         if self.config.message_source == "action":
             s["message"] = spaces.Box(-np.inf, np.inf, (self.msg_dim,), np.float32)
         return spaces.Dict(s)
 
     # ------------------------------------------------------------------ state
     # Per-agent state is kept flat, shape (B,) with B = E*N (agent n of env e at e*N + n), so that a
-    # step is a short, fixed list of gathers whatever E is. Arrays handed out in infos are never
-    # mutated afterwards: the step builds new ones, and _start copies before writing.
+    # step is a short, fixed list of gathers whatever E is. Infos hand out read-only views of these
+    # arrays, which the core never mutates afterwards: a step builds new ones, _start copies first.
     def _alloc_state(self) -> None:
         e, n = self.num_envs, self.num_agents
         b = e * n
@@ -159,7 +176,7 @@ class VectorCoopVLN:
         self._any_reset = False
         self._false = np.zeros(b, dtype=bool)
         # Static gathers: flat neighbour and view-index tables per candidate slot.
-        k = self.K
+        k = self.max_candidates
         self._nbr_flat = t.neighbors.reshape(-1)
         self._pid_flat = t.point_ids.reshape(-1)
         self._cand_rows = np.where(
@@ -202,9 +219,9 @@ class VectorCoopVLN:
         self.episode_index = self.episode_index.copy()
         self.episode_index[envs] = episode_idx
         for name, value in (
-            ("node", self.ep.start_node[episode_idx].ravel()),
-            ("view", self.ep.start_view[episode_idx].ravel()),
-            ("goal", np.repeat(self.ep.goal[episode_idx], n)),
+            ("node", self.episode_tables.start_node[episode_idx].ravel()),
+            ("view", self.episode_tables.start_view[episode_idx].ravel()),
+            ("goal", np.repeat(self.episode_tables.goal[episode_idx], n)),
             ("active", True),
             ("success", False),
             ("used", 0),
@@ -252,65 +269,18 @@ class VectorCoopVLN:
         return self._observe(), self._infos(f, f, f, np.ones(self.num_envs, dtype=bool))
 
     # ------------------------------------------------------------------- step
-    def _bad_action(self, name: str, bad: np.ndarray, why: str) -> ActionError:
-        env_i, agent_i = divmod(int(np.flatnonzero(bad.reshape(-1))[0]), self.num_agents)
-        return ActionError(f"{self.agents[agent_i]} (env {env_i}): action field {name!r} {why}")
-
-    def _check_actions(self, actions: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        shape = (self.num_envs, self.num_agents)
-        fields = self.single_action_space.spaces.keys()
-        if not isinstance(actions, Mapping):
-            raise ActionError(
-                f"actions must be a mapping with fields {sorted(fields)}, got {type(actions).__name__}"
-            )
-        if actions.keys() != fields:
-            missing, extra = sorted(set(fields) - set(actions)), sorted(set(actions) - set(fields))
-            raise ActionError(f"actions need fields {sorted(fields)}; missing {missing}, unexpected {extra}")
-        move, send = actions["move"], actions["send"]
-        out = []
-        for name, a, hi in (("move", move, self.K), ("send", send, 1)):
-            a = np.asarray(a)
-            if a.shape != shape:
-                raise ActionError(f"action field {name!r} must have shape {shape}, got {a.shape}")
-            if a.dtype.kind not in "iub":
-                if a.dtype.kind == "f" and np.isfinite(a).all() and (a == np.round(a)).all():
-                    a = a.astype(np.int64)
-                else:
-                    raise ActionError(f"action field {name!r} must hold integers, got dtype {a.dtype}")
-            a = a.reshape(-1)
-            if a.min() < 0 or a.max() > hi:
-                raise self._bad_action(name, (a < 0) | (a > hi), f"is outside [0, {hi}]")
-            out.append(a)
-        msg = None
-        if self.config.message_source == "action":
-            msg = np.asarray(actions["message"])
-            if msg.shape != shape + (self.msg_dim,):
-                raise ActionError(
-                    f"action field 'message' must have shape {shape + (self.msg_dim,)}, got {msg.shape}"
-                )
-            if msg.dtype.kind != "f":
-                raise ActionError(f"action field 'message' must be floating point, got dtype {msg.dtype}")
-            # One streaming read: the sum of squares is finite unless an entry is NaN or inf (or so large
-            # that the sum overflows, in which case the exact test decides).
-            flat = msg.reshape(-1)
-            with np.errstate(over="ignore", invalid="ignore"):
-                energy = np.dot(flat, flat)
-            if not np.isfinite(energy):
-                bad = ~np.isfinite(msg).all(axis=-1)
-                if bad.any():
-                    raise self._bad_action("message", bad, "holds NaN or inf")
-        return out[0], out[1], msg
-
     def step(self, actions: Mapping):
         """Advance every env one step; returns ``(obs, rewards, terminated, truncated, infos)``.
 
-        Every returned array is batch-first with shape (E, N, ...).
+        ``actions`` is ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)]}``, checked by
+        :class:`~coopvln_env.core.actions.ActionChecker`. Every returned array is batch-first with
+        shape (E, N, ...); infos are read-only.
         """
-        return self._step_validated(*self._check_actions(actions))
+        return self._advance(*self.action_checker.check(actions))
 
-    def _step_validated(self, move: np.ndarray, send: np.ndarray, msg: np.ndarray | None):
+    def _advance(self, move: np.ndarray, send: np.ndarray, msg: np.ndarray | None):
         """``step`` after validation: flat (B,) int64 move and send, (E, N, M) float32 message or None."""
-        cfg, t, k, n = self.config, self.tables, self.K, self.num_agents
+        cfg, t, k, n = self.config, self.tables, self.max_candidates, self.num_agents
         resetting = self.needs_reset
         active = self.active
         if self._any_reset:
@@ -321,7 +291,7 @@ class VectorCoopVLN:
         is_move = (move < t.degree[node]) & going
         illegal = going ^ is_move
         if cfg.illegal_move == "raise" and np.count_nonzero(illegal):
-            raise self._bad_action("move", illegal, "is masked (a padded candidate slot)")
+            raise self.action_checker.error("move", illegal, "is masked (a padded candidate slot)")
         # Communication: what an agent sends describes its state before it moves.
         wants = (send == 1) & active
         transmitted = wants if self._budget < 0 else wants & (self.used < self._budget)
@@ -391,7 +361,7 @@ class VectorCoopVLN:
 
     # ------------------------------------------------------------ observation
     def _observe(self) -> dict[str, np.ndarray]:
-        cfg, t, k = self.config, self.tables, self.K
+        cfg, t, k = self.config, self.tables, self.max_candidates
         e, n = self.num_envs, self.num_agents
         node, view, active = self.node, self.view, self.active
         base = self._feature_row[node]
@@ -407,17 +377,19 @@ class VectorCoopVLN:
             obs["view_row"] = (base + view).reshape(e, n, 1)
             obs["candidate_rows"] = self._cand_rows[node].reshape(e, n, k)
         ang = _gather(t.cand_angles, node * NUM_HEADINGS + heading_bin)
-        if self.A > 4:
-            ang = np.tile(ang, self.A // 4)
-        obs["candidate_angles"] = ang.reshape(e, n, k, self.A)
+        if self.angle_feat_size > 4:
+            ang = np.tile(ang, self.angle_feat_size // 4)
+        obs["candidate_angles"] = ang.reshape(e, n, k, self.angle_feat_size)
         mm = _gather(t.move_mask, node)
         if np.count_nonzero(active) != active.size:
             mm[~active] = self._inactive_mask  # a finished agent can only STOP (a no-op)
         obs["move_mask"] = mm.reshape(e, n, k + 1)
         can_send = active if self._budget < 0 else active & (self.used < self._budget)
         obs["send_mask"] = self._send_rows.take(can_send.view(np.int8), axis=0).reshape(e, n, 2)
-        obs["instruction"] = _gather(self.ep.tokens, self.agent_episode).reshape(e, n, -1)
-        obs["instruction_mask"] = _gather(self.ep.token_mask, self.agent_episode).reshape(e, n, -1)
+        obs["instruction"] = _gather(self.episode_tables.tokens, self.agent_episode).reshape(e, n, -1)
+        obs["instruction_mask"] = _gather(self.episode_tables.token_mask, self.agent_episode).reshape(
+            e, n, -1
+        )
         obs["message"] = self.inbox
         obs["message_from"] = self.inbox_from
         left = (
@@ -434,26 +406,27 @@ class VectorCoopVLN:
             else:
                 obs["panorama_rows"] = pano_rows.reshape(e, n, NUM_VIEWS)
             pa = t.pano_angles[heading_bin]
-            if self.A > 4:
-                pa = np.tile(pa, self.A // 4)
-            obs["panorama_angles"] = pa.reshape(e, n, NUM_VIEWS, self.A)
+            if self.angle_feat_size > 4:
+                pa = np.tile(pa, self.angle_feat_size // 4)
+            obs["panorama_angles"] = pa.reshape(e, n, NUM_VIEWS, self.angle_feat_size)
         return obs
 
     def _infos(self, transmitted, blocked, illegal, reset) -> dict[str, np.ndarray]:
+        """Read-only views: several alias the core's state (writing ``viewpoint`` would move agents)."""
         shape = (self.num_envs, self.num_agents)
         return {
-            "active": self.active.reshape(shape),
-            "episode_index": self.episode_index,
-            "step": self.steps.reshape(shape),
-            "viewpoint": self.node.reshape(shape),
-            "view_index": self.view.reshape(shape),
-            "transmitted": transmitted.reshape(shape),
-            "send_blocked": blocked.reshape(shape),
-            "transmissions_used": self.used.reshape(shape),
-            "illegal_move": illegal.reshape(shape),
-            "success": self.success.reshape(shape),
-            "distance_to_goal": self.dist.reshape(shape),  # privileged: for evaluation only
-            "reset": reset,
+            "active": _read_only(self.active, shape),
+            "episode_index": _read_only(self.episode_index, self.num_envs),
+            "step": _read_only(self.steps, shape),
+            "viewpoint": _read_only(self.node, shape),
+            "view_index": _read_only(self.view, shape),
+            "transmitted": _read_only(transmitted, shape),
+            "send_blocked": _read_only(blocked, shape),
+            "transmissions_used": _read_only(self.used, shape),
+            "illegal_move": _read_only(illegal, shape),
+            "success": _read_only(self.success, shape),
+            "distance_to_goal": _read_only(self.dist, shape),  # privileged: for evaluation only
+            "reset": _read_only(reset, self.num_envs),
         }
 
     # ---------------------------------------------------------------- helpers

@@ -8,14 +8,15 @@ walks the whole path, agent_1 of two starts at its midpoint), and all share the 
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from coopvln_env.errors import DataError
+from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.graph.geometry import wrap_heading
 from coopvln_env.graph.navgraph import NavGraph
+from coopvln_env.io import read_json
 
 R2R_PREFIX = "R2R_"
 _ITEM_FIELDS = ("scan", "path_id", "path", "heading", "instructions")
@@ -41,9 +42,9 @@ class Episode:
 def agent_start_indices(path_len: int, num_agents: int) -> list[int]:
     """Start index on the reference path for each agent: ``floor(k*T/N)`` with ``T = len - 1``."""
     if num_agents < 1:
-        raise ValueError(f"num_agents must be >= 1, got {num_agents}")
+        raise ConfigError(f"num_agents must be >= 1, got {num_agents}")
     if path_len < 1:
-        raise ValueError(f"path must hold at least one viewpoint, got {path_len}")
+        raise DataError(f"path must hold at least one viewpoint, got {path_len}")
     t = path_len - 1
     return [(k * t) // num_agents for k in range(num_agents)]
 
@@ -51,15 +52,7 @@ def agent_start_indices(path_len: int, num_agents: int) -> list[int]:
 def read_r2r_items(path: str | Path) -> list[dict]:
     """Read a raw R2R JSON split and check the fields every item must have."""
     path = Path(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            items = json.load(f)
-    except FileNotFoundError:
-        raise DataError("R2R split file not found", path=path) from None
-    except json.JSONDecodeError as e:
-        raise DataError(f"malformed JSON at line {e.lineno} column {e.colno}: {e.msg}", path=path) from None
-    if not isinstance(items, list):
-        raise DataError("expected a JSON list of R2R items", path=path)
+    items = read_json(path, "R2R split file", expect=list)
     seen: set[int] = set()
     for k, item in enumerate(items):
         where = (
@@ -132,7 +125,7 @@ def episodes_from_items(items: list[dict], split: str) -> list[Episode]:
                     path_id=int(item["path_id"]),
                     scan=item["scan"],
                     path=tuple(item["path"]),
-                    heading=float(item["heading"]) % (2 * math.pi),
+                    heading=float(wrap_heading(float(item["heading"]))),
                     instruction=text,
                     split=split,
                 )

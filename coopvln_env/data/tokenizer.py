@@ -28,8 +28,8 @@ from typing import Literal
 
 import numpy as np
 
-from coopvln_env.errors import DataError
-from coopvln_env.io import atomic_write_text
+from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.io import atomic_write_text, read_text
 
 __all__ = [
     "BOS",
@@ -94,6 +94,11 @@ def tokenize(text: str) -> list[str]:
     return tokens
 
 
+def _check_max_len(max_len: int) -> None:
+    if max_len < 2:
+        raise ConfigError(f"max_len must be >= 2 (room for <BOS> and <EOS>), got {max_len}")
+
+
 class Vocab:
     """Token <-> id mapping with the R2R special tokens, and the EnvDrop encoder.
 
@@ -105,7 +110,7 @@ class Vocab:
         words: The non-special tokens in id order (ids start at ``len(SPECIAL_TOKENS)``).
 
     Raises:
-        ValueError: A word repeats, is a special token, is empty, or contains a line break
+        DataError: A word repeats, is a special token, is empty, or contains a line break
             (it could not be saved one per line).
     """
 
@@ -114,11 +119,11 @@ class Vocab:
         self._index: dict[str, int] = {}
         for i, token in enumerate(self._tokens):
             if not token or token != token.strip() or "\n" in token or "\r" in token:
-                raise ValueError(
+                raise DataError(
                     f"vocabulary token {token!r} (id {i}) is empty or has outer/line-break whitespace"
                 )
             if token in self._index:
-                raise ValueError(
+                raise DataError(
                     f"vocabulary token {token!r} appears twice (ids {self._index[token]} and {i})"
                 )
             self._index[token] = i
@@ -138,7 +143,7 @@ class Vocab:
             (Counter.most_common's order), so the same corpus always gives the same ids.
         """
         if min_count < 1:
-            raise ValueError(f"min_count must be >= 1, got {min_count}")
+            raise ConfigError(f"min_count must be >= 1, got {min_count}")
         counts: dict[str, int] = {}  # insertion order = first occurrence
         for text in instructions:
             for token in tokenize(text):
@@ -160,13 +165,7 @@ class Vocab:
                 file and the line number.
         """
         path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise DataError("vocabulary file not found", path=path) from None
-        except UnicodeDecodeError as exc:
-            raise DataError(f"vocabulary file is not UTF-8: {exc}", path=path) from None
-        lines = text.split("\n")
+        lines = read_text(path, "vocabulary file").split("\n")
         if lines and lines[-1] == "":
             lines.pop()  # the final newline
         seen: dict[str, int] = {}
@@ -215,7 +214,7 @@ class Vocab:
         elif layout == "anderson":
             tokens = ANDERSON_SPECIAL_TOKENS + self.words
         else:
-            raise ValueError(f"layout must be 'coopvln' or 'anderson', got {layout!r}")
+            raise ConfigError(f"layout must be 'coopvln' or 'anderson', got {layout!r}")
         path = Path(path)
         atomic_write_text(path, "".join(t + "\n" for t in tokens))
         return path
@@ -272,6 +271,7 @@ class Vocab:
             >>> ids.tolist(), mask.tolist()
             ([3, 4, 5, 1, 2, 0, 0, 0], [1, 1, 1, 1, 1, 0, 0, 0])
         """
+        _check_max_len(max_len)
         ids = np.zeros(max_len, dtype=np.int64)
         mask = np.zeros(max_len, dtype=np.int8)
         self._encode_into(text, ids, mask)
@@ -284,19 +284,16 @@ class Vocab:
 
         Row k equals ``encode(texts[k], max_len)``.
         """
+        _check_max_len(max_len)
         n = len(texts)
         ids = np.zeros((n, max_len), dtype=np.int64)
         mask = np.zeros((n, max_len), dtype=np.int8)
-        if max_len < 2:
-            raise ValueError(f"max_len must be >= 2 (room for <BOS> and <EOS>), got {max_len}")
         for k, text in enumerate(texts):
             self._encode_into(text, ids[k], mask[k])
         return ids, mask
 
     def _encode_into(self, text: str, ids: np.ndarray, mask: np.ndarray) -> None:
         max_len = ids.shape[0]
-        if max_len < 2:
-            raise ValueError(f"max_len must be >= 2 (room for <BOS> and <EOS>), got {max_len}")
         get = self._index.get
         words = [get(t, UNK_ID) for t in tokenize(text)][: max_len - 2]
         n = len(words) + 2
@@ -312,13 +309,13 @@ class Vocab:
         words come back as ``<UNK>``.
 
         Raises:
-            ValueError: An id outside ``[0, len(self))``.
+            DataError: An id outside ``[0, len(self))``.
         """
         out: list[str] = []
         for raw in ids:
             i = int(raw)
             if not 0 <= i < len(self._tokens):
-                raise ValueError(f"token id {i} is outside the vocabulary [0, {len(self._tokens)})")
+                raise DataError(f"token id {i} is outside the vocabulary [0, {len(self._tokens)})")
             if i in (EOS_ID, PAD_ID):
                 break
             if i != BOS_ID:

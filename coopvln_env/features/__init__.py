@@ -15,7 +15,6 @@ r-th expected key, and fails with a `DataError` naming the file and the key rath
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from coopvln_env.errors import ConfigError, DataError
@@ -25,15 +24,14 @@ from coopvln_env.features.geometric import (
     GEOMETRIC_FEATURE_NAMES,
     GEOMETRIC_SPEC,
     GEOMETRIC_VERSION,
-    ScanConnectivity,
     compute_geometric_features,
-    load_raw_connectivity,
-    load_scan_connectivity,
     scan_geometric_features,
 )
 from coopvln_env.features.hdf5 import read_hdf5_features
 from coopvln_env.features.procedural_npz import read_npz_features
-from coopvln_env.features.table import NUM_VIEWS, STORAGE_DTYPES, FeatureTable, Key
+from coopvln_env.features.table import STORAGE_DTYPES, ExpectedKeys, FeatureTable, Key
+from coopvln_env.graph.connectivity import ScanConnectivity, load_raw_connectivity, load_scan_connectivity
+from coopvln_env.graph.geometry import NUM_VIEWS
 
 __all__ = [
     "FEATURE_FILE_SUFFIXES",
@@ -62,7 +60,7 @@ FEATURE_FILE_SUFFIXES: dict[str, str] = {".tsv": "tsv", ".h5": "hdf5", ".hdf5": 
 
 def load_features(
     spec: str | Path,
-    expected_keys: Iterable[Sequence[str]],
+    expected_keys: ExpectedKeys,
     *,
     connectivity_dir: str | Path | None = None,
     dim: int | None = None,

@@ -64,24 +64,29 @@ cost about a second for all 72 local scans; they are not cached.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from coopvln_env.errors import ConfigError, DataError
-from coopvln_env.features.table import (
+from coopvln_env.features._checks import FeatureRequest, log_skipped, raise_if_missing
+from coopvln_env.features.table import ExpectedKeys, FeatureTable, Key
+from coopvln_env.graph.connectivity import (
+    ScanConnectivity,
+    load_scan_connectivity,
+)
+from coopvln_env.graph.geometry import (
+    HALF_HFOV_RAD,
+    HEADING_CENTRES,
+    NUM_ELEVATIONS,
+    NUM_HEADINGS,
     NUM_VIEWS,
-    FeatureTable,
-    Key,
-    log_skipped,
-    normalize_keys,
-    raise_if_missing,
-    storage_dtype,
+    VIEW_STEP_RAD,
+    heading_elevation,
+    wrap_angle,
 )
 
 logger = logging.getLogger(__name__)
@@ -121,11 +126,8 @@ GEOMETRIC_DIM = len(GEOMETRIC_FEATURE_NAMES)
 GEOMETRIC_SPEC = "geometric"
 """The `load_features` spec that selects these features."""
 
-VIEW_HALF_WIDTH_RAD = math.radians(40.0)
-"""Horizontal half field of view: vfov * W / H / 2 = 60 * 640 / 480 / 2 deg."""
-ELEVATION_SNAP_RAD = math.radians(15.0)
+ELEVATION_SNAP_RAD = VIEW_STEP_RAD / 2
 """Elevations beyond +-15 deg snap to the up / down row (candidate rule)."""
-HEADING_STEP_RAD = math.radians(30.0)
 
 NAV_COUNT_SCALE = 2.0
 VIS_COUNT_SCALE = 8.0
@@ -140,115 +142,6 @@ SEEN_TOTAL_SCALE = 32.0
 EDGE_SCALE_M = 3.0
 
 _ANGLE_EPS = 1e-9  # so a viewpoint exactly 40 deg off-centre counts, as in the simulator (<=)
-
-
-@dataclass(frozen=True)
-class ScanConnectivity:
-    """Everything in one ``{scan}_connectivity.json``, including excluded viewpoints.
-
-    Unlike `NavGraph`, which keeps only graph nodes, this keeps every panorama of the file:
-    the geometric features need the positions and ``visible`` rows of viewpoints that are not
-    in the graph.
-
-    Attributes:
-        scan: scan id.
-        path: the JSON file.
-        viewpoints: ``image_id`` of each entry, in file order.
-        index: viewpoint id -> file index.
-        positions: ``(N, 3)`` float64 camera centres (pose[3], pose[7], pose[11]), metres, z up.
-        included: ``(N,)`` bool.
-        unobstructed: ``(N, N)`` bool, navigable transitions as stored.
-        visible: ``(N, N)`` bool, line of sight as stored.
-    """
-
-    scan: str
-    path: Path
-    viewpoints: tuple[str, ...]
-    positions: np.ndarray
-    included: np.ndarray
-    unobstructed: np.ndarray
-    visible: np.ndarray
-    index: dict[str, int] = field(init=False, repr=False, compare=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "index", {vp: i for i, vp in enumerate(self.viewpoints)})
-
-    @property
-    def navigable(self) -> np.ndarray:
-        """``(N, N)`` bool: the graph's edges (unobstructed, both ends included, no self loop)."""
-        nav: np.ndarray = self.unobstructed & self.included[:, None] & self.included[None, :]
-        np.fill_diagonal(nav, False)
-        return nav
-
-    def graph_nodes(self) -> np.ndarray:
-        """File indices of the graph nodes: included viewpoints with an included neighbour."""
-        return np.flatnonzero(self.included & self.navigable.any(axis=1))
-
-
-def connectivity_path(connectivity_dir: str | Path, scan: str) -> Path:
-    """Path of one scan's connectivity JSON inside ``connectivity_dir``."""
-    return Path(connectivity_dir) / f"{scan}_connectivity.json"
-
-
-def load_scan_connectivity(connectivity_dir: str | Path, scan: str) -> ScanConnectivity:
-    """Parse one ``{scan}_connectivity.json`` into arrays.
-
-    Raises:
-        DataError: naming the file (and the entry) for a missing file, invalid JSON or a
-            malformed entry (missing field, pose not 16 numbers, matrix rows of the wrong length).
-    """
-    path = connectivity_path(connectivity_dir, scan)
-    if not path.is_file():
-        raise DataError(f"connectivity file for scan {scan!r} not found", path=path)
-    try:
-        with path.open("r", encoding="utf-8") as handle:
-            entries = json.load(handle)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"cannot parse connectivity JSON: {exc}", path=path) from exc
-    if not isinstance(entries, list) or not entries:
-        raise DataError("connectivity JSON must be a non-empty list of viewpoints", path=path)
-    n = len(entries)
-    viewpoints: list[str] = []
-    poses = np.empty((n, 16), dtype=np.float64)
-    included = np.empty(n, dtype=bool)
-    unobstructed = np.empty((n, n), dtype=bool)
-    visible = np.empty((n, n), dtype=bool)
-    for i, entry in enumerate(entries):
-        try:
-            viewpoint = entry["image_id"]
-            if not isinstance(viewpoint, str) or not viewpoint:
-                raise TypeError("image_id must be a non-empty string")
-            poses[i] = entry["pose"]
-            included[i] = bool(entry["included"])
-            unobstructed[i] = entry["unobstructed"]
-            visible[i] = entry["visible"]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise DataError(
-                f"malformed connectivity entry {i}: {exc!r}",
-                path=path,
-                item=entry.get("image_id", i) if isinstance(entry, dict) else i,
-            ) from exc
-        viewpoints.append(viewpoint)
-    if len(set(viewpoints)) != n:
-        raise DataError("connectivity JSON lists a viewpoint twice", path=path)
-    positions = poses[:, [3, 7, 11]]
-    if not np.isfinite(positions).all():
-        bad = int(np.flatnonzero(~np.isfinite(positions).all(axis=1))[0])
-        raise DataError("viewpoint position is not finite", path=path, item=viewpoints[bad])
-    return ScanConnectivity(
-        scan=scan,
-        path=path,
-        viewpoints=tuple(viewpoints),
-        positions=positions,
-        included=included,
-        unobstructed=unobstructed,
-        visible=visible,
-    )
-
-
-def load_raw_connectivity(connectivity_dir: str | Path, scans: Iterable[str]) -> dict[str, ScanConnectivity]:
-    """Parse the connectivity JSON of each scan (see `load_scan_connectivity`), in the given order."""
-    return {scan: load_scan_connectivity(connectivity_dir, scan) for scan in dict.fromkeys(scans)}
 
 
 def _lg(count: np.ndarray, scale: float) -> np.ndarray:
@@ -269,6 +162,124 @@ def _masked_max(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return maxima
 
 
+@dataclass(frozen=True)
+class _Sight:
+    """Where every other viewpoint of the file lies, seen from each described viewpoint.
+
+    Shapes: E described viewpoints, N viewpoints in the file.
+    """
+
+    dist: np.ndarray  # (E, N) float32 3-D distance
+    dz: np.ndarray  # (E, N) float32 height change
+    others: np.ndarray  # (E, N) bool, not the viewpoint itself
+    nav: np.ndarray  # (E, N) bool, navigable
+    seen: np.ndarray  # (E, N) bool, navigable or visible
+    vis: np.ndarray  # (E, N) bool, visible but not navigable
+    in_window: np.ndarray  # (E, 12, N) bool, within the half field of view of a heading
+    in_view: np.ndarray  # (E, 36, N) bool, in the window and in the view's elevation row
+    weight_view: np.ndarray  # (E, 36, N) float32 triangular alignment weight
+    rel_view: np.ndarray  # (E, 36, N) relative heading to the view centre
+
+
+def _sight(conn: ScanConnectivity, visible: np.ndarray, rows: np.ndarray) -> _Sight:
+    e, n = rows.size, len(conn.viewpoints)
+    delta = conn.positions[None, :, :] - conn.positions[rows][:, None, :]  # (E, N, 3)
+    dz = delta[..., 2]
+    dist = np.sqrt(np.hypot(delta[..., 0], delta[..., 1]) ** 2 + dz**2).astype(np.float32)
+    heading, elevation = heading_elevation(delta)
+
+    others = np.arange(n)[None, :] != rows[:, None]  # (E, N)
+    nav = conn.navigable[rows]
+    seen = (visible[rows] | nav) & others
+
+    # Heading windows: (E, 12, N) relative heading of every viewpoint to each view centre.
+    rel = wrap_angle(heading[:, None, :] - HEADING_CENTRES[None, :, None])
+    abs_rel = np.abs(rel)
+    in_window = abs_rel <= HALF_HFOV_RAD + _ANGLE_EPS  # (E, 12, N)
+    weight = np.where(in_window, 1.0 - abs_rel / HALF_HFOV_RAD, 0.0).astype(np.float32)
+    weight = np.clip(weight, 0.0, 1.0)
+
+    row_bin = np.where(elevation < -ELEVATION_SNAP_RAD, 0, np.where(elevation > ELEVATION_SNAP_RAD, 2, 1))
+    in_row = row_bin[:, None, :] == np.arange(NUM_ELEVATIONS)[None, :, None]  # (E, 3, N)
+    # View ix = 12 * l + k: broadcast (E, 3, 1, N) x (E, 1, 12, N) -> (E, 3, 12, N) -> (E, 36, N).
+    grid = (e, NUM_ELEVATIONS, NUM_HEADINGS, n)
+    return _Sight(
+        dist=dist,
+        dz=dz.astype(np.float32),
+        others=others,
+        nav=nav,
+        seen=seen,
+        vis=seen & ~nav,
+        in_window=in_window,
+        in_view=(in_row[:, :, None, :] & in_window[:, None, :, :]).reshape(e, NUM_VIEWS, n),
+        weight_view=np.broadcast_to(weight[:, None, :, :], grid).reshape(e, NUM_VIEWS, n),
+        rel_view=np.broadcast_to(rel[:, None, :, :], grid).reshape(e, NUM_VIEWS, n),
+    )
+
+
+def _navigable_dims(out: np.ndarray, s: _Sight) -> None:
+    """Dims 0-6: navigable neighbours in each view."""
+    dist_v, dz_v = s.dist[:, None, :], s.dz[:, None, :]
+    m = s.in_view & s.nav[:, None, :]
+    count = m.sum(axis=-1)
+    has = count > 0
+    out[..., 0] = count / NAV_COUNT_SCALE
+    out[..., 1] = np.where(m, s.weight_view, 0.0).sum(axis=-1)
+    nearest = np.where(m, dist_v, np.inf).min(axis=-1, initial=np.inf)
+    out[..., 2] = np.exp(-nearest / NEAR_DECAY_M)  # exp(-inf) = 0 where none
+    best = np.where(m, s.weight_view, -1.0).argmax(axis=-1)
+    offset = np.take_along_axis(s.rel_view, best[..., None], axis=-1)[..., 0] / HALF_HFOV_RAD
+    out[..., 3] = np.where(has, offset, 0.0)
+    out[..., 4] = _sat(np.where(m, dist_v, 0.0).sum(axis=-1) / np.maximum(count, 1), NAV_DIST_SCALE_M)
+    out[..., 5] = np.minimum(_masked_max(dz_v, m) / DZ_SCALE_M, DZ_CLIP)
+    out[..., 6] = np.minimum(_masked_max(-dz_v, m) / DZ_SCALE_M, DZ_CLIP)
+
+
+def _visible_dims(out: np.ndarray, s: _Sight) -> None:
+    """Dims 7-11: visible-but-not-navigable viewpoints in each view."""
+    dist_v, dz_v = s.dist[:, None, :], s.dz[:, None, :]
+    m = s.in_view & s.vis[:, None, :]
+    count = m.sum(axis=-1)
+    out[..., 7] = _lg(count, VIS_COUNT_SCALE)
+    out[..., 8] = _lg(np.where(m, s.weight_view, 0.0).sum(axis=-1), VIS_ALIGNED_SCALE)
+    nearest = np.where(m, dist_v, np.inf).min(axis=-1, initial=np.inf)
+    out[..., 9] = np.exp(-nearest / NEAR_DECAY_M)
+    out[..., 10] = _sat(np.where(m, dist_v, 0.0).sum(axis=-1) / np.maximum(count, 1), FAR_DIST_SCALE_M)
+    mean_dz = np.where(m, dz_v, 0.0).sum(axis=-1) / np.maximum(count, 1)
+    out[..., 11] = np.clip(mean_dz / DZ_SCALE_M, -DZ_CLIP, DZ_CLIP)
+
+
+def _space_dims(out: np.ndarray, s: _Sight) -> None:
+    """Dims 12-20: free space and occlusion per view, per heading column, and the row indicator."""
+    dist_v = s.dist[:, None, :]
+    m_seen = s.in_view & s.seen[:, None, :]
+    m_all = s.in_view & s.others[:, None, :]
+    out[..., 12] = _sat(_masked_max(dist_v, m_seen), FAR_DIST_SCALE_M)
+    n_all = m_all.sum(axis=-1)
+    out[..., 13] = m_seen.sum(axis=-1) / np.maximum(n_all, 1)
+    out[..., 14] = _sat(_masked_max(dist_v, m_all), FAR_DIST_SCALE_M)
+
+    # Heading columns (any elevation), repeated over the three rows.
+    col_nav = (s.in_window & s.nav[:, None, :]).sum(axis=-1) / NAV_COUNT_SCALE  # (E, 12)
+    col_vis = _lg((s.in_window & s.vis[:, None, :]).sum(axis=-1), VIS_COUNT_SCALE)
+    col_free = _sat(_masked_max(dist_v, s.in_window & s.seen[:, None, :]), FAR_DIST_SCALE_M)
+    out[..., 15] = np.tile(col_nav, (1, NUM_ELEVATIONS))
+    out[..., 16] = np.tile(col_vis, (1, NUM_ELEVATIONS))
+    out[..., 17] = np.tile(col_free, (1, NUM_ELEVATIONS))
+
+    for level in range(NUM_ELEVATIONS):
+        out[:, NUM_HEADINGS * level : NUM_HEADINGS * (level + 1), 18 + level] = 1.0
+
+
+def _node_dims(out: np.ndarray, s: _Sight) -> None:
+    """Dims 21-23: node-level context, the same in all views."""
+    degree = s.nav.sum(axis=-1)
+    out[..., 21] = (degree / DEGREE_SCALE)[:, None]
+    out[..., 22] = _lg(s.seen.sum(axis=-1), SEEN_TOTAL_SCALE)[:, None]
+    mean_edge = np.where(s.nav, s.dist, 0.0).sum(axis=-1) / np.maximum(degree, 1)
+    out[..., 23] = (mean_edge / EDGE_SCALE_M)[:, None]
+
+
 def scan_geometric_features(conn: ScanConnectivity, rows: np.ndarray) -> np.ndarray:
     """Geometric features of some viewpoints of one scan.
 
@@ -278,103 +289,27 @@ def scan_geometric_features(conn: ScanConnectivity, rows: np.ndarray) -> np.ndar
 
     Returns:
         ``(E, 36, GEOMETRIC_DIM)`` float32, layout in the module docstring.
+
+    Raises:
+        DataError: when the file has no ``visible`` rows (the graph alone does not need them).
     """
+    if conn.visible is None:
+        raise DataError("geometric features need the 'visible' rows of the connectivity file", path=conn.path)
     rows = np.asarray(rows, dtype=np.int64)
-    e, n = rows.size, len(conn.viewpoints)
-    out = np.zeros((e, NUM_VIEWS, GEOMETRIC_DIM), dtype=np.float32)
-    if e == 0:
+    out = np.zeros((rows.size, NUM_VIEWS, GEOMETRIC_DIM), dtype=np.float32)
+    if rows.size == 0:
         return out
-
-    delta = conn.positions[None, :, :] - conn.positions[rows][:, None, :]  # (E, N, 3)
-    dx, dy, dz = delta[..., 0], delta[..., 1], delta[..., 2]
-    horizontal = np.hypot(dx, dy)
-    dist = np.sqrt(horizontal**2 + dz**2).astype(np.float32)
-    heading = np.arctan2(dx, dy)
-    elevation = np.arctan2(dz, horizontal)
-    dz32 = dz.astype(np.float32)
-
-    others = np.arange(n)[None, :] != rows[:, None]  # (E, N)
-    nav = conn.navigable[rows]
-    seen = (conn.visible[rows] | nav) & others
-    vis = seen & ~nav
-
-    # Heading windows: (E, 12, N) relative heading of every viewpoint to each view centre.
-    centres = np.arange(12) * HEADING_STEP_RAD
-    rel = heading[:, None, :] - centres[None, :, None]
-    rel = (rel + np.pi) % (2.0 * np.pi) - np.pi
-    abs_rel = np.abs(rel)
-    in_window = abs_rel <= VIEW_HALF_WIDTH_RAD + _ANGLE_EPS  # (E, 12, N)
-    weight = np.where(in_window, 1.0 - abs_rel / VIEW_HALF_WIDTH_RAD, 0.0).astype(np.float32)
-    weight = np.clip(weight, 0.0, 1.0)
-
-    row_bin = np.where(elevation < -ELEVATION_SNAP_RAD, 0, np.where(elevation > ELEVATION_SNAP_RAD, 2, 1))
-    in_row = row_bin[:, None, :] == np.arange(3)[None, :, None]  # (E, 3, N)
-    # View ix = 12 * l + k: broadcast (E, 3, 1, N) x (E, 1, 12, N) -> (E, 3, 12, N) -> (E, 36, N).
-    in_view = (in_row[:, :, None, :] & in_window[:, None, :, :]).reshape(e, NUM_VIEWS, n)
-    weight_view = np.broadcast_to(weight[:, None, :, :], (e, 3, 12, n)).reshape(e, NUM_VIEWS, n)
-    rel_view = np.broadcast_to(rel[:, None, :, :], (e, 3, 12, n)).reshape(e, NUM_VIEWS, n)
-
-    dist_v = dist[:, None, :]
-    dz_v = dz32[:, None, :]
-
-    # Navigable neighbours in each view.
-    m = in_view & nav[:, None, :]
-    count = m.sum(axis=-1)
-    has = count > 0
-    out[..., 0] = count / NAV_COUNT_SCALE
-    out[..., 1] = np.where(m, weight_view, 0.0).sum(axis=-1)
-    nearest = np.where(m, dist_v, np.inf).min(axis=-1, initial=np.inf)
-    out[..., 2] = np.exp(-nearest / NEAR_DECAY_M)  # exp(-inf) = 0 where none
-    best = np.where(m, weight_view, -1.0).argmax(axis=-1)
-    offset = np.take_along_axis(rel_view, best[..., None], axis=-1)[..., 0] / VIEW_HALF_WIDTH_RAD
-    out[..., 3] = np.where(has, offset, 0.0)
-    out[..., 4] = _sat(np.where(m, dist_v, 0.0).sum(axis=-1) / np.maximum(count, 1), NAV_DIST_SCALE_M)
-    out[..., 5] = np.minimum(_masked_max(dz_v, m) / DZ_SCALE_M, DZ_CLIP)
-    out[..., 6] = np.minimum(_masked_max(-dz_v, m) / DZ_SCALE_M, DZ_CLIP)
-
-    # Visible-but-not-navigable viewpoints in each view.
-    m = in_view & vis[:, None, :]
-    count = m.sum(axis=-1)
-    out[..., 7] = _lg(count, VIS_COUNT_SCALE)
-    out[..., 8] = _lg(np.where(m, weight_view, 0.0).sum(axis=-1), VIS_ALIGNED_SCALE)
-    nearest = np.where(m, dist_v, np.inf).min(axis=-1, initial=np.inf)
-    out[..., 9] = np.exp(-nearest / NEAR_DECAY_M)
-    out[..., 10] = _sat(np.where(m, dist_v, 0.0).sum(axis=-1) / np.maximum(count, 1), FAR_DIST_SCALE_M)
-    mean_dz = np.where(m, dz_v, 0.0).sum(axis=-1) / np.maximum(count, 1)
-    out[..., 11] = np.clip(mean_dz / DZ_SCALE_M, -DZ_CLIP, DZ_CLIP)
-
-    # Free space and occlusion in each view.
-    m_seen = in_view & seen[:, None, :]
-    m_all = in_view & others[:, None, :]
-    out[..., 12] = _sat(_masked_max(dist_v, m_seen), FAR_DIST_SCALE_M)
-    n_all = m_all.sum(axis=-1)
-    out[..., 13] = m_seen.sum(axis=-1) / np.maximum(n_all, 1)
-    out[..., 14] = _sat(_masked_max(dist_v, m_all), FAR_DIST_SCALE_M)
-
-    # Heading columns (any elevation), repeated over the three rows.
-    col_nav = (in_window & nav[:, None, :]).sum(axis=-1) / NAV_COUNT_SCALE  # (E, 12)
-    col_vis = _lg((in_window & vis[:, None, :]).sum(axis=-1), VIS_COUNT_SCALE)
-    col_free = _sat(_masked_max(dist[:, None, :], in_window & seen[:, None, :]), FAR_DIST_SCALE_M)
-    out[..., 15] = np.tile(col_nav, (1, 3))
-    out[..., 16] = np.tile(col_vis, (1, 3))
-    out[..., 17] = np.tile(col_free, (1, 3))
-
-    # Elevation row indicator.
-    for level in range(3):
-        out[:, 12 * level : 12 * (level + 1), 18 + level] = 1.0
-
-    # Node-level context.
-    degree = nav.sum(axis=-1)
-    out[..., 21] = (degree / DEGREE_SCALE)[:, None]
-    out[..., 22] = _lg(seen.sum(axis=-1), SEEN_TOTAL_SCALE)[:, None]
-    mean_edge = np.where(nav, dist, 0.0).sum(axis=-1) / np.maximum(degree, 1)
-    out[..., 23] = (mean_edge / EDGE_SCALE_M)[:, None]
+    sight = _sight(conn, conn.visible, rows)
+    _navigable_dims(out, sight)
+    _visible_dims(out, sight)
+    _space_dims(out, sight)
+    _node_dims(out, sight)
     return out
 
 
 def compute_geometric_features(
     connectivity_dir: str | Path,
-    expected_keys: Iterable[Sequence[str]],
+    expected_keys: ExpectedKeys,
     *,
     dim: int | None = None,
     dtype: object = "float32",
@@ -383,10 +318,9 @@ def compute_geometric_features(
 
     Args:
         connectivity_dir: folder of ``{scan}_connectivity.json`` files.
-        expected_keys: ``(scan, viewpoint)`` of each wanted row, in row order; the scans to read
-            are taken from these keys.
+        expected_keys, dtype: as for `coopvln_env.features.load_features`; the scans to read
+            are taken from the keys.
         dim: None or `GEOMETRIC_DIM` (the width is fixed by the layout).
-        dtype: storage dtype, ``"float32"`` or ``"float16"``.
 
     Returns:
         A table whose row r is ``expected_keys[r]``; viewpoints of the files that are not expected
@@ -397,11 +331,11 @@ def compute_geometric_features(
         DataError: naming the file for a missing / malformed connectivity JSON, and listing the
             expected viewpoints a file lacks.
     """
-    if dim is not None and dim != GEOMETRIC_DIM:
+    request = FeatureRequest.make(expected_keys, dim, dtype)
+    if request.dim not in (None, GEOMETRIC_DIM):
         raise ConfigError(f"geometric features have dim {GEOMETRIC_DIM} (fixed layout), got dim={dim}")
-    keys = normalize_keys(expected_keys)
-    target = storage_dtype(dtype)
-    data = np.empty((len(keys), NUM_VIEWS, GEOMETRIC_DIM), dtype=target)
+    keys = request.keys
+    data = np.empty((len(keys), NUM_VIEWS, GEOMETRIC_DIM), dtype=request.dtype)
 
     by_scan: dict[str, list[int]] = {}
     for r, (scan, _) in enumerate(keys):

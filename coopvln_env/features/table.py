@@ -3,33 +3,40 @@
 Every reader (EnvDrop TSV, HAMT/DUET HDF5, procedural ``.npz``, geometric) returns a
 `FeatureTable` whose row ``r`` is the ``r``-th expected key, so the layers above can address
 features by row number (the vectorised core gathers ``data[rows, views]``) without caring where
-the features came from. The helpers at the bottom hold the checks that all readers share, so
-that each error reads the same whatever the file format.
+the features came from. The checks all readers share live in `coopvln_env.features._checks`.
 """
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 
 import numpy as np
 
 from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.graph.geometry import NUM_VIEWS
 
-logger = logging.getLogger(__name__)
-
-NUM_VIEWS = 36
-"""Discretised views per panorama: 12 headings x 3 elevations (VLN-CONVENTIONS section 2)."""
+__all__ = [
+    "NUM_VIEWS",
+    "STORAGE_DTYPES",
+    "FeatureTable",
+    "ExpectedKeys",
+    "Key",
+    "check_finite_rows",
+    "describe_key",
+    "key_string",
+    "normalize_keys",
+    "storage_dtype",
+]
 
 STORAGE_DTYPES: tuple[str, ...] = ("float32", "float16")
 """Dtypes a table may store; float16 halves memory for large features (e.g. 2048-d ResNet)."""
 
-MISSING_KEYS_SHOWN = 5
-"""How many missing keys an error message lists before giving only the count."""
-
 Key = tuple[str, str]
 """A feature key: (scan id, viewpoint id)."""
+
+ExpectedKeys = Iterable[Sequence[str]]
+"""What every reader is asked for: ``(scan, viewpoint)`` of each wanted row, in row order (the graph
+nodes of the loaded scans, in world order)."""
 
 
 def storage_dtype(dtype: object) -> np.dtype:
@@ -54,17 +61,9 @@ def storage_dtype(dtype: object) -> np.dtype:
     return resolved
 
 
-def check_dim(dim: int | None) -> int | None:
-    """Validate a requested feature width.
-
-    Raises:
-        ConfigError: unless ``dim`` is None or a positive integer.
-    """
-    if dim is None:
-        return None
-    if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim <= 0:
-        raise ConfigError(f"feature dim must be a positive integer or None, got {dim!r}")
-    return int(dim)
+def describe_key(key: Key) -> str:
+    """How error messages name one row."""
+    return f"features of scan {key[0]!r} viewpoint {key[1]!r}"
 
 
 def key_string(scan: str, viewpoint: str) -> str:
@@ -230,7 +229,7 @@ class FeatureTable:
 
 
 # ---------------------------------------------------------------------------------------------
-# Checks shared by the readers.
+# The row check the table itself needs; the readers' other checks are in `_checks`.
 
 
 def check_finite_rows(data: np.ndarray, keys: Sequence[Key], source: object, *, reason: str) -> None:
@@ -248,52 +247,7 @@ def check_finite_rows(data: np.ndarray, keys: Sequence[Key], source: object, *, 
     if not finite.all():
         bad = int(np.flatnonzero(~finite)[0])
         raise DataError(
-            f"features of scan {keys[bad][0]!r} viewpoint {keys[bad][1]!r} {reason} "
-            f"({int((~finite).sum())} such rows)",
+            f"{describe_key(keys[bad])} {reason} ({int((~finite).sum())} such rows)",
             path=source,
             item=keys[bad],
         )
-
-
-def raise_if_missing(filled: np.ndarray, keys: Sequence[Key], source: object) -> None:
-    """Raise a `DataError` listing the expected keys the source did not provide.
-
-    Args:
-        filled: ``(R,)`` bool, True where row r was found.
-        keys: the expected keys.
-        source: file path (or directory) for the message.
-    """
-    missing = np.flatnonzero(~filled)
-    if missing.size == 0:
-        return
-    shown = [keys[int(r)] for r in missing[:MISSING_KEYS_SHOWN]]
-    more = f" and {missing.size - len(shown)} more" if missing.size > len(shown) else ""
-    raise DataError(
-        f"{missing.size} of {len(keys)} expected (scan, viewpoint) keys have no features: "
-        f"{', '.join(f'({s}, {v})' for s, v in shown)}{more}; the feature file does not cover the "
-        "scans being loaded",
-        path=source,
-        item=shown[0],
-    )
-
-
-def log_skipped(source: object, skipped: int, found: int) -> None:
-    """Log at INFO how many source rows were not expected, so nothing is dropped silently."""
-    if skipped:
-        logger.info(
-            "%s: skipped %d rows whose (scan, viewpoint) is not expected (other scans or viewpoints "
-            "outside the graph); kept %d",
-            source,
-            skipped,
-            found,
-        )
-    else:
-        logger.debug("%s: read %d rows, none skipped", source, found)
-
-
-def check_path(path: str | Path) -> Path:
-    """Return ``path`` as a Path, raising a `DataError` naming it when it is not a file."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError("feature file not found", path=path)
-    return path

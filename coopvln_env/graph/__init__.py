@@ -1,7 +1,15 @@
-"""The Matterport navigation graph and the 36-view geometry."""
+"""The Matterport navigation graph, its connectivity files and the 36-view geometry."""
 
 from __future__ import annotations
 
-from coopvln_env.graph.navgraph import NavGraph, list_scans, load_connectivity, load_connectivity_dir
+from coopvln_env.graph.connectivity import ScanConnectivity, list_scans, load_scan_connectivity
+from coopvln_env.graph.navgraph import NavGraph, load_connectivity, load_connectivity_dir
 
-__all__ = ["NavGraph", "list_scans", "load_connectivity", "load_connectivity_dir"]
+__all__ = [
+    "NavGraph",
+    "ScanConnectivity",
+    "list_scans",
+    "load_connectivity",
+    "load_connectivity_dir",
+    "load_scan_connectivity",
+]

@@ -12,26 +12,41 @@ import math
 
 import numpy as np
 
+from coopvln_env.errors import ConfigError
+
 NUM_VIEWS = 36
+"""Discretised views per panorama: 12 headings x 3 elevations."""
 NUM_HEADINGS = 12
+NUM_ELEVATIONS = 3
 VIEW_STEP_RAD = math.pi / 6
-HALF_HFOV_RAD = math.radians(40.0)  # vfov 60deg * (640/480) / 2: a neighbour is listed in a view within this
+"""Spacing of the view headings and elevations (30 deg)."""
+HALF_HFOV_RAD = math.radians(40.0)
+"""Horizontal half field of view, vfov 60deg * (640/480) / 2: a neighbour is listed in a view within this."""
+FULL_TURN_RAD = 2 * math.pi
 
 VIEW_HEADINGS = (np.arange(NUM_VIEWS) % NUM_HEADINGS) * VIEW_STEP_RAD
 VIEW_ELEVATIONS = (np.arange(NUM_VIEWS) // NUM_HEADINGS - 1) * VIEW_STEP_RAD
+HEADING_CENTRES = np.arange(NUM_HEADINGS) * VIEW_STEP_RAD
+"""Heading of the view centres of one elevation row (``VIEW_HEADINGS[:12]``)."""
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles to (-pi, pi]."""
-    w = np.mod(np.asarray(a, dtype=np.float64) + math.pi, 2 * math.pi) - math.pi
-    w = np.where(w <= -math.pi, w + 2 * math.pi, w)
+    w = np.mod(np.asarray(a, dtype=np.float64) + math.pi, FULL_TURN_RAD) - math.pi
+    w = np.where(w <= -math.pi, w + FULL_TURN_RAD, w)
+    return float(w) if np.ndim(w) == 0 else w
+
+
+def wrap_heading(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap headings to [0, 2pi), Matterport's range for absolute headings."""
+    w = np.mod(np.asarray(a, dtype=np.float64), FULL_TURN_RAD)
     return float(w) if np.ndim(w) == 0 else w
 
 
 def heading_elevation(delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Absolute heading in [0, 2pi) and elevation of displacements ``delta[..., 3]``."""
     dx, dy, dz = delta[..., 0], delta[..., 1], delta[..., 2]
-    heading = np.mod(np.arctan2(dx, dy), 2 * math.pi)
+    heading = np.mod(np.arctan2(dx, dy), FULL_TURN_RAD)
     elevation = np.arctan2(dz, np.hypot(dx, dy))
     return heading, elevation
 
@@ -80,7 +95,7 @@ def candidate_order(heading: np.ndarray, elevation: np.ndarray) -> np.ndarray:
 def angle_features(heading: np.ndarray, elevation: np.ndarray, size: int = 4) -> np.ndarray:
     """``[sin h, cos h, sin e, cos e]`` repeated ``size/4`` times, float32 (EnvDrop/HAMT form)."""
     if size % 4 != 0 or size <= 0:
-        raise ValueError(f"angle feature size must be a positive multiple of 4, got {size}")
+        raise ConfigError(f"angle feature size must be a positive multiple of 4, got {size}")
     h = np.asarray(heading, dtype=np.float64)
     e = np.asarray(elevation, dtype=np.float64)
     base = np.stack([np.sin(h), np.cos(h), np.sin(e), np.cos(e)], axis=-1).astype(np.float32)

@@ -9,7 +9,6 @@ distances, next hops) because the environment core gathers from them in batches.
 
 from __future__ import annotations
 
-import json
 import logging
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -20,12 +19,27 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from coopvln_env.errors import DataError
+from coopvln_env.graph.connectivity import (
+    CONNECTIVITY_SUFFIX,
+    ScanConnectivity,
+    connectivity_path,
+    list_scans,
+    parse_scan_connectivity,
+    read_connectivity_file,
+)
 from coopvln_env.graph.geometry import candidate_order, heading_elevation, view_of_direction
 
 logger = logging.getLogger(__name__)
 
-CONNECTIVITY_SUFFIX = "_connectivity.json"
-_REQUIRED_FIELDS = ("image_id", "pose", "included", "unobstructed")
+__all__ = [
+    "CONNECTIVITY_SUFFIX",
+    "NavGraph",
+    "graph_from_connectivity",
+    "list_scans",
+    "load_connectivity",
+    "load_connectivity_dir",
+    "parse_connectivity",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,58 +111,15 @@ class NavGraph:
         return g
 
 
-def _read_json(path: Path) -> object:
-    try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    except FileNotFoundError:
-        raise DataError("file not found", path=path) from None
-    except json.JSONDecodeError as e:
-        raise DataError(f"malformed JSON at line {e.lineno} column {e.colno}: {e.msg}", path=path) from None
-    except UnicodeDecodeError as e:
-        raise DataError(f"not UTF-8 text: {e}", path=path) from None
-
-
 def parse_connectivity(entries: object, scan: str, path: Path | str = "<memory>") -> NavGraph:
     """Build a NavGraph from the parsed JSON list of one ``{scan}_connectivity.json``."""
-    if not isinstance(entries, list) or not entries:
-        raise DataError("expected a non-empty JSON list of viewpoints", path=path)
-    n = len(entries)
-    ids: list[str] = []
-    pos = np.zeros((n, 3))
-    included = np.zeros(n, dtype=bool)
-    unob = np.zeros((n, n), dtype=bool)
-    for i, e in enumerate(entries):
-        if not isinstance(e, dict):
-            raise DataError("viewpoint entry is not an object", path=path, item=f"entry {i}")
-        missing = [k for k in _REQUIRED_FIELDS if k not in e]
-        if missing:
-            raise DataError(f"viewpoint entry lacks {missing}", path=path, item=f"entry {i}")
-        vp = e["image_id"]
-        if not isinstance(vp, str) or not vp:
-            raise DataError("image_id must be a non-empty string", path=path, item=f"entry {i}")
-        ids.append(vp)
-        pose = e["pose"]
-        if not isinstance(pose, list) or len(pose) != 16:
-            raise DataError("pose must be a list of 16 numbers", path=path, item=vp)
-        try:
-            p = np.array([pose[3], pose[7], pose[11]], dtype=np.float64)
-        except (TypeError, ValueError):
-            raise DataError("pose holds non-numbers", path=path, item=vp) from None
-        if not np.all(np.isfinite(p)):
-            raise DataError("pose position is not finite", path=path, item=vp)
-        pos[i] = p
-        included[i] = bool(e["included"])
-        u = e["unobstructed"]
-        if not isinstance(u, list) or len(u) != n:
-            raise DataError(f"unobstructed must be a list of {n} booleans", path=path, item=vp)
-        unob[i] = np.asarray(u, dtype=bool)
-    if len(set(ids)) != n:
-        dup = next(v for v in ids if ids.count(v) > 1)
-        raise DataError("duplicate image_id", path=path, item=dup)
+    return graph_from_connectivity(parse_scan_connectivity(entries, scan, path))
 
-    np.fill_diagonal(unob, False)
-    adj = unob & included[:, None] & included[None, :]
+
+def graph_from_connectivity(conn: ScanConnectivity) -> NavGraph:
+    """The navigation graph of a parsed file: its navigable edges, nodes in file order."""
+    ids, path = conn.viewpoints, conn.path
+    adj = conn.navigable
     asym = np.argwhere(adj != adj.T)
     if len(asym):
         i, j = asym[0]
@@ -158,19 +129,35 @@ def parse_connectivity(entries: object, scan: str, path: Path | str = "<memory>"
             item=ids[i],
         )
     in_graph = adj.any(axis=1)
-    dropped = int((included & ~in_graph).sum())
+    dropped = int((conn.included & ~in_graph).sum())
     if dropped:
         logger.info(
-            "%s: %d included viewpoint(s) have no included neighbour and are not graph nodes", scan, dropped
+            "%s: %d included viewpoint(s) have no included neighbour and are not graph nodes",
+            conn.scan,
+            dropped,
         )
     keep = np.flatnonzero(in_graph)
     if len(keep) == 0:
         raise DataError("no navigable edges between included viewpoints", path=path)
     adj = adj[np.ix_(keep, keep)]
-    pos = pos[keep]
+    pos = conn.positions[keep]
     viewpoints = tuple(ids[i] for i in keep)
-    m = len(keep)
+    tables = _neighbour_tables(adj, pos)
+    dist, next_hop = _geodesics(tables["degree"], tables["neighbors"], tables["edge_lengths"], conn.scan)
+    return NavGraph(
+        scan=conn.scan,
+        viewpoints=viewpoints,
+        positions=pos,
+        distances=dist,
+        next_hop=next_hop,
+        index={vp: i for i, vp in enumerate(viewpoints)},
+        **tables,
+    )
 
+
+def _neighbour_tables(adj: np.ndarray, pos: np.ndarray) -> dict[str, np.ndarray]:
+    """Padded per-node neighbour tables, each row in EnvDrop's candidate order."""
+    m = len(pos)
     degree = adj.sum(axis=1).astype(np.int32)
     kmax = int(degree.max())
     neighbors = np.full((m, kmax), -1, dtype=np.int32)
@@ -190,7 +177,21 @@ def parse_connectivity(entries: object, scan: str, path: Path | str = "<memory>"
         point_ids[i, :d] = view_of_direction(h, el)
         headings[i, :d] = h
         elevations[i, :d] = el
+    return {
+        "degree": degree,
+        "neighbors": neighbors,
+        "edge_lengths": lengths,
+        "point_ids": point_ids,
+        "headings": headings,
+        "elevations": elevations,
+    }
 
+
+def _geodesics(
+    degree: np.ndarray, neighbors: np.ndarray, lengths: np.ndarray, scan: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """All-pairs metre distances and next hops (``next_hop[u, g]``: u's next node toward g)."""
+    m = len(degree)
     rows = np.repeat(np.arange(m), degree)
     cols = neighbors[neighbors >= 0]
     w = np.maximum(lengths[neighbors >= 0], 1e-12)  # a zero weight would vanish from the sparse matrix
@@ -202,40 +203,12 @@ def parse_connectivity(entries: object, scan: str, path: Path | str = "<memory>"
     # On an undirected graph the predecessor of u on the path g -> u is u's next hop toward g.
     next_hop = pred.T.astype(np.int32)
     np.fill_diagonal(next_hop, np.arange(m, dtype=np.int32))
-    return NavGraph(
-        scan=scan,
-        viewpoints=viewpoints,
-        positions=pos,
-        degree=degree,
-        neighbors=neighbors,
-        edge_lengths=lengths,
-        point_ids=point_ids,
-        headings=headings,
-        elevations=elevations,
-        distances=dist,
-        next_hop=next_hop,
-        index={vp: i for i, vp in enumerate(viewpoints)},
-    )
+    return dist, next_hop
 
 
 def load_connectivity(path: str | Path) -> NavGraph:
     """Load one ``{scan}_connectivity.json`` file."""
-    path = Path(path)
-    name = path.name
-    if not name.endswith(CONNECTIVITY_SUFFIX):
-        raise DataError(f"expected a file named {{scan}}{CONNECTIVITY_SUFFIX}", path=path)
-    return parse_connectivity(_read_json(path), name[: -len(CONNECTIVITY_SUFFIX)], path)
-
-
-def list_scans(directory: str | Path) -> list[str]:
-    """Scan ids with a connectivity file in ``directory``, sorted."""
-    directory = Path(directory)
-    if not directory.is_dir():
-        raise DataError("connectivity directory not found", path=directory)
-    scans = sorted(p.name[: -len(CONNECTIVITY_SUFFIX)] for p in directory.glob(f"*{CONNECTIVITY_SUFFIX}"))
-    if not scans:
-        raise DataError(f"no *{CONNECTIVITY_SUFFIX} files", path=directory)
-    return scans
+    return graph_from_connectivity(read_connectivity_file(path))
 
 
 def load_connectivity_dir(directory: str | Path, scans: Iterable[str] | None = None) -> dict[str, NavGraph]:
@@ -246,4 +219,4 @@ def load_connectivity_dir(directory: str | Path, scans: Iterable[str] | None = N
     unknown = sorted(set(wanted) - set(available))
     if unknown:
         raise DataError(f"no connectivity file for scan(s) {unknown[:5]}", path=directory, item=unknown[0])
-    return {s: load_connectivity(directory / f"{s}{CONNECTIVITY_SUFFIX}") for s in wanted}
+    return {s: load_connectivity(connectivity_path(directory, s)) for s in wanted}

@@ -12,10 +12,9 @@ Example:
 
 from __future__ import annotations
 
-from coopvln_env.procedural.catalog import OBJECT_TYPES, ROOM_TYPES
+from coopvln_env.procedural.catalog import INFORMATIVE_DIMS, OBJECT_TYPES, ROOM_TYPES, feature_layout
 from coopvln_env.procedural.config import GENERATOR_VERSION, ProceduralConfig
-from coopvln_env.procedural.features import INFORMATIVE_DIMS, feature_layout
-from coopvln_env.procedural.instructions import mentions, r2r_tokens
+from coopvln_env.procedural.instructions import mentions
 from coopvln_env.procedural.writer import (
     FEATURES_FILE,
     SPLITS,
@@ -43,7 +42,6 @@ __all__ = [
     "feature_layout",
     "generate_world",
     "mentions",
-    "r2r_tokens",
     "world_dir",
     "write_world",
 ]

@@ -1,7 +1,11 @@
-"""What a procedural house is made of: room types, object types, and which objects each room holds.
+"""What a procedural house is made of, and the feature layout that names it.
 
-The order of `ROOM_TYPES` and `OBJECT_TYPES` is the order of their feature dims, so it is part of
-the output format: changing it needs a `GENERATOR_VERSION` bump.
+Room types, object types, which objects each room holds, the words instructions use for them,
+and the per-view feature layout built from these lists. The order of `ROOM_TYPES` and
+`OBJECT_TYPES` is the order of their feature dims, so it is part of the output format: changing
+it needs a `GENERATOR_VERSION` bump. The layout lives here, at the bottom of the package, so that
+the config (which checks the feature width), the feature builder and the instruction writer all
+read it without importing one another.
 """
 
 from __future__ import annotations
@@ -177,3 +181,46 @@ OBJECT_WORDS: dict[str, tuple[str, ...]] = {name: (name,) for name in OBJECT_TYP
 #: Words that refer to the stairs (feature dim `stairs`) and to doors (feature dim `door`).
 STAIRS_WORDS: tuple[str, ...] = ("stairs", "steps", "upstairs", "downstairs")
 DOOR_WORDS: tuple[str, ...] = ("door", "doorway", "entrance")
+
+
+# --------------------------------------------------------------------------------------------
+# Feature layout (the dims of every per-view feature vector)
+# --------------------------------------------------------------------------------------------
+
+N_ROOM_TYPES = len(ROOM_TYPES)
+N_OBJECT_TYPES = len(OBJECT_TYPES)
+ROOM_DIMS = slice(0, N_ROOM_TYPES)
+OBJECT_DIMS = slice(N_ROOM_TYPES, N_ROOM_TYPES + N_OBJECT_TYPES)
+_SCALARS = (
+    "wall_distance",
+    "free_space",
+    "navigable",
+    "navigable_proximity",
+    "door",
+    "stairs",
+    "height_change",
+)
+#: Dim of each single-valued feature, by name.
+DIM = {name: N_ROOM_TYPES + N_OBJECT_TYPES + k for k, name in enumerate(_SCALARS)}
+#: Dims that carry information; the remaining `feature_dim - INFORMATIVE_DIMS` are distractors.
+INFORMATIVE_DIMS = N_ROOM_TYPES + N_OBJECT_TYPES + len(_SCALARS)
+#: Below this clean value a room type or object counts as not visible in a view.
+VISIBLE_THRESHOLD = 0.1
+
+
+def feature_layout(feature_dim: int = 64) -> dict[str, tuple[int, int]]:
+    """Names of the feature dims as [start, stop) ranges.
+
+    `room_types` follows `ROOM_TYPES` and `objects` follows `OBJECT_TYPES`; every other name is a
+    single dim; `distractors` fills the rest of the width.
+
+    >>> feature_layout(64)["objects"]
+    (15, 45)
+    """
+    layout = {
+        "room_types": (ROOM_DIMS.start, ROOM_DIMS.stop),
+        "objects": (OBJECT_DIMS.start, OBJECT_DIMS.stop),
+    }
+    layout |= {name: (d, d + 1) for name, d in DIM.items()}
+    layout["distractors"] = (INFORMATIVE_DIMS, feature_dim)
+    return layout

@@ -11,13 +11,32 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NoReturn
 
+from coopvln_env.config_fields import dataclass_from_mapping
 from coopvln_env.errors import ConfigError
+from coopvln_env.procedural.catalog import INFORMATIVE_DIMS
 
 #: Bump on any change that alters the generated files for an unchanged config, so that stale
 #: cached worlds are never reused (the cache key is this string plus the config hash).
 GENERATOR_VERSION = "2"
+
+
+_INT_FIELDS = (
+    "seed",
+    "train_houses",
+    "unseen_houses",
+    "paths_per_house",
+    "val_seen_paths_per_house",
+    "unseen_paths_per_house",
+    "instructions_per_path",
+    "min_floors",
+    "max_floors",
+    "max_degree",
+    "min_path_viewpoints",
+    "max_path_viewpoints",
+    "feature_dim",
+)
 
 
 @dataclass(frozen=True)
@@ -59,7 +78,7 @@ class ProceduralConfig:
         min_path_distance: Smallest start-goal geodesic distance in metres (R2R: 5).
         max_path_distance: Largest start-goal geodesic distance in metres.
         feature_dim: Width D of the per-view features; the first 52 dims are informative
-            (see `coopvln_env.procedural.features.feature_layout`), the rest are distractors.
+            (see `coopvln_env.procedural.catalog.feature_layout`), the rest are distractors.
         feature_noise: Standard deviation of the Gaussian noise added to every feature, so that
             features are not a clean lookup table.
         distractor_objects: Mean number (Poisson) of extra objects per room that are not tied to
@@ -92,39 +111,31 @@ class ProceduralConfig:
     distractor_objects: float = 0.6
 
     def __post_init__(self) -> None:
-        # Imported here: features imports this module, and the check needs its layout width.
-        from coopvln_env.procedural.features import INFORMATIVE_DIMS
+        self._check_types()
+        self._check_ranges()
 
-        def fail(field: str, why: str) -> None:
-            raise ConfigError(f"ProceduralConfig.{field}={getattr(self, field)!r}: {why}")
+    def _fail(self, field: str, why: str) -> NoReturn:
+        raise ConfigError(f"ProceduralConfig.{field}={getattr(self, field)!r}: {why}")
 
-        for name in (
-            "seed",
-            "train_houses",
-            "unseen_houses",
-            "paths_per_house",
-            "val_seen_paths_per_house",
-            "unseen_paths_per_house",
-            "instructions_per_path",
-            "min_floors",
-            "max_floors",
-            "max_degree",
-            "min_path_viewpoints",
-            "max_path_viewpoints",
-            "feature_dim",
-        ):
+    def _check_types(self) -> None:
+        """Ints must be ints; every float field becomes a finite float (one cache key per value)."""
+        for name in _INT_FIELDS:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
-                fail(name, "must be an int")
+                self._fail(name, "must be an int")
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(f.default, float):
                 if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    fail(f.name, "must be a number")
+                    self._fail(f.name, "must be a number")
                 # Normalised so that floor_height=3 and floor_height=3.0 give the same cache key.
                 object.__setattr__(self, f.name, float(value))
                 if not math.isfinite(float(value)):
-                    fail(f.name, "must be finite")
+                    self._fail(f.name, "must be finite")
+
+    def _check_ranges(self) -> None:
+        """Each field within the range that yields an R2R-like world (or any world at all)."""
+        fail = self._fail
         if self.seed < 0:
             fail("seed", "must be >= 0")
         if self.train_houses < 1:
@@ -178,11 +189,7 @@ class ProceduralConfig:
         Raises:
             ConfigError: on an unknown key or an invalid value.
         """
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"unknown ProceduralConfig keys {unknown}; known keys: {sorted(known)}")
-        return cls(**data)
+        return dataclass_from_mapping(cls, data)
 
     def config_hash(self) -> str:
         """12 hex chars identifying the config: the second half of the cache key.

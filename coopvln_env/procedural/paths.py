@@ -16,6 +16,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from coopvln_env.graph.geometry import FULL_TURN_RAD, wrap_heading
+
 logger = logging.getLogger(__name__)
 
 #: R2R train path lengths in viewpoints (4: 8, 5: 1655, 6: 1325, 7: 1687), smoothed a little.
@@ -102,13 +104,42 @@ def sample_paths(
         & (graph.hops > 0)
     )
     starts, goals = np.nonzero(valid)
-    lengths = n_vp[starts, goals]
     prefer = np.where(node_room[starts] != node_room[goals], 4.0, 1.0)
     weights_by_len = {L: R2R_LENGTH_WEIGHTS.get(L, 0.25) for L in range(min_viewpoints, max_viewpoints + 1)}
-    used = np.zeros(len(starts), dtype=bool)
-    start_uses = np.zeros(len(graph.nodes))
-    pair_index = {(int(s), int(g)): k for k, (s, g) in enumerate(zip(starts, goals))}
     total = sum(counts)
+    picked = _draw_pairs(
+        rng, starts, goals, n_vp[starts, goals], prefer, weights_by_len, len(graph.nodes), total
+    )
+    if len(picked) < total:
+        logger.warning("house has only %d valid start/goal pairs, %d paths asked", len(picked), total)
+    # Draws are exchangeable, so consecutive chunks give every group the same mix of lengths.
+    groups: list[list[list[int]]] = []
+    cursor = 0
+    for c in counts:
+        chunk = picked[cursor : cursor + c]
+        cursor += c
+        groups.append(
+            [[int(graph.nodes[v]) for v in graph.path(int(starts[k]), int(goals[k]))] for k in chunk]
+        )
+    return groups
+
+
+def _draw_pairs(
+    rng: np.random.Generator,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    lengths: np.ndarray,
+    prefer: np.ndarray,
+    weights_by_len: dict[int, float],
+    n_nodes: int,
+    total: int,
+) -> list[int]:
+    """Indices of up to `total` distinct (start, goal) pairs: a length drawn by R2R's weights,
+    then a pair of that length, preferring room changes and starts not used yet. A pair's
+    reverse is never drawn after it."""
+    used = np.zeros(len(starts), dtype=bool)
+    start_uses = np.zeros(n_nodes)
+    pair_index = {(int(s), int(g)): k for k, (s, g) in enumerate(zip(starts, goals))}
     picked: list[int] = []
     for _ in range(total):
         free = ~used
@@ -126,18 +157,7 @@ def sample_paths(
             used[back] = True
         start_uses[starts[k]] += 1
         picked.append(k)
-    if len(picked) < total:
-        logger.warning("house has only %d valid start/goal pairs, %d paths asked", len(picked), total)
-    # Draws are exchangeable, so consecutive chunks give every group the same mix of lengths.
-    groups: list[list[list[int]]] = []
-    cursor = 0
-    for c in counts:
-        chunk = picked[cursor : cursor + c]
-        cursor += c
-        groups.append(
-            [[int(graph.nodes[v]) for v in graph.path(int(starts[k]), int(goals[k]))] for k in chunk]
-        )
-    return groups
+    return picked
 
 
 def start_heading(rng: np.random.Generator, first_edge_heading: float) -> float:
@@ -149,5 +169,5 @@ def start_heading(rng: np.random.Generator, first_edge_heading: float) -> float:
     kind = rng.choice(4, p=[0.4, 0.2, 0.2, 0.2])
     lo, hi = ((-35.0, 35.0), (-130.0, -50.0), (50.0, 130.0), (145.0, 215.0))[int(kind)]
     offset = math.radians(rng.uniform(lo, hi))  # = first edge heading - start heading
-    heading = round((first_edge_heading - offset) % (2 * math.pi), 3)
-    return heading if heading < 2 * math.pi else 0.0
+    heading = round(float(wrap_heading(first_edge_heading - offset)), 3)
+    return heading if heading < FULL_TURN_RAD else 0.0

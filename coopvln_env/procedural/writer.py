@@ -28,20 +28,28 @@ from typing import Any
 
 import numpy as np
 
+from coopvln_env import stats
 from coopvln_env.errors import DataError
-from coopvln_env.procedural.catalog import OBJECT_TYPES, ROOM_TYPES
+from coopvln_env.procedural.catalog import OBJECT_TYPES, ROOM_TYPES, feature_layout
 from coopvln_env.procedural.config import GENERATOR_VERSION, ProceduralConfig
-from coopvln_env.procedural.features import add_noise, compute_house_features, feature_layout
-from coopvln_env.procedural.houses import House, generate_house
-from coopvln_env.procedural.instructions import HouseSight, describe_path, r2r_tokens
+from coopvln_env.procedural.features import add_noise, compute_house_features
+from coopvln_env.procedural.houses import (
+    STREAM_FEATURES,
+    STREAM_INSTRUCTIONS,
+    STREAM_NOISE,
+    STREAM_PATHS,
+    House,
+    generate_house,
+    house_stream,
+)
+from coopvln_env.procedural.instructions import describe_path
 from coopvln_env.procedural.paths import house_graph, sample_paths, start_heading
+from coopvln_env.procedural.route import HouseSight
 
 logger = logging.getLogger(__name__)
 
 SPLITS = ("train", "val_seen", "val_unseen")
 FEATURES_FILE = "features/procedural_features.npz"
-#: Purposes of the per-house random streams (the 4th SeedSequence word; 0 is the layout).
-_STREAM_FEATURES, _STREAM_PATHS, _STREAM_INSTRUCTIONS, _STREAM_NOISE = 1, 2, 3, 4
 #: A temp dir older than this is an abandoned run (killed before cleanup) and may be removed.
 STALE_TEMP_S = 24 * 3600
 
@@ -69,9 +77,16 @@ class ProceduralWorld:
     stats: dict[str, Any]
 
 
-def _stream(cfg: ProceduralConfig, group: str, index: int, purpose: int) -> np.random.Generator:
-    code = {"train": 0, "unseen": 1}[group]
-    return np.random.default_rng(np.random.SeedSequence([cfg.seed, code, index, purpose]))
+@dataclass(frozen=True)
+class _PlannedPath:
+    """A sampled reference path waiting for its instructions (written split by split)."""
+
+    house: House
+    sight: HouseSight
+    path: list[int]
+    heading: float
+    distance: float
+    text_rng: np.random.Generator
 
 
 def build_world(config: ProceduralConfig | None = None) -> ProceduralWorld:
@@ -84,79 +99,108 @@ def build_world(config: ProceduralConfig | None = None) -> ProceduralWorld:
         The world; `write_world` turns it into files.
     """
     cfg = config or ProceduralConfig()
-    houses: list[House] = []
-    groups: list[str] = []
-    clean: dict[str, np.ndarray] = {}
-    written: dict[str, np.ndarray] = {}
-    splits: dict[str, list[dict[str, Any]]] = {s: [] for s in SPLITS}
+    world = ProceduralWorld(cfg, [], [], {}, {}, {s: [] for s in SPLITS}, {})
+    pending: dict[str, list[_PlannedPath]] = {s: [] for s in SPLITS}
     plan = [("train", i) for i in range(cfg.train_houses)] + [("unseen", i) for i in range(cfg.unseen_houses)]
-    pending: dict[str, list[tuple[str, House, HouseSight, list[int], float, float, np.random.Generator]]] = {
-        s: [] for s in SPLITS
-    }
     for group, index in plan:
         house = generate_house(cfg, group, index)
-        if house.scan in clean:
+        if house.scan in world.clean_features:
             raise DataError(f"scan id collision for {group} house {index}", item=house.scan)
-        houses.append(house)
-        groups.append(group)
-        feats, object_weight = compute_house_features(
-            house, cfg.feature_dim, _stream(cfg, group, index, _STREAM_FEATURES)
-        )
-        clean[house.scan] = feats
-        written[house.scan] = add_noise(
-            feats[house.included], cfg.feature_noise, _stream(cfg, group, index, _STREAM_NOISE)
-        )
-        sight = HouseSight.from_features(feats, object_weight)
-        graph = house_graph(house.positions, house.edges, house.included)
-        counts = (
-            [cfg.paths_per_house, cfg.val_seen_paths_per_house]
-            if group == "train"
-            else [cfg.unseen_paths_per_house]
-        )
-        names = ["train", "val_seen"] if group == "train" else ["val_unseen"]
-        path_rng = _stream(cfg, group, index, _STREAM_PATHS)
-        text_rng = _stream(cfg, group, index, _STREAM_INSTRUCTIONS)
-        node_room = house.room[graph.nodes]
-        sampled = sample_paths(
-            path_rng,
-            graph,
-            node_room,
-            counts,
-            cfg.min_path_viewpoints,
-            cfg.max_path_viewpoints,
-            cfg.min_path_distance,
-            cfg.max_path_distance,
-        )
-        local = {int(v): k for k, v in enumerate(graph.nodes)}
-        positions = house.positions
-        for name, paths in zip(names, sampled):
-            for path in paths:
-                d = positions[path[1]] - positions[path[0]]
-                heading = start_heading(path_rng, float(np.arctan2(d[0], d[1])))
-                distance = float(graph.distances[local[path[0]], local[path[-1]]])
-                pending[name].append((house.scan, house, sight, path, heading, distance, text_rng))
+        world.houses.append(house)
+        world.groups.append(group)
+        sight = _add_features(world, house, group, index)
+        for name, planned in _plan_paths(cfg, house, sight, group, index):
+            pending[name].append(planned)
+    # Instructions are written split by split (all train paths first): part of the output format.
     path_id = 0
     for name in SPLITS:
-        for scan, house, sight, path, heading, distance, text_rng in pending[name]:
-            texts = describe_path(house, sight, path, heading, cfg.instructions_per_path, text_rng)
-            splits[name].append(
-                {
-                    "distance": round(distance, 2),
-                    "scan": scan,
-                    "path_id": path_id,
-                    "path": [house.viewpoint_ids[v] for v in path],
-                    "heading": heading,
-                    "instructions": texts,
-                }
-            )
+        for planned in pending[name]:
+            world.splits[name].append(_r2r_item(cfg, planned, path_id))
             path_id += 1
-    world = ProceduralWorld(cfg, houses, groups, clean, written, splits, {})
-    world.stats = world_stats(world)
+    world.stats = generator_stats(world)
     return world
 
 
-def world_stats(world: ProceduralWorld) -> dict[str, Any]:
-    """Statistics to compare with the real data (VLN-CONVENTIONS section 6)."""
+def _add_features(world: ProceduralWorld, house: House, group: str, index: int) -> HouseSight:
+    """Stores a house's clean and written (noisy) features; returns what they show."""
+    cfg = world.config
+    feats, object_weight = compute_house_features(
+        house, cfg.feature_dim, house_stream(cfg, group, index, STREAM_FEATURES)
+    )
+    world.clean_features[house.scan] = feats
+    world.features[house.scan] = add_noise(
+        feats[house.included], cfg.feature_noise, house_stream(cfg, group, index, STREAM_NOISE)
+    )
+    return HouseSight.from_features(feats, object_weight)
+
+
+def _plan_paths(
+    cfg: ProceduralConfig, house: House, sight: HouseSight, group: str, index: int
+) -> list[tuple[str, _PlannedPath]]:
+    """(split, path) of every reference path of a house, with its start heading and distance."""
+    graph = house_graph(house.positions, house.edges, house.included)
+    if group == "train":
+        names, counts = ["train", "val_seen"], [cfg.paths_per_house, cfg.val_seen_paths_per_house]
+    else:
+        names, counts = ["val_unseen"], [cfg.unseen_paths_per_house]
+    path_rng = house_stream(cfg, group, index, STREAM_PATHS)
+    text_rng = house_stream(cfg, group, index, STREAM_INSTRUCTIONS)
+    sampled = sample_paths(
+        path_rng,
+        graph,
+        house.room[graph.nodes],
+        counts,
+        cfg.min_path_viewpoints,
+        cfg.max_path_viewpoints,
+        cfg.min_path_distance,
+        cfg.max_path_distance,
+    )
+    local = {int(v): k for k, v in enumerate(graph.nodes)}
+    positions = house.positions
+    out = []
+    for name, paths in zip(names, sampled):
+        for path in paths:
+            d = positions[path[1]] - positions[path[0]]
+            heading = start_heading(path_rng, float(np.arctan2(d[0], d[1])))
+            distance = float(graph.distances[local[path[0]], local[path[-1]]])
+            out.append((name, _PlannedPath(house, sight, path, heading, distance, text_rng)))
+    return out
+
+
+def _r2r_item(cfg: ProceduralConfig, planned: _PlannedPath, path_id: int) -> dict[str, Any]:
+    """The R2R item of a path, with its instructions written now."""
+    house = planned.house
+    texts = describe_path(
+        house, planned.sight, planned.path, planned.heading, cfg.instructions_per_path, planned.text_rng
+    )
+    return {
+        "distance": round(planned.distance, 2),
+        "scan": house.scan,
+        "path_id": path_id,
+        "path": [house.viewpoint_ids[v] for v in planned.path],
+        "heading": planned.heading,
+        "instructions": texts,
+    }
+
+
+#: Key order of a split's statistics in world.json (its bytes depend on it).
+_SPLIT_STATS_ORDER = (
+    "scans",
+    "paths",
+    "instructions",
+    "path_viewpoints",
+    "path_viewpoints_hist",
+    "distance_m",
+    "instruction_tokens",
+)
+
+
+def generator_stats(world: ProceduralWorld) -> dict[str, Any]:
+    """Statistics to compare with the real data (VLN-CONVENTIONS section 6), kept in world.json.
+
+    Summaries and split statistics are `coopvln_env.stats`'s (with a 95th percentile); what only
+    the generator knows (floors, excluded viewpoints) is added here.
+    """
     nodes, degrees, lengths = [], [], []
     for house in world.houses:
         g = house_graph(house.positions, house.edges, house.included)
@@ -169,32 +213,18 @@ def world_stats(world: ProceduralWorld) -> dict[str, Any]:
     lengths_a, degrees_a = np.array(lengths), np.array(degrees)
 
     def summary(values) -> dict[str, float]:
-        a = np.asarray(values, dtype=np.float64)
-        if a.size == 0:
-            return {}
-        return {
-            "min": round(float(a.min()), 4),
-            "median": round(float(np.median(a)), 4),
-            "mean": round(float(a.mean()), 4),
-            "p95": round(float(np.percentile(a, 95)), 4),
-            "max": round(float(a.max()), 4),
-        }
+        return stats.summary(values, percentiles=(95,))
 
     splits = {}
     for name, items in world.splits.items():
-        tokens = [len(r2r_tokens(t)) for it in items for t in it["instructions"]]
         path_len = [len(it["path"]) for it in items]
-        splits[name] = {
-            "scans": len({it["scan"] for it in items}),
-            "paths": len(items),
-            "instructions": sum(len(it["instructions"]) for it in items),
-            "path_viewpoints": summary(path_len),
+        merged = stats.split_stats(items, percentiles=(95,)) | {
             "path_viewpoints_hist": {str(k): int(v) for k, v in enumerate(np.bincount(path_len)) if v}
             if path_len
             else {},
             "distance_m": summary([it["distance"] for it in items]),
-            "instruction_tokens": summary(tokens),
         }
+        splits[name] = {key: merged[key] for key in _SPLIT_STATS_ORDER}
     return {
         "scans": len(world.houses),
         "floors_hist": {

@@ -1,0 +1,165 @@
+"""``coopvln benchmark`` and ``coopvln reproduce``: argparse definitions and command functions.
+
+coopvln benchmark --policies learned,random,... --budgets 0,1,3,5,none --seeds 0-4
+                  --splits val_seen,val_unseen --out BENCH_DIR [world flags] [--quick]
+                  [--workers N] [--ray [ADDRESS]] [--threads N] [--protocol closed-loop|open-loop]
+coopvln reproduce [--quick] [--out DIR] [--seeds 0-2] [world flags] [--workers N] [--threads N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+from agents.benchmark.spec import DEFAULT_POLICIES, PROTOCOLS
+
+
+def _progress_reporter():
+    """A tqdm bar on a terminal; otherwise one line per finished item with elapsed and remaining time."""
+    if sys.stderr.isatty():
+        from tqdm.auto import tqdm
+
+        state: dict = {}
+
+        def bar(done, total, label, elapsed, remaining):
+            if "bar" not in state:
+                state["bar"] = tqdm(total=total, desc="benchmark", unit="item")
+            state["bar"].set_postfix_str(label[:60])
+            state["bar"].update(1)
+            if done == total:
+                state.pop("bar").close()
+
+        return bar
+
+    def line(done, total, label, elapsed, remaining):
+        print(
+            f"[{done}/{total}] {label}  elapsed {elapsed:.0f} s, remaining ~{remaining:.0f} s",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    return line
+
+
+def _world_spec(args) -> dict:
+    if args.world == "procedural" and (args.connectivity or args.r2r):
+        from coopvln_env.errors import ConfigError
+
+        raise ConfigError("--world procedural cannot be combined with --connectivity/--r2r")
+    return {
+        "world": args.world,
+        "world_seed": args.world_seed,
+        "connectivity": None if args.connectivity is None else os.path.abspath(args.connectivity),
+        "r2r": None if args.r2r is None else os.path.abspath(args.r2r),
+        "features": args.features,
+        "feature_dtype": args.feature_dtype,
+    }
+
+
+def _execution(args):
+    from agents.benchmark.execute import Execution
+
+    return Execution(workers=args.workers, ray=args.ray)
+
+
+def cmd_benchmark(args) -> int:
+    from agents.benchmark.benchmark import run_benchmark
+    from agents.benchmark.presets import benchmark_train_config
+    from agents.benchmark.spec import BenchmarkSpec, parse_budgets, parse_list, parse_seeds
+
+    threads = args.threads or max(1, (os.cpu_count() or 1) // args.workers)
+    spec = BenchmarkSpec(
+        world=_world_spec(args),
+        train=benchmark_train_config(args.quick).to_dict(),
+        policies=parse_list(args.policies),
+        budgets=parse_budgets(args.budgets),
+        seeds=parse_seeds(args.seeds),
+        splits=parse_list(args.splits),
+        protocols=(args.protocol,),
+        max_episodes=args.max_episodes,
+        threads=threads,
+    )
+    t0 = time.perf_counter()
+    out = run_benchmark(spec, args.out, _execution(args), progress=_progress_reporter())
+    c = out["counts"]
+    print(
+        f"benchmark {args.out}: {len(out['rows'])} rows; trained {c['runs_trained']} runs, "
+        f"evaluated {c['cells_evaluated']} cells, reused {c['cells_reused']} ({time.perf_counter() - t0:.0f} s)"
+    )
+    print(f"  {args.out}/results.csv  results.json  summary.md  plots/")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from agents.benchmark.report import reproduce
+    from agents.benchmark.spec import parse_seeds
+
+    threads = args.threads or max(1, (os.cpu_count() or 1) // args.workers)
+    seeds = parse_seeds(args.seeds) if args.seeds else None
+    t0 = time.perf_counter()
+    path = reproduce(
+        _world_spec(args),
+        args.out,
+        quick=args.quick,
+        seeds=seeds,
+        execution=_execution(args),
+        threads=threads,
+        progress=_progress_reporter(),
+    )
+    print(f"report: {path} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+def _add_execution_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("execution")
+    g.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
+    g.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run cells as Ray tasks: no ADDRESS starts a local Ray instance, 'auto' joins this machine's cluster",
+    )
+    g.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads per worker (default: cores // workers; workers x threads may not exceed the cores)",
+    )
+
+
+def register(subparsers) -> None:
+    """Add ``benchmark`` and ``reproduce`` to the ``coopvln`` command's subparsers."""
+    from agents.cli import _add_world_flags
+
+    b = subparsers.add_parser(
+        "benchmark", help="a seeded grid of gating policies x budgets x seeds x splits, with statistics"
+    )
+    _add_world_flags(b)
+    b.add_argument("--policies", default=",".join(DEFAULT_POLICIES), help="comma list; e.g. always+noise")
+    b.add_argument("--budgets", default="0,1,3,5,none", help="comma list of budgets; 'none' = unlimited")
+    b.add_argument("--seeds", default="0-2", help="training seeds: a range '0-4' or a list '0,1,2'")
+    b.add_argument("--splits", default="val_seen,val_unseen")
+    b.add_argument("--out", required=True, metavar="BENCH_DIR")
+    b.add_argument("--quick", action="store_true", help="the tiny training config of 'reproduce --quick'")
+    b.add_argument("--protocol", choices=PROTOCOLS, default="closed-loop")
+    b.add_argument(
+        "--max-episodes", type=int, default=None, help="evaluate only the first episodes of a split"
+    )
+    _add_execution_flags(b)
+    b.set_defaults(func=cmd_benchmark)
+
+    r = subparsers.add_parser(
+        "reproduce", help="the paper's Tables 1-4 side by side with ours, and a verdict per claim"
+    )
+    _add_world_flags(r)
+    r.add_argument(
+        "--quick", action="store_true", help="a smaller grid (2 seeds, tiny training; about 3 minutes)"
+    )
+    r.add_argument("--out", default="reproduce", metavar="DIR")
+    r.add_argument("--seeds", default=None, help="training seeds (default 0-2, --quick 0-1)")
+    _add_execution_flags(r)
+    r.set_defaults(func=cmd_reproduce)

@@ -1,0 +1,240 @@
+"""The benchmark's pictures (matplotlib, Agg backend, PNG), drawn from the cells.
+
+firing rate by step per budget; Delta_t by step per policy at B = 3; SR with CI bars against
+budget per policy; confidence at send vs no-send; one rendered episode with its sends.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import defaultdict
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.benchmark.aggregate import eligible_mask, t_interval
+from agents.benchmark.cells import CellResult
+from agents.benchmark.spec import BASELINE, BenchmarkSpec, CellKey, budget_label, budget_sort_key
+
+logger = logging.getLogger(__name__)
+
+PRIMARY_SPLIT = "val_unseen"
+
+
+def _figure(width: float = 6.4, height: float = 4.0):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), dpi=100)
+
+
+def _save(fig, path: Path) -> Path:
+    from coopvln_env.io import atomic_write
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    return atomic_write(path, lambda f: fig.savefig(f, format="png"))
+
+
+def _select(cells: Mapping[CellKey, CellResult], split: str, **kw: Any) -> list[CellResult]:
+    out = []
+    for k, c in cells.items():
+        if k.protocol != "closed-loop" or k.split != split:
+            continue
+        if all(getattr(k, a) == v for a, v in kw.items()):
+            out.append(c)
+    return sorted(out, key=lambda c: c.key.seed)
+
+
+def _rate_per_step(cell: CellResult) -> np.ndarray:
+    s = cell.steps()
+    act = s["active"].astype(bool)
+    snd = s["send"].astype(bool) & act
+    return snd.sum(axis=(0, 2)) / np.maximum(act.sum(axis=(0, 2)), 1)
+
+
+def _budgets(cells, split: str, policy: str) -> list[int | None]:
+    return sorted({k.budget for k in cells if k.policy == policy and k.split == split}, key=budget_sort_key)
+
+
+def plot_firing_by_step(cells, split: str, path: Path) -> Path:
+    """Share of active agent-steps that send, per step, for each budget (learned gate)."""
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    for b in _budgets(cells, split, "learned"):
+        cs = _select(cells, split, policy="learned", budget=b)
+        if not cs or b == 0:
+            continue
+        rates = np.mean([_rate_per_step(c) for c in cs], axis=0)
+        ax.plot(np.arange(len(rates)), rates, marker="o", ms=3, label=f"B = {budget_label(b)}")
+    active = _active_per_step(cells, split)
+    if active is not None:
+        ax2 = ax.twinx()
+        ax2.plot(np.arange(len(active)), active, color="grey", ls=":", label="agents still active")
+        ax2.set_ylabel("mean agents active at step")
+        ax2.legend(loc="center right", fontsize=8)
+    ax.set_xlabel("step t")
+    ax.set_ylabel("firing rate (sends / active agent-steps)")
+    ax.set_title(f"learned gate: firing by step ({split}, mean over seeds)")
+    ax.legend(loc="upper right", fontsize=8)
+    return _save(fig, path)
+
+
+def _active_per_step(cells, split: str) -> np.ndarray | None:
+    cs = _select(cells, split, policy=BASELINE)
+    if not cs:
+        return None
+    return np.mean([c.steps()["active"].sum(axis=2).mean(axis=0) for c in cs], axis=0)
+
+
+def plot_delta_by_step(cells, split: str, budget: int | None, path: Path) -> Path:
+    """Delta_t = cos(h0, h1) with the policy minus the baseline, per step, per policy."""
+    from agents.analysis import hidden_state_alignment
+
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    policies = sorted(
+        {k.policy for k in cells if k.split == split and k.budget == budget and k.policy != BASELINE}
+    )
+    for pol in policies:
+        curves = []
+        for c in _select(cells, split, policy=pol, budget=budget):
+            base = cells.get(CellKey("closed-loop", split, BASELINE, budget, c.key.seed))
+            if base is not None:
+                curves.append(hidden_state_alignment({"steps": c.steps()}, {"steps": base.steps()})["delta"])
+        if curves:
+            t = min(len(x) for x in curves)
+            ax.plot(np.arange(t), np.mean([x[:t] for x in curves], axis=0), marker="o", ms=3, label=pol)
+    ax.axhline(0.0, color="black", lw=0.8)
+    ax.set_xlabel("step t")
+    ax.set_ylabel("Δ_t (cosine vs no-communication baseline)")
+    ax.set_title(f"alignment gain by step at B = {budget_label(budget)} ({split})")
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def plot_sr_vs_budget(rows, split: str, path: Path) -> Path:
+    """agent_0's SR (mean and 95% t-CI over seeds) against the budget, per policy."""
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    by: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        if (
+            r["protocol"] == "closed-loop"
+            and r["split"] == split
+            and r["agent"] == "agent_0"
+            and r["policy"] != BASELINE
+        ):
+            by[r["policy"]][r["budget"]].append(float(r["SR"]))
+    labels = sorted({b for d in by.values() for b in d}, key=lambda b: math.inf if b == "none" else int(b))
+    xs = {b: i for i, b in enumerate(labels)}
+    for j, (pol, d) in enumerate(sorted(by.items())):
+        bs = [b for b in labels if b in d]
+        ci = [t_interval(d[b]) for b in bs]
+        err = [0.0 if not math.isfinite(c["half_width"]) else c["half_width"] for c in ci]
+        off = (j - len(by) / 2) * 0.03
+        ax.errorbar(
+            [xs[b] + off for b in bs],
+            [c["mean"] for c in ci],
+            yerr=err,
+            marker="o",
+            ms=3,
+            capsize=3,
+            label=pol,
+        )
+    ax.set_xticks(range(len(labels)), ["∞" if b == "none" else b for b in labels])
+    ax.set_xlabel("budget B (messages per agent and episode)")
+    ax.set_ylabel("agent_0 SR (mean ± 95% CI over seeds)")
+    ax.set_title(f"success rate against budget ({split})")
+    ax.legend(fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
+def plot_confidence(cells, split: str, path: Path) -> Path:
+    """Confidence (max softmax) at send vs eligible no-send steps, learned gate, per budget."""
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    budgets = [b for b in _budgets(cells, split, "learned") if b != 0]
+    send, silent = [], []
+    for b in budgets:
+        s_vals, n_vals = [], []
+        for c in _select(cells, split, policy="learned", budget=b):
+            st = c.steps()
+            act = st["active"].astype(bool)
+            snd = st["send"].astype(bool) & act
+            quiet = eligible_mask(st) & ~snd
+            conf = st["confidence"].astype(np.float64)
+            s_vals.append(float(np.nanmean(conf[snd])) if snd.any() else float("nan"))
+            n_vals.append(float(np.nanmean(conf[quiet])) if quiet.any() else float("nan"))
+        send.append(t_interval(s_vals))
+        silent.append(t_interval(n_vals))
+    x = np.arange(len(budgets))
+
+    def err(cis):
+        return [0.0 if not math.isfinite(c["half_width"]) else c["half_width"] for c in cis]
+
+    ax.bar(x - 0.2, [c["mean"] for c in send], 0.4, yerr=err(send), capsize=3, label="send")
+    ax.bar(x + 0.2, [c["mean"] for c in silent], 0.4, yerr=err(silent), capsize=3, label="no send (eligible)")
+    ax.set_xticks(x, [f"B = {budget_label(b)}" for b in budgets])
+    ax.set_ylabel("confidence (max softmax of the moves)")
+    ax.set_title(f"learned gate: confidence at send vs no-send ({split})")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_episode(world, root: Path, spec: BenchmarkSpec, split: str, path: Path) -> Path | None:
+    """One episode of the learned gate at B = 3 (seed of the first run), sends circled."""
+    import json
+    import tempfile
+
+    from agents.benchmark.runs import run_for_cell
+    from agents.evaluation import evaluate_run
+    from coopvln_env.rendering import plan_figure
+
+    budget = 3 if 3 in spec.budgets else next((b for b in spec.budgets if b != 0), None)
+    seed = spec.seeds[0]
+    run = run_for_cell(root, seed, "learned", budget)
+    if not (run / "checkpoints").exists():
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        res = evaluate_run(
+            world, run, "learned", budget, split, num_envs=8, seed=seed, max_episodes=8, out_dir=tmp
+        )
+        files = {
+            Path(f).stem.split("_", 2)[-1]: json.loads(Path(f).read_text()) for f in res["trajectory_files"]
+        }
+    sends = res["steps"]["send"]
+    i = int(np.argmax([np.asarray(s, dtype=bool).sum() for s in sends]))
+    ep = world.episodes(split)[int(res["steps"]["episode_index"][i])]
+    trajs, sent_at = {}, {}
+    for k, agent in enumerate(res["agents"]):
+        entry = next(e for e in files[agent] if e["instr_id"] == ep.instr_id)
+        trajs[agent] = [t[0] for t in entry["trajectory"]]
+        sent_at[agent] = [t for t in range(len(sends[i])) if sends[i][t][k]]
+    fig = plan_figure(world, ep.scan, trajs, list(ep.path), sent_at, title=f"{ep.instr_id}: sends circled")
+    return _save(fig, path)
+
+
+def draw_all(root: Path, spec: BenchmarkSpec, outputs: Mapping[str, Any], world) -> list[str]:
+    """Every plot the cells allow; returns the paths written."""
+    cells, rows = outputs["cells"], outputs["rows"]
+    split = PRIMARY_SPLIT if PRIMARY_SPLIT in spec.splits else spec.splits[0]
+    pdir = root / "plots"
+    written = []
+    b3 = 3 if 3 in spec.budgets else spec.budgets[-1]
+    jobs = [
+        ("firing_by_step.png", lambda p: plot_firing_by_step(cells, split, p)),
+        ("delta_by_step_B3.png", lambda p: plot_delta_by_step(cells, split, b3, p)),
+        ("sr_vs_budget.png", lambda p: plot_sr_vs_budget(rows, split, p)),
+        ("confidence_send_vs_no_send.png", lambda p: plot_confidence(cells, split, p)),
+        ("episode.png", lambda p: plot_episode(world, root, spec, split, p)),
+    ]
+    for name, draw in jobs:
+        if draw(pdir / name) is not None:
+            written.append(str(pdir / name))
+    return written

@@ -1,0 +1,90 @@
+"""Training what a benchmark needs: one phase 1 per seed, phases 2-3 per seed x budget x kind.
+
+Layout under the benchmark directory::
+
+    runs/seed{S}/phase1/                 phase 1 only (shared by every budget and kind)
+    runs/seed{S}/{kind}-B{budget}/       forked from it; phases 2-3 (kind: learned,
+                                         reinforce, learned-plain)
+
+A run whose ``checkpoints/phase3.pt`` and ``gate_stats.json`` exist is reused as it is; an
+interrupted one resumes through :func:`agents.training.train` (which skips finished phases).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agents.benchmark.spec import BenchmarkSpec, budget_label, parse_policy
+from coopvln_env.errors import ConfigError
+
+logger = logging.getLogger(__name__)
+
+RUN_KINDS = ("learned", "reinforce", "learned-plain")
+
+
+@dataclass(frozen=True)
+class RunKey:
+    """One training run: ``kind`` ``phase1`` is the shared imitation phase of a seed."""
+
+    seed: int
+    kind: str
+    budget: int | None = None
+
+    def path(self, root: Path) -> Path:
+        base = root / "runs" / f"seed{self.seed}"
+        return (
+            base / "phase1" if self.kind == "phase1" else base / f"{self.kind}-B{budget_label(self.budget)}"
+        )
+
+
+def train_config(spec: BenchmarkSpec, key: RunKey):
+    """The TrainConfig of a run (the spec's base config with seed, budget, gate kind, loss)."""
+    from agents.training import TrainConfig
+
+    base = TrainConfig.from_dict(spec.train).replace(seed=key.seed, threads=spec.threads)
+    if key.kind == "phase1":
+        return base.replace(budget=None)
+    changes: dict[str, Any] = {"budget": key.budget}
+    if key.kind == "reinforce":
+        changes["gate_kind"] = "reinforce"
+    if key.kind == "learned-plain":
+        if "gate_loss" not in {f.name for f in dataclasses.fields(TrainConfig)}:
+            raise ConfigError("'learned+plain' needs TrainConfig.gate_loss, which this version lacks")
+        changes["gate_loss"] = "plain"
+    return base.replace(**changes)
+
+
+def needed_runs(spec: BenchmarkSpec) -> tuple[list[RunKey], list[RunKey]]:
+    """(phase-1 runs, forked runs) the grid's cells read, in a fixed order."""
+    kinds = list(dict.fromkeys(parse_policy(p).run_kind for p in spec.all_policies))
+    phase1 = [RunKey(s, "phase1") for s in spec.seeds]
+    forks = [RunKey(s, k, b) for s in spec.seeds for b in spec.budgets for k in kinds]
+    return phase1, forks
+
+
+def run_finished(root: Path, key: RunKey) -> bool:
+    d = key.path(root)
+    if key.kind == "phase1":
+        return (d / "checkpoints" / "phase1.pt").exists()
+    return (d / "checkpoints" / "phase3.pt").exists() and (d / "gate_stats.json").exists()
+
+
+def train_one(world, spec: BenchmarkSpec, root: Path, key: RunKey) -> Path:
+    """Train (or resume) one run; a forked run starts from its seed's phase 1."""
+    from agents.training import fork_run, train
+
+    cfg = train_config(spec, key)
+    out = key.path(root)
+    if key.kind == "phase1":
+        return train(world, cfg, out, phases=(1,))
+    if not (out / "checkpoints" / "phase1.pt").exists():
+        fork_run(RunKey(key.seed, "phase1").path(root), out, cfg)
+    return train(world, cfg, out, phases=(2, 3))
+
+
+def run_for_cell(root: Path, seed: int, policy: str, budget: int | None) -> Path:
+    return RunKey(seed, parse_policy(policy).run_kind, budget).path(root)

@@ -1,0 +1,244 @@
+"""What a benchmark is: the grid axes, the pseudo-policies, cell keys and the settings file.
+
+A *cell* is one closed-loop (or open-loop) evaluation: protocol x split x policy x budget x
+seed. A policy name is a gate of :data:`agents.gating.GATE_NAMES`, optionally with one
+modifier after a ``+``:
+
+- ``always+shuffled`` / ``always+noise``: the gate's messages replaced by a real message of an
+  unrelated episode, or by Gaussian noise of the same scale (controls: information vs noise);
+- ``learned+plain``: the learned gate of a run trained with the paper's plain BCE instead of
+  the class-balanced BCE (the gate-loss ablation).
+
+``baseline`` is added to every grid: the same weights as ``learned`` run with the
+environment's budget at 0, an evaluation independent of the ``none`` gate; every alignment
+gain Delta_t is measured against it, so Delta(none) = 0 is a check, not an identity.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agents.gating import GATE_NAMES
+from coopvln_env.errors import ConfigError, RunDirectoryError
+
+PROTOCOLS = ("closed-loop", "open-loop")
+MESSAGE_CONTROLS = ("shuffled", "noise")
+GATE_LOSS_MODIFIERS = ("plain",)
+BASELINE = "baseline"
+DEFAULT_POLICIES = ("learned", "random", "entropy", "always", "none", "late", "reinforce")
+CONTROL_POLICIES = ("always+shuffled", "always+noise", "learned+plain")
+AGENT_TEAM = "team"
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """How a (pseudo-)policy name is evaluated: which gate, which run, which message contents."""
+
+    name: str
+    gate: str
+    message_control: str | None = None
+    gate_loss: str | None = None  # None = the TrainConfig default
+
+    @property
+    def run_kind(self) -> str:
+        """The run directory kind whose weights the cell uses."""
+        if self.gate == "reinforce":
+            return "reinforce"
+        return "learned-plain" if self.gate_loss == "plain" else "learned"
+
+    @property
+    def env_budget_zero(self) -> bool:
+        return self.name == BASELINE
+
+
+def parse_policy(name: str) -> PolicySpec:
+    """``learned``, ``always+noise``, ``learned+plain``, ``baseline`` ... -> PolicySpec."""
+    if name == BASELINE:
+        return PolicySpec(name, "none")
+    gate, _, mod = name.partition("+")
+    if gate not in GATE_NAMES:
+        raise ConfigError(f"unknown policy {name!r}: {gate!r} is not a gate ({', '.join(GATE_NAMES)})")
+    if not mod:
+        return PolicySpec(name, gate)
+    if mod in MESSAGE_CONTROLS:
+        return PolicySpec(name, gate, message_control=mod)
+    if mod in GATE_LOSS_MODIFIERS:
+        if gate != "learned":
+            raise ConfigError(f"policy {name!r}: '+{mod}' (the gate loss) applies to 'learned' only")
+        return PolicySpec(name, gate, gate_loss=mod)
+    raise ConfigError(
+        f"policy {name!r}: unknown modifier {mod!r}; use one of {MESSAGE_CONTROLS + GATE_LOSS_MODIFIERS}"
+    )
+
+
+def parse_budgets(text: str) -> tuple[int | None, ...]:
+    """``"0,1,3,5,none"`` -> (0, 1, 3, 5, None); ``none``/``inf``/``unlimited`` is unlimited."""
+    out: list[int | None] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        if part.lower() in ("none", "inf", "unlimited"):
+            out.append(None)
+            continue
+        try:
+            b = int(part)
+        except ValueError:
+            raise ConfigError(f"budget {part!r} is neither an int >= 0 nor 'none'") from None
+        if b < 0:
+            raise ConfigError(f"budget {b} < 0")
+        out.append(b)
+    if not out:
+        raise ConfigError(f"no budget in {text!r}")
+    return tuple(dict.fromkeys(out))
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"0-4"`` -> (0, 1, 2, 3, 4); ``"0,2,7"`` and mixes such as ``"0-2,5"`` work too."""
+    out: list[int] = []
+    try:
+        for part in (p.strip() for p in text.split(",")):
+            if not part:
+                continue
+            lo, dash, hi = part.partition("-")
+            out.extend(range(int(lo), int(hi) + 1) if dash else [int(lo)])
+    except ValueError:
+        raise ConfigError(f"seeds {text!r}: use a range '0-4' or a comma list '0,1,2'") from None
+    if not out:
+        raise ConfigError(f"no seed in {text!r}")
+    return tuple(dict.fromkeys(out))
+
+
+def parse_list(text: str) -> tuple[str, ...]:
+    return tuple(dict.fromkeys(p.strip() for p in text.split(",") if p.strip()))
+
+
+def budget_label(budget: int | None) -> str:
+    """The budget as written in file names and CSV cells: ``0``, ``3``, ``none``."""
+    return "none" if budget is None else str(budget)
+
+
+def budget_sort_key(budget: int | None) -> float:
+    return float("inf") if budget is None else float(budget)
+
+
+@dataclass(frozen=True)
+class CellKey:
+    """One evaluation of the grid."""
+
+    protocol: str
+    split: str
+    policy: str
+    budget: int | None
+    seed: int
+
+    @property
+    def file_name(self) -> str:
+        pol = self.policy.replace("+", "_")
+        return f"{self.protocol}__{self.split}__{pol}__B{budget_label(self.budget)}__s{self.seed}.npz"
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CellKey:
+        return cls(d["protocol"], d["split"], d["policy"], d["budget"], int(d["seed"]))
+
+
+@dataclass(frozen=True)
+class BenchmarkSpec:
+    """A benchmark: grid axes plus the settings that decide what every cell computes.
+
+    Attributes:
+        world: the world flags (``world``, ``world_seed``, ``connectivity``, ``r2r``,
+            ``features``, ``feature_dtype``) as given to :func:`coopvln_env.worlds.load_world`.
+        train: the base ``TrainConfig`` as a dict (seed, budget, gate kind and gate loss are
+            set per run); ``threads`` and ``device`` are not part of a cell's identity.
+        policies, budgets, seeds, splits, protocols: the grid axes; they may grow between two
+            runs of the same benchmark directory (only the new cells are computed).
+        max_episodes: evaluate the first episodes of each split only (None = every episode).
+        num_envs: episodes stepped together in evaluation.
+        threads: torch threads per worker.
+    """
+
+    world: dict[str, Any]
+    train: dict[str, Any]
+    policies: tuple[str, ...] = DEFAULT_POLICIES
+    budgets: tuple[int | None, ...] = (0, 1, 3, 5, None)
+    seeds: tuple[int, ...] = (0, 1, 2)
+    splits: tuple[str, ...] = ("val_seen", "val_unseen")
+    protocols: tuple[str, ...] = ("closed-loop",)
+    max_episodes: int | None = None
+    num_envs: int = 64
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        for p in self.policies:
+            parse_policy(p)
+        for p in self.protocols:
+            if p not in PROTOCOLS:
+                raise ConfigError(f"unknown protocol {p!r}; choose one of {PROTOCOLS}")
+        if self.threads < 1 or self.num_envs < 1:
+            raise ConfigError("threads and num_envs must be >= 1")
+
+    @property
+    def all_policies(self) -> tuple[str, ...]:
+        """The asked policies plus the alignment baseline (always evaluated)."""
+        return tuple(dict.fromkeys((*self.policies, BASELINE)))
+
+    def cells(self) -> list[CellKey]:
+        """Every cell of the grid, in a fixed order (the order of results.csv)."""
+        return [
+            CellKey(pr, sp, po, b, s)
+            for pr in self.protocols
+            for sp in self.splits
+            for po in self.all_policies
+            for b in self.budgets
+            for s in self.seeds
+        ]
+
+    def identity(self) -> dict[str, Any]:
+        """The settings two runs of one benchmark directory must share (the axes may differ)."""
+        train = {k: v for k, v in self.train.items() if k not in ("threads", "device", "seed", "budget")}
+        return {
+            "world": self.world,
+            "train": train,
+            "max_episodes": self.max_episodes,
+            "num_envs": self.num_envs,
+        }
+
+
+SETTINGS_FILE = "benchmark.json"
+
+
+def check_settings(out_dir: Path, spec: BenchmarkSpec) -> None:
+    """Create ``benchmark.json`` or check that the directory was made with the same settings.
+
+    Raises:
+        RunDirectoryError: the directory holds a benchmark made with other settings.
+    """
+    from coopvln_env.io import atomic_write_text
+
+    path = out_dir / SETTINGS_FILE
+    ident = json.loads(json.dumps(spec.identity()))
+    if path.exists():
+        saved = json.loads(path.read_text(encoding="utf-8")).get("identity", {})
+        diff = sorted(k for k in set(saved) | set(ident) if saved.get(k) != ident.get(k))
+        if diff:
+            detail = "; ".join(f"{k}: saved {saved.get(k)!r} != requested {ident.get(k)!r}" for k in diff)
+            raise RunDirectoryError(
+                f"benchmark directory {out_dir} was made with other settings ({detail}); "
+                "use another --out or the same settings"
+            )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    axes = {
+        "policies": list(spec.policies),
+        "budgets": [budget_label(b) for b in spec.budgets],
+        "seeds": list(spec.seeds),
+        "splits": list(spec.splits),
+        "protocols": list(spec.protocols),
+    }
+    atomic_write_text(path, json.dumps({"identity": ident, "last_axes": axes}, indent=2) + "\n")

@@ -1,0 +1,134 @@
+"""The one validation of actions, shared by the vectorized core and the PettingZoo adapter.
+
+The core checks batched ``(E, N)`` arrays; the adapter only packs per-agent dicts into that batch
+(with :func:`require_fields` and :meth:`ActionChecker.stack`) and hands it to the core's public
+``step``, so that every value rule and every error message lives here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from coopvln_env.errors import ActionError
+
+SMALL_MESSAGE_BATCH = 1 << 14  # message entries below which an elementwise finiteness test is cheapest
+
+Validated = tuple[np.ndarray, np.ndarray, np.ndarray | None]
+"""Flat (B,) int64 move and send, and the (E, N, M) float32 message (None without a message field)."""
+
+
+def require_fields(action: object, fields: frozenset[str], subject: str) -> Mapping:
+    """``action`` as a mapping with exactly ``fields``; ``subject`` names it in the error."""
+    if type(action) is not dict and not isinstance(action, Mapping):
+        raise ActionError(
+            f"{subject} must be a dict with fields {sorted(fields)}, got {type(action).__name__}"
+        )
+    if action.keys() != fields:
+        missing, extra = sorted(fields - set(action)), sorted(set(action) - fields)
+        raise ActionError(f"{subject} needs fields {sorted(fields)}; missing {missing}, unexpected {extra}")
+    return action
+
+
+class ActionChecker:
+    """Checks batched actions against the action space and names the first offending agent.
+
+    Args:
+        agents: agent ids, in agent order.
+        num_envs: E; errors name the env too when E > 1.
+        max_candidates: K; moves lie in [0, K], K being STOP.
+        msg_dim: M, the width of the ``message`` field.
+        with_message: whether the action space has a ``message`` field.
+    """
+
+    def __init__(
+        self, agents: Sequence[str], num_envs: int, max_candidates: int, msg_dim: int, with_message: bool
+    ) -> None:
+        self.agents = list(agents)
+        self.num_envs = num_envs
+        self.max_candidates = max_candidates
+        self.msg_dim = msg_dim
+        self.fields = frozenset(("move", "send", "message") if with_message else ("move", "send"))
+        self._item_shape = {"move": (), "send": (), "message": (msg_dim,)}
+
+    def error(self, name: str, bad: np.ndarray, why: str) -> ActionError:
+        """An ActionError about field ``name`` naming the first True entry of the (E, N) mask ``bad``."""
+        env_i, agent_i = divmod(int(np.flatnonzero(bad.reshape(-1))[0]), len(self.agents))
+        where = self.agents[agent_i] if self.num_envs == 1 else f"{self.agents[agent_i]} (env {env_i})"
+        return ActionError(f"{where}: action field {name!r} {why}")
+
+    def check(self, actions: object) -> Validated:
+        """Validate a batched action dict ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)]}``."""
+        actions = require_fields(actions, self.fields, "the batched action")
+        move = self._integers("move", actions["move"], self.max_candidates)
+        send = self._integers("send", actions["send"], 1)
+        msg = self._message(actions["message"]) if "message" in self.fields else None
+        return move, send, msg
+
+    def _integers(self, name: str, value: object, high: int) -> np.ndarray:
+        shape = (self.num_envs, len(self.agents))
+        a = np.asarray(value)
+        if a.shape != shape:
+            raise ActionError(f"action field {name!r} must have shape {shape}, got {a.shape}")
+        if a.dtype.kind not in "iub":
+            if a.dtype.kind != "f":
+                raise ActionError(f"action field {name!r} must hold integers, got dtype {a.dtype}")
+            whole = np.isfinite(a) & (a == np.round(a))
+            if not whole.all():
+                raise self.error(name, ~whole, f"must be an integer, got {a[~whole][0]!r}")
+            a = a.astype(np.int64)
+        a = a.reshape(-1)
+        if a.dtype != np.int64:
+            a = a.astype(np.int64)
+        # One comparison catches both ends: negative values are huge as unsigned.
+        outside = a.view(np.uint64) > high
+        if np.count_nonzero(outside):
+            raise self.error(name, outside, f"is outside [0, {high}]")
+        return a
+
+    def _message(self, value: object) -> np.ndarray:
+        shape = (self.num_envs, len(self.agents), self.msg_dim)
+        msg = np.asarray(value)
+        if msg.shape != shape:
+            raise ActionError(f"action field 'message' must have shape {shape}, got {msg.shape}")
+        if msg.dtype.kind not in "fiu":
+            raise ActionError(f"action field 'message' must be numeric, got dtype {msg.dtype}")
+        msg = msg.astype(np.float32, copy=False)  # the payload is float32: larger values are inf
+        flat = msg.reshape(-1)
+        if flat.size < SMALL_MESSAGE_BATCH:
+            finite = bool(np.isfinite(flat).all())  # errstate below would cost more than this test
+        else:
+            # One streaming read: the sum of squares is finite unless an entry is NaN or inf (or so
+            # large that the sum overflows, in which case the exact test decides).
+            with np.errstate(over="ignore", invalid="ignore"):
+                finite = bool(np.isfinite(np.dot(flat, flat)))
+        if not finite:
+            bad = ~np.isfinite(msg).all(axis=-1)
+            if bad.any():
+                raise self.error("message", bad, "holds NaN or inf")
+        return msg
+
+    def stack(self, name: str, values: Sequence[object]) -> np.ndarray:
+        """One field of every agent (E = 1, in agent order) as a (1, N, ...) array for :meth:`check`.
+
+        Only shapes are checked here (what stacking needs), naming the agent; values are left to
+        :meth:`check`, so that the batched and the per-agent path share one set of rules.
+        """
+        item = self._item_shape[name]
+        try:
+            batch = np.asarray(values)
+        except ValueError:  # ragged: some agent's value has another shape
+            batch = None
+        if batch is None or batch.shape != (len(values), *item):
+            batch = np.stack([self._agent_value(name, agent, v) for agent, v in zip(self.agents, values)])
+        return batch[None]
+
+    def _agent_value(self, name: str, agent: str, value: object) -> np.ndarray:
+        item = self._item_shape[name]
+        a = np.asarray(value)
+        if a.shape == item or (item == () and a.shape == (1,)):
+            return a.reshape(item)
+        if item == ():
+            raise ActionError(f"{agent}: action field {name!r} must be a scalar, got shape {a.shape}")
+        raise ActionError(f"{agent}: action field {name!r} must have shape {item}, got {a.shape}")
