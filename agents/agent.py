@@ -30,6 +30,7 @@ still enforces the budget; only contents change.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -156,11 +157,7 @@ class CoopAgent:
         self.message_field = message_field
         self.device = backbone.device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
-        self.feature_table = (
-            None
-            if feature_table is None
-            else torch.as_tensor(np.asarray(feature_table, dtype=np.float32)).to(self.device)
-        )
+        self.feature_table = None if feature_table is None else shared_rows(feature_table, self.device)
         self._shape: tuple[int, int] | None = None
         self._state: RecurrentState | None = None
         self._memory: InstructionMemory | None = None
@@ -556,6 +553,17 @@ class MessageControl:
                 "evaluate at least two episodes with num_envs >= 2"
             )
         return self._pool[int(self.rng.choice(others))].copy()
+
+
+def shared_rows(table: np.ndarray, device: torch.device) -> Tensor:
+    """The env's read-only feature table as a tensor, without a copy on the CPU.
+
+    The agent only gathers rows from it; torch's warning about a non-writable array is
+    therefore moot, and copying would double the features' memory.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return torch.as_tensor(np.asarray(table, dtype=np.float32)).to(device)
 
 
 def _as_tensor(x: Any) -> Tensor:

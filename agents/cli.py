@@ -154,18 +154,18 @@ def _eval_model_free(args) -> int:
 
 def _eval_run(args) -> int:
     """``eval --run``: a trained run with one gating policy, or every gate as a table."""
-    from agents.evaluation import POLICIES, evaluate_run
-    from agents.gating import GATE_NAMES
+    from agents.evaluation import evaluate_run, policy_names
+    from agents.gating import gate_names
 
-    if args.policy != "all" and args.policy not in POLICIES:
-        raise CoopVLNError(f"unknown policy {args.policy!r}; choose one of {list(POLICIES)} or 'all'")
+    if args.policy != "all" and args.policy not in policy_names():
+        raise CoopVLNError(f"unknown policy {args.policy!r}; choose one of {list(policy_names())} or 'all'")
     world = _load_world(args, splits=None)
     if args.policy == "all":
         # Every heuristic gate, plus the trained gate this run has (hindsight MLP or REINFORCE head).
         from agents.training import TrainConfig
 
         trained = TrainConfig.load(Path(args.run) / "config.json").gate_kind
-        names = [g for g in GATE_NAMES if g not in ("learned", "reinforce") or g == trained]
+        names = [g for g in gate_names() if g not in ("learned", "reinforce") or g == trained]
     else:
         names = [args.policy]
     results = {}

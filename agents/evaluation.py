@@ -32,20 +32,28 @@ import torch
 
 from agents import analysis
 from agents.agent import MESSAGE_CONTROLS, CoopAgent, StepRecord
-from agents.gating import GATE_NAMES, GateMLP, TalkHead, make_gate
+from agents.gating import GateMLP, TalkHead, gate_names, make_gate
 from agents.models import BackboneConfig, NavBackbone
 from agents.training.checkpoint import load_checkpoint
 from agents.training.config import TrainConfig
+from coopvln_env import closed_loop
 from coopvln_env.errors import ConfigError, DataError, RunDirectoryError
 from coopvln_env.metrics import communication_metrics
 
 logger = logging.getLogger(__name__)
 
-MODEL_FREE = ("stop", "random-walk")
+MODEL_FREE = tuple(closed_loop.MODEL_FREE_POLICIES)
 """Baselines that need no run (``coopvln_env.closed_loop.MODEL_FREE_POLICIES``): never move, or
 uniformly random legal moves; neither sends."""
 
-POLICIES = GATE_NAMES + MODEL_FREE
+
+def policy_names() -> tuple[str, ...]:
+    """Every policy :func:`evaluate_run` knows: the registered gates, then the model-free baselines."""
+    return gate_names() + MODEL_FREE
+
+
+POLICIES = policy_names()
+"""The built-in policies (gates registered later are in :func:`policy_names`)."""
 PROTOCOLS = ("closed-loop", "open-loop")
 OPEN_LOOP_RANDOM_RATE = 0.4
 """The seed code's random gate under the open-loop protocol: Bernoulli(0.4) at every step."""
@@ -101,43 +109,61 @@ def load_run(run_dir: str | Path, world=None, device: str | torch.device = "cpu"
     }
 
 
+# What a run must hold for each trained or calibrated gate, and the error if it does not.
+_RUN_REQUIREMENTS = {
+    "learned": (
+        lambda run: run["gate_mlp"] is not None,
+        "this run has no learned gate (phase 2 with gate_kind='learned' was not run)",
+    ),
+    "reinforce": (
+        lambda run: run["talk_head"] is not None,
+        "this run has no REINFORCE gate (train with gate_kind='reinforce')",
+    ),
+    "random": (
+        lambda run: "rate" in run["gate_stats"],
+        "the matched-rate random gate needs gate_stats.json (run phase 2/3 first)",
+    ),
+    "entropy": (
+        lambda run: "entropy_threshold" in run["gate_stats"],
+        "the entropy gate needs its calibrated threshold (gate_stats.json; run phase 2/3 first)",
+    ),
+}
+
+
 def build_gate(run: dict[str, Any], policy: str, budget: int | None, seed: int = 0):
-    """The gate ``policy`` of a loaded run (rates and thresholds from its calibration)."""
+    """The gate ``policy`` of a loaded run, through the gate registry.
+
+    Every gate gets the same context: the env's budget and step cap, the seed, the run's
+    calibration (the learned gate's closed-loop rate, the entropy threshold) and its trained
+    modules; each builder takes what it needs.
+    """
+    if policy not in gate_names():
+        raise ConfigError(f"unknown policy {policy!r}; choose one of {policy_names()}")
+    if policy in _RUN_REQUIREMENTS:
+        holds, why = _RUN_REQUIREMENTS[policy]
+        if not holds(run):
+            raise RunDirectoryError(why)
     cfg: TrainConfig = run["config"]
     stats = run["gate_stats"]
     mc: BackboneConfig = run["model_config"]
-    if policy == "learned":
-        if run["gate_mlp"] is None:
-            raise RunDirectoryError(
-                "this run has no learned gate (phase 2 with gate_kind='learned' was not run)"
-            )
-        return make_gate("learned", mlp=run["gate_mlp"], tau=cfg.tau)
-    if policy == "reinforce":
-        if run["talk_head"] is None:
-            raise RunDirectoryError("this run has no REINFORCE gate (train with gate_kind='reinforce')")
-        return make_gate("reinforce", head=run["talk_head"], greedy=True, seed=seed)
-    if policy == "random":
-        if "rate" not in stats:
-            raise RunDirectoryError(
-                "the matched-rate random gate needs gate_stats.json (run phase 2/3 first)"
-            )
-        return make_gate("random", rate=float(stats["rate"]), seed=seed)
-    if policy == "entropy":
-        if "entropy_threshold" not in stats:
-            raise RunDirectoryError(
-                "the entropy gate needs its calibrated threshold (gate_stats.json; run phase 2/3 first)"
-            )
-        return make_gate("entropy", threshold=float(stats["entropy_threshold"]))
-    if policy == "late":
-        return make_gate("late", max_steps=cfg.max_steps, budget=budget, stop_index=mc.max_candidates)
-    if policy in ("always", "none"):
-        return make_gate(policy)
-    raise ConfigError(f"unknown policy {policy!r}; choose one of {POLICIES}")
+    return make_gate(
+        policy,
+        budget=budget,
+        max_steps=cfg.max_steps,
+        stop_index=mc.max_candidates,
+        seed=seed,
+        rate=float(stats["rate"]) if "rate" in stats else None,
+        threshold=float(stats["entropy_threshold"]) if "entropy_threshold" in stats else None,
+        tau=cfg.tau,
+        mlp=run["gate_mlp"],
+        head=run["talk_head"],
+        greedy=True,
+    )
 
 
 def _check_options(policy: str, protocol: str, message_control: str | None) -> None:
-    if policy not in POLICIES:
-        raise ConfigError(f"unknown policy {policy!r}; choose one of {POLICIES}")
+    if policy not in policy_names():
+        raise ConfigError(f"unknown policy {policy!r}; choose one of {policy_names()}")
     if protocol not in PROTOCOLS:
         raise ConfigError(f"unknown protocol {protocol!r}; choose one of {PROTOCOLS}")
     if message_control is not None and message_control not in MESSAGE_CONTROLS:
@@ -268,8 +294,6 @@ def _write(out: dict[str, Any], result, world, out_dir: Path) -> None:
 
 
 def _evaluate_model_free(world, policy: str, env_options: dict, **common: Any) -> dict[str, Any]:
-    from coopvln_env import closed_loop
-
     factory = closed_loop.MODEL_FREE_POLICIES[policy]
     baseline = factory() if policy == "stop" else factory(seed=common["seed"])
     result = closed_loop.evaluate_policy(world, baseline, **common, **env_options)

@@ -1,7 +1,9 @@
-"""Shared fixtures: the real Matterport graphs and R2R splits, when ``$COOPVLN_DATA`` names them.
+"""Shared fixtures: the real Matterport graphs and R2R splits, when they are on this machine.
 
-``COOPVLN_DATA`` is a directory holding ``matterport/connectivity`` and ``r2r`` (see README: Data);
-without it the real-data tests skip.
+The real data is a directory holding ``matterport/connectivity`` and ``r2r`` (see README: Data):
+``$COOPVLN_DATA`` when set, else a ``shared/data`` folder beside the checkout (the project's
+machines keep it there). Without either the real-data tests skip with the reason. Only the
+tests look for that folder; library code takes explicit paths or ``$COOPVLN_DATA``.
 """
 
 from __future__ import annotations
@@ -14,11 +16,21 @@ import pytest
 DATA_ENV = "COOPVLN_DATA"
 
 
+SIBLING_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def real_data_root() -> Path | None:
+    """``$COOPVLN_DATA``, else the sibling ``shared/data`` folder if it exists."""
+    if os.environ.get(DATA_ENV):
+        return Path(os.environ[DATA_ENV])
+    return SIBLING_DATA if SIBLING_DATA.is_dir() else None
+
+
 def _require(relative: str) -> Path:
-    root = os.environ.get(DATA_ENV)
-    if not root:
-        pytest.skip(f"${DATA_ENV} is not set (see README: Data); skipping real-data test")
-    path = Path(root) / relative
+    root = real_data_root()
+    if root is None:
+        pytest.skip(f"no real data: ${DATA_ENV} is unset and {SIBLING_DATA} is absent (see README: Data)")
+    path = root / relative
     if not path.exists():
         pytest.skip(f"real data not found at {path} (see README: Data); skipping real-data test")
     return path

@@ -214,7 +214,28 @@ def test_discounted_returns() -> None:
 def test_make_gate_errors() -> None:
     with pytest.raises(ValueError, match="unknown gate"):
         make_gate("sometimes")
-    with pytest.raises(ValueError, match="unknown arguments"):
+    with pytest.raises(ValueError, match=r"unknown make_gate \['colour'\]"):
         make_gate("none", colour="red")
     with pytest.raises(ValueError, match="hidden_dim"):
         make_gate("learned")
+
+
+def test_a_registered_gate_is_built_by_name_everywhere() -> None:
+    """Adding a gate is one class plus one registry line; make_gate and gate_names then know it."""
+    from agents.gating import GATE_BUILDERS, Gate, gate_names, register_gate
+
+    class EveryOtherStep(Gate):
+        name = "every-other"
+
+        def _decide(self, x: GateInputs) -> torch.Tensor:
+            return (x.step % 2 == 0).long()
+
+    register_gate("every-other")(lambda ctx: EveryOtherStep())
+    try:
+        assert "every-other" in gate_names()
+        inp = GateInputs(send_mask=np.ones((4, 2), np.int8), budget_left=np.ones(4, np.float32), step=np.arange(4))
+        assert make_gate("every-other")(inp).tolist() == [1, 0, 1, 0]
+        with pytest.raises(ValueError, match="registered already"):
+            register_gate("every-other")(lambda ctx: EveryOtherStep())
+    finally:
+        del GATE_BUILDERS["every-other"]

@@ -115,7 +115,7 @@ def _spec(seeds=(0,), **kw):
     base = dict(
         world={"world": None, "world_seed": 0},
         train=_tiny_train().to_dict(),
-        policies=("learned", "none", "always+noise"),
+        policies=("learned", "none", "always+noise", "learned+plain"),
         budgets=(0, 3),
         seeds=seeds,
         splits=("val_unseen",),
@@ -163,8 +163,11 @@ def test_uninterrupted_grid_has_every_row_and_honest_invariants(reference):
             assert r["messages_per_episode"] <= 3.0
         if r["policy"] == "none" and r["agent"] == "team":
             assert r["sum_delta"] == 0.0  # against the independent env-budget-0 evaluation
+        if r["agent"] == "team" and r["messages_per_episode"] == 0.0:
+            assert r["sum_delta"] == 0.0, r  # silent on any weights: no gain against its own baseline
     noisy = [r for r in rows if r["policy"] == "always+noise" and r["budget"] == "3" and r["agent"] == "team"]
     assert noisy and noisy[0]["messages_per_episode"] > 0  # the control really sends
+    assert {r["policy"] for r in rows} >= {"baseline", "baseline:learned-plain"}
 
 
 def test_interrupted_then_resumed_gives_identical_results_and_skips_finished_cells(

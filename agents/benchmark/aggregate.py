@@ -17,7 +17,7 @@ import numpy as np
 from scipy import stats as sps
 
 from agents.benchmark.cells import CellResult
-from agents.benchmark.spec import AGENT_TEAM, BASELINE, CellKey, budget_label, budget_sort_key
+from agents.benchmark.spec import AGENT_TEAM, CellKey, budget_label, budget_sort_key, parse_policy
 
 NAV_METRICS = ("TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS")
 OPEN_LOOP_METRICS = ("action_accuracy", "SR_proxy")
@@ -161,7 +161,8 @@ def build_rows(world: str, cells: Mapping[CellKey, CellResult]) -> list[dict[str
     """Every row of results.csv, in a fixed order (independent of the order cells were computed)."""
     rows: list[dict[str, Any]] = []
     for key in sorted(cells, key=_cell_order):
-        base = cells.get(CellKey(key.protocol, key.split, BASELINE, key.budget, key.seed))
+        base_name = parse_policy(key.policy).baseline
+        base = cells.get(CellKey(key.protocol, key.split, base_name, key.budget, key.seed))
         none = cells.get(CellKey(key.protocol, key.split, "none", key.budget, key.seed))
         rows.extend(cell_rows(world, cells[key], base, none))
     return rows

@@ -17,7 +17,14 @@ import numpy as np
 
 from agents.benchmark.aggregate import eligible_mask, t_interval
 from agents.benchmark.cells import CellResult
-from agents.benchmark.spec import BASELINE, BenchmarkSpec, CellKey, budget_label, budget_sort_key
+from agents.benchmark.spec import (
+    BASELINE,
+    BenchmarkSpec,
+    CellKey,
+    budget_label,
+    budget_sort_key,
+    parse_policy,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -99,12 +106,16 @@ def plot_delta_by_step(cells, split: str, budget: int | None, path: Path) -> Pat
     fig = _figure()
     ax = fig.add_subplot(1, 1, 1)
     policies = sorted(
-        {k.policy for k in cells if k.split == split and k.budget == budget and k.policy != BASELINE}
+        {
+            k.policy
+            for k in cells
+            if k.split == split and k.budget == budget and not k.policy.startswith(BASELINE)
+        }
     )
     for pol in policies:
         curves = []
         for c in _select(cells, split, policy=pol, budget=budget):
-            base = cells.get(CellKey("closed-loop", split, BASELINE, budget, c.key.seed))
+            base = cells.get(CellKey("closed-loop", split, parse_policy(pol).baseline, budget, c.key.seed))
             if base is not None:
                 curves.append(hidden_state_alignment({"steps": c.steps()}, {"steps": base.steps()})["delta"])
         if curves:
@@ -128,7 +139,7 @@ def plot_sr_vs_budget(rows, split: str, path: Path) -> Path:
             r["protocol"] == "closed-loop"
             and r["split"] == split
             and r["agent"] == "agent_0"
-            and r["policy"] != BASELINE
+            and not r["policy"].startswith(BASELINE)
         ):
             by[r["policy"]][r["budget"]].append(float(r["SR"]))
     labels = sorted({b for d in by.values() for b in d}, key=lambda b: math.inf if b == "none" else int(b))

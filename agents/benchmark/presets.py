@@ -14,8 +14,9 @@ def tiny_train_config():
     return TrainConfig.quick(
         num_envs=32,
         phase1_updates=50,
-        phase2_episodes=128,
-        gate_epochs=8,
+        phase2_episodes=256,
+        gate_epochs=20,
+        gate_batch=64,  # fewer epochs left the gate near p = 0.5, firing at every step
         phase3_updates=10,
         reinforce_updates=10,
         calibration_episodes=64,

@@ -12,6 +12,7 @@ modifier after a ``+``:
 ``baseline`` is added to every grid: the same weights as ``learned`` run with the
 environment's budget at 0, an evaluation independent of the ``none`` gate; every alignment
 gain Delta_t is measured against it, so Delta(none) = 0 is a check, not an identity.
+Policies on other weights get their own (``baseline:reinforce``, ``baseline:learned-plain``).
 """
 
 from __future__ import annotations
@@ -42,23 +43,41 @@ class PolicySpec:
     gate: str
     message_control: str | None = None
     gate_loss: str | None = None  # None = the TrainConfig default
+    baseline_of: str | None = None  # a baseline: the run kind whose weights it runs silent
 
     @property
     def run_kind(self) -> str:
         """The run directory kind whose weights the cell uses."""
+        if self.baseline_of is not None:
+            return self.baseline_of
         if self.gate == "reinforce":
             return "reinforce"
         return "learned-plain" if self.gate_loss == "plain" else "learned"
 
     @property
     def env_budget_zero(self) -> bool:
-        return self.name == BASELINE
+        return self.baseline_of is not None
+
+    @property
+    def baseline(self) -> str:
+        """The baseline policy its alignment is measured against (same weights, env budget 0)."""
+        return baseline_name(self.run_kind)
+
+
+def baseline_name(run_kind: str) -> str:
+    """``baseline`` for the hindsight run's weights, ``baseline:reinforce`` etc. for the others."""
+    return BASELINE if run_kind == "learned" else f"{BASELINE}:{run_kind}"
 
 
 def parse_policy(name: str) -> PolicySpec:
     """``learned``, ``always+noise``, ``learned+plain``, ``baseline`` ... -> PolicySpec."""
-    if name == BASELINE:
-        return PolicySpec(name, "none")
+    if name == BASELINE or name.startswith(BASELINE + ":"):
+        kind = name.partition(":")[2] or "learned"
+        if kind not in ("learned", "reinforce", "learned-plain"):
+            raise ConfigError(
+                f"unknown baseline {name!r}; the run kinds are learned, reinforce, learned-plain"
+            )
+        return PolicySpec(name, "none", baseline_of=kind)
     gate, _, mod = name.partition("+")
     if gate not in GATE_NAMES:
         raise ConfigError(f"unknown policy {name!r}: {gate!r} is not a gate ({', '.join(GATE_NAMES)})")
@@ -137,7 +156,7 @@ class CellKey:
 
     @property
     def file_name(self) -> str:
-        pol = self.policy.replace("+", "_")
+        pol = self.policy.replace("+", "_").replace(":", "-")
         return f"{self.protocol}__{self.split}__{pol}__B{budget_label(self.budget)}__s{self.seed}.npz"
 
     def to_dict(self) -> dict[str, Any]:
@@ -186,8 +205,9 @@ class BenchmarkSpec:
 
     @property
     def all_policies(self) -> tuple[str, ...]:
-        """The asked policies plus the alignment baseline (always evaluated)."""
-        return tuple(dict.fromkeys((*self.policies, BASELINE)))
+        """The asked policies plus the alignment baseline of every run kind they use."""
+        kinds = dict.fromkeys(["learned", *(parse_policy(p).run_kind for p in self.policies)])
+        return tuple(dict.fromkeys((*self.policies, *(baseline_name(k) for k in kinds))))
 
     def cells(self) -> list[CellKey]:
         """Every cell of the grid, in a fixed order (the order of results.csv)."""

@@ -29,8 +29,8 @@ from agents.training.config import TrainConfig
 from agents.training.errors import WorldMismatchError
 from agents.training.progress import Progress
 from coopvln_env.core import EnvConfig, VectorCoopVLN
+from coopvln_env.core.vector_env import flat_feature_table
 from coopvln_env.errors import DataError
-from coopvln_env.graph.geometry import NUM_VIEWS
 from coopvln_env.worlds import World
 
 STREAM_PHASE1, STREAM_PHASE2, STREAM_PHASE3, STREAM_CALIBRATION, STREAM_REINFORCE = 1, 2, 3, 4, 5
@@ -90,19 +90,8 @@ def make_core(world: World, config: TrainConfig, split: str, budget: int | None)
 
 
 def feature_rows(world: World) -> np.ndarray:
-    """The world's features as the rows ``obs_mode="indices"`` observations point into.
-
-    Shape (R*36 + 1, D) float32: row ``r*36 + view`` is view ``view`` of feature key ``r``,
-    and the last row is zeros, which padded candidate slots point at. This is the layout of
-    ``VectorCoopVLN.feature_table``; built here from the world so that an agent does not
-    need a core to exist first.
-    """
-    if world.features is None:
-        raise DataError(f"world {world.name} has no features; the backbone needs them")
-    data = world.features.data
-    rows = np.zeros((data.shape[0] * NUM_VIEWS + 1, data.shape[-1]), dtype=np.float32)
-    rows[:-1] = data.reshape(-1, data.shape[-1])
-    return rows
+    """The float32 rows ``obs_mode="indices"`` observations point into (the cores' shared table)."""
+    return flat_feature_table(world, "float32")
 
 
 @dataclass(eq=False)

@@ -33,6 +33,27 @@ def graph_tables_for(world: World, max_candidates: int) -> GraphTables:
     )
 
 
+def flat_feature_table(world: World, dtype: str | np.dtype = "float32") -> np.ndarray:
+    """The world's features as one (R*36 + 1, D) table of ``dtype``: row ``r*36 + view``, then a zero row.
+
+    The zero row is what padded candidate slots gather (``obs_mode="indices"`` points into this
+    table). Built once per (world, dtype) and shared, read-only, by every core and trainer of
+    the process, so a run holds one copy of the features per dtype, not one per core.
+    """
+    dtype = np.dtype(dtype)
+
+    def build() -> np.ndarray:
+        if world.features is None:
+            raise DataError(f"world {world.name} was loaded without features")
+        feats = world.features.data
+        flat = np.zeros((feats.shape[0] * NUM_VIEWS + 1, feats.shape[-1]), dtype=dtype)
+        flat[:-1] = feats.reshape(-1, feats.shape[-1])
+        flat.flags.writeable = False
+        return flat
+
+    return derived_table(world, ("flat_features", dtype.str), build)
+
+
 def _gather(table: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """``table[rows]``: fancy indexing has less overhead on a few rows, ``np.take`` streams many faster."""
     return table[rows] if rows.size < 512 else np.take(table, rows, axis=0)
@@ -79,13 +100,8 @@ class VectorCoopVLN:
         self.episode_tables = build_episode_tables(world, t, self.episodes, n, cfg.instruction_len)
         self.max_candidates = k = cfg.max_candidates
         self.STOP = k
-        feats = world.features.data
-        self.feature_dim = d = feats.shape[-1]
-        dtype = np.dtype(cfg.feature_dtype)
-        # Flat feature table (R*36 + 1, D); the last row is zeros and is what padded slots gather.
-        flat = np.zeros((feats.shape[0] * NUM_VIEWS + 1, d), dtype=dtype)
-        flat[:-1] = feats.reshape(-1, d)
-        self.feature_table = flat
+        self.feature_table = flat = flat_feature_table(world, cfg.feature_dtype)
+        self.feature_dim = d = flat.shape[-1]
         self.pad_row = flat.shape[0] - 1
         missing = np.flatnonzero(t.feature_row < 0)
         used = np.unique(np.concatenate([self.episode_tables.start_node.ravel(), self.episode_tables.goal]))
