@@ -259,7 +259,7 @@ class CoopAgent:
             cand = t("candidates").reshape(b, -1, view.shape[-1])
         else:
             if self.feature_table is None:
-                raise ValueError(
+                raise ConfigError(
                     "observations in obs_mode='indices' need CoopAgent(feature_table=core.feature_table)"
                 )
             view = self.feature_table[t("view_row", torch.long).reshape(b)]

@@ -48,23 +48,54 @@ def r2r_dir() -> Path:
     return _require("r2r")
 
 
+# ----------------------------------------------------------------------------- test worlds
+# One fixture per world, each built once per session. Pick the smallest that shows the behaviour:
+#   corridor_world            8 viewpoints in a line, hand-built: exact, hand-checkable dynamics
+#   tiny_world                3 procedural houses: enough for the agents to train and evaluate
+#   default_procedural_world  the embedded default world (``load_world("procedural")``)
+#   real_world                the real Matterport graphs and R2R splits (skips without them)
+
+
 @pytest.fixture(scope="session")
-def line_world_dirs(tmp_path_factory):
-    """A tiny corridor world in the real formats (connectivity JSON, R2R JSON, .npz features)."""
+def corridor_world_files(tmp_path_factory):
+    """``(connectivity_dir, r2r_dir, features.npz)`` of the corridor world, in the real file formats.
+
+    One scan ``line`` of viewpoints vp0..vp7 along +y, 2 m apart; R2R splits train (3 paths) and
+    val_unseen (vp0..vp5 and vp3..vp7); random 8-d features. For tests that go through files
+    (the CLI); others take :func:`corridor_world`.
+    """
     from tests.helpers import line_world, write_npz_features
 
-    root = tmp_path_factory.mktemp("line_world")
+    root = tmp_path_factory.mktemp("corridor_world")
     conn, r2r = line_world(root)
     feats = write_npz_features(root / "features.npz", [("line", f"vp{i}") for i in range(8)])
     return conn, r2r, feats
 
 
 @pytest.fixture(scope="session")
-def line_world_obj(line_world_dirs):
+def corridor_world(corridor_world_files):
+    """The corridor world of :func:`corridor_world_files`, loaded."""
     from coopvln_env.worlds import load_world
 
-    conn, r2r, feats = line_world_dirs
+    conn, r2r, feats = corridor_world_files
     return load_world("r2r", connectivity_dir=conn, r2r_dir=r2r, features=feats)
+
+
+@pytest.fixture(scope="session")
+def tiny_world():
+    """A small procedural world (3 houses, one floor; see ``tests.helpers.tiny_procedural_config``)."""
+    from coopvln_env.worlds import load_world
+    from tests.helpers import tiny_procedural_config
+
+    return load_world(procedural_config=tiny_procedural_config())
+
+
+@pytest.fixture(scope="session")
+def default_procedural_world():
+    """The embedded default world (generated once into the cache, ~5 s)."""
+    from coopvln_env.worlds import load_world
+
+    return load_world("procedural")
 
 
 @pytest.fixture(scope="session")
@@ -75,9 +106,15 @@ def real_world(connectivity_dir, r2r_dir):
     return load_world("r2r", connectivity_dir=connectivity_dir, r2r_dir=r2r_dir, features="geometric")
 
 
+# ----------------------------------------------------------------------------- a trained run
 @pytest.fixture(scope="session")
-def procedural_world():
-    """The embedded default world (generated once into the cache, ~5 s)."""
-    from coopvln_env.worlds import load_world
+def tiny_run(tiny_world, tmp_path_factory):
+    """A run directory of the three phases with ``tiny_train_config()`` on the tiny world (~1-2 s).
 
-    return load_world("procedural")
+    Trained once per session and shared: tests read it and evaluate it, none writes into it.
+    """
+    from agents.training import train
+    from tests.helpers import tiny_train_config
+
+    out = tmp_path_factory.mktemp("tiny_run") / "run"
+    return train(tiny_world, tiny_train_config(), out, progress=False)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 
@@ -76,13 +75,11 @@ def write_npz_features(path: Path, keys: list[tuple[str, str]], dim: int = 8, se
     return path
 
 
-@functools.lru_cache(maxsize=1)
-def tiny_world():
-    """A small procedural world (3 houses, one floor) for the agents' tests; built once per process."""
-    from coopvln_env import load_world
+def tiny_procedural_config():
+    """The tiny procedural world of the agents' tests: 3 houses on one floor (fixture ``tiny_world``)."""
     from coopvln_env.procedural import ProceduralConfig
 
-    cfg = ProceduralConfig(
+    return ProceduralConfig(
         seed=3,
         train_houses=2,
         unseen_houses=1,
@@ -92,4 +89,73 @@ def tiny_world():
         instructions_per_path=1,
         max_floors=1,
     )
-    return load_world(procedural_config=cfg)
+
+
+# ----------------------------------------------------------------------------- tiny model configs
+# The one home of the tiny sizes every agents test uses. A test that needs other sizes passes
+# them as overrides, with a comment saying why.
+
+TINY_BACKBONE = dict(
+    hidden_dim=16,
+    context_dim=8,
+    msg_dim=8,  # = context_dim: the broadcast message is the context (BackboneConfig checks it)
+    text_dim=8,
+    msg_hidden_dim=4,
+    word_dim=8,
+    action_dim=4,
+    dropout=0.1,
+)
+
+
+def tiny_backbone_config(**overrides):
+    """A :class:`BackboneConfig` small enough to train in a second.
+
+    ``feature_dim`` and ``vocab_size`` keep their defaults: ``train`` fills them in from the world;
+    a test that builds a ``NavBackbone`` itself passes the world's (or its synthetic inputs') sizes.
+    """
+    from agents.models import BackboneConfig
+
+    return BackboneConfig(**(TINY_BACKBONE | overrides))
+
+
+TINY_MSG_DIM = TINY_BACKBONE["msg_dim"]
+"""Message width of the tiny backbone; an env that talks to it is built with ``msg_dim=TINY_MSG_DIM``."""
+
+
+def tiny_backbone(world, seed: int = 0, **overrides):
+    """An untrained tiny ``NavBackbone`` for ``world``, in eval mode (no dropout), seeded."""
+    import torch
+
+    from agents.models import NavBackbone
+
+    torch.manual_seed(seed)
+    cfg = tiny_backbone_config(feature_dim=world.features.dim, vocab_size=len(world.vocab), **overrides)
+    model = NavBackbone(cfg)
+    model.eval()
+    return model
+
+
+def tiny_train_config(**overrides):
+    """A :class:`TrainConfig` whose three phases run in about a second on the tiny world.
+
+    ``overrides`` are TrainConfig fields; ``model=`` takes a BackboneConfig (default: the tiny one).
+    """
+    from agents.training import TrainConfig
+
+    base = dict(
+        model=tiny_backbone_config(),
+        num_envs=4,
+        max_steps=6,
+        phase1_updates=4,
+        phase1_mode="mixed",
+        phase2_episodes=8,
+        gate_epochs=2,
+        gate_batch=16,
+        gate_width=8,
+        phase3_updates=2,
+        checkpoint_every=2,
+        eval_episodes=6,
+        calibration_episodes=8,
+        log_every=1,
+    )
+    return TrainConfig(**(base | overrides))

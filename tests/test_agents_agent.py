@@ -8,28 +8,9 @@ import torch
 
 from agents.agent import CoopAgent
 from agents.gating import make_gate
-from agents.models import BackboneConfig, NavBackbone
-from tests.helpers import tiny_world
+from tests.helpers import TINY_MSG_DIM, tiny_backbone
 
-MSG = 16
-
-
-def backbone(world, seed: int = 0) -> NavBackbone:
-    torch.manual_seed(seed)
-    cfg = BackboneConfig(
-        feature_dim=world.features.dim,
-        vocab_size=len(world.vocab),
-        hidden_dim=24,
-        context_dim=MSG,
-        msg_dim=MSG,
-        text_dim=16,
-        msg_hidden_dim=8,
-        word_dim=8,
-        action_dim=8,
-    )
-    model = NavBackbone(cfg)
-    model.eval()
-    return model
+MSG = TINY_MSG_DIM  # an env that talks to the tiny backbone carries its message width
 
 
 def core(world, budget, num_envs=3, **kw):
@@ -45,10 +26,11 @@ def core(world, budget, num_envs=3, **kw):
 
 @pytest.mark.parametrize("budget", [0, 1, 3, None])
 @pytest.mark.parametrize("obs_mode", ["features", "indices"])
-def test_batched_policy_on_the_core_obeys_budget(budget, obs_mode) -> None:
-    w = tiny_world()
-    c = core(w, budget, obs_mode=obs_mode)
-    agent = CoopAgent(backbone(w), make_gate("always"), feature_table=c.feature_table, record="summary")
+def test_batched_policy_on_the_core_obeys_budget(tiny_world, budget, obs_mode) -> None:
+    c = core(tiny_world, budget, obs_mode=obs_mode)
+    agent = CoopAgent(
+        tiny_backbone(tiny_world), make_gate("always"), feature_table=c.feature_table, record="summary"
+    )
     obs, infos = c.reset(seed=0)
     agent.reset(np.ones(c.num_envs, dtype=bool))
     for _ in range(40):
@@ -68,10 +50,9 @@ def test_batched_policy_on_the_core_obeys_budget(budget, obs_mode) -> None:
     assert agent.records and all(np.isfinite(r.confidence).all() for r in agent.records)
 
 
-def test_state_resets_only_for_the_envs_that_start() -> None:
-    w = tiny_world()
-    c = core(w, 0, num_envs=2)
-    agent = CoopAgent(backbone(w))
+def test_state_resets_only_for_the_envs_that_start(tiny_world) -> None:
+    c = core(tiny_world, 0, num_envs=2)
+    agent = CoopAgent(tiny_backbone(tiny_world))
     obs, _ = c.reset(seed=1)
     agent.act(obs)
     h_before = agent._state.hidden.clone()
@@ -83,10 +64,9 @@ def test_state_resets_only_for_the_envs_that_start() -> None:
     assert res.step.tolist() == [0, 0, 1, 1]
 
 
-def test_finished_agents_keep_their_last_state() -> None:
-    w = tiny_world()
-    c = core(w, None, num_envs=2)
-    agent = CoopAgent(backbone(w), record="full")
+def test_finished_agents_keep_their_last_state(tiny_world) -> None:
+    c = core(tiny_world, None, num_envs=2)
+    agent = CoopAgent(tiny_backbone(tiny_world), record="full")
     obs, _ = c.reset(seed=2)
     stop = np.full((2, 2), c.STOP)
     moves = agent.act(obs)["move"]
@@ -103,12 +83,11 @@ def test_finished_agents_keep_their_last_state() -> None:
     assert not agent.records[-1].active[:, 0].any()
 
 
-def test_parallel_env_dict_interface() -> None:
+def test_parallel_env_dict_interface(tiny_world) -> None:
     import coopvln_env
 
-    w = tiny_world()
-    env = coopvln_env.parallel_env(world_obj=w, budget=2, msg_dim=MSG, max_steps=8)
-    agent = CoopAgent(backbone(w), make_gate("always"))
+    env = coopvln_env.parallel_env(world_obj=tiny_world, budget=2, msg_dim=MSG, max_steps=8)
+    agent = CoopAgent(tiny_backbone(tiny_world), make_gate("always"))
     for episode in range(2):
         observations, infos = env.reset(seed=episode)
         agent.reset()
@@ -131,12 +110,11 @@ def test_parallel_env_dict_interface() -> None:
         assert all(v <= 2 for v in sent.values())
 
 
-def test_sampling_is_seeded_and_greedy_is_deterministic() -> None:
-    w = tiny_world()
+def test_sampling_is_seeded_and_greedy_is_deterministic(tiny_world) -> None:
 
     def run(greedy: bool, seed: int) -> list[np.ndarray]:
-        c = core(w, 0, num_envs=2)
-        agent = CoopAgent(backbone(w), greedy=greedy, seed=seed)
+        c = core(tiny_world, 0, num_envs=2)
+        agent = CoopAgent(tiny_backbone(tiny_world), greedy=greedy, seed=seed)
         obs, _ = c.reset(seed=0)
         out = []
         for _ in range(6):

@@ -16,24 +16,21 @@ from agents.evaluation import _open_loop_batch, _open_loop_summary, evaluate_run
 from agents.gating import make_gate
 from agents.gating.base import Gate
 from agents.gating.heuristics import NoneGate
-from agents.training import train
 from coopvln_env.errors import ConfigError
-from tests.helpers import tiny_world
-from tests.test_agents_agent import MSG, backbone
-from tests.test_agents_training import tiny_config
+from tests.helpers import TINY_MSG_DIM, tiny_backbone
 
 SPLIT = "val_unseen"
+MSG = TINY_MSG_DIM  # an env that talks to the tiny backbone carries its message width
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    """A tiny three-phase run (a few seconds), shared by the model-based tests."""
-    out = tmp_path_factory.mktemp("eval_run") / "run"
-    return train(tiny_world(), tiny_config(phase1_updates=2, phase3_updates=1), out)
+@pytest.fixture
+def evaluate(tiny_world, tiny_run):
+    """``evaluate(policy, budget=2, **kw)``: the shared tiny run (tests/conftest.py) on val_unseen."""
 
+    def run(policy: str, budget=2, **kw):
+        return evaluate_run(tiny_world, tiny_run, policy, budget, SPLIT, num_envs=4, **kw)
 
-def evaluate(run_dir, policy: str, budget=2, **kw):
-    return evaluate_run(tiny_world(), run_dir, policy, budget, SPLIT, num_envs=4, **kw)
+    return run
 
 
 def assert_no_comm_alignment_is_zero(none_a: dict, none_b: dict) -> None:
@@ -47,17 +44,17 @@ def assert_no_comm_alignment_is_zero(none_a: dict, none_b: dict) -> None:
 
 
 # ------------------------------------------------------------------ Delta(none) = 0
-def test_delta_of_none_is_exactly_zero_against_an_independent_run(run_dir) -> None:
-    first, second = evaluate(run_dir, "none"), evaluate(run_dir, "none")
+def test_delta_of_none_is_exactly_zero_against_an_independent_run(evaluate) -> None:
+    first, second = evaluate("none"), evaluate("none")
     assert first is not second and first["steps"] is not second["steps"]
     assert_no_comm_alignment_is_zero(first, second)
     json.dumps(first, allow_nan=False)  # strict JSON: NaN is written as None
 
 
-def test_a_none_gate_that_sends_is_detected(run_dir, monkeypatch) -> None:
-    real = evaluate(run_dir, "none")
+def test_a_none_gate_that_sends_is_detected(evaluate, monkeypatch) -> None:
+    real = evaluate("none")
     monkeypatch.setattr(NoneGate, "_decide", lambda self, x: torch.ones_like(x.step))
-    mutant = evaluate(run_dir, "none")
+    mutant = evaluate("none")
     assert mutant["messages"]["total"] > 0
     assert analysis.hidden_state_alignment(mutant, real)["total"] != 0.0  # messages move h(t)
     with pytest.raises(AssertionError):
@@ -65,11 +62,11 @@ def test_a_none_gate_that_sends_is_detected(run_dir, monkeypatch) -> None:
 
 
 # ------------------------------------------------------------------ controls
-def test_controls_keep_the_sends_and_change_the_contents(run_dir) -> None:
-    real = evaluate(run_dir, "always")
+def test_controls_keep_the_sends_and_change_the_contents(evaluate) -> None:
+    real = evaluate("always")
     assert real["messages"]["total"] > 0
     for control in ("shuffled", "noise"):
-        res = evaluate(run_dir, "always", message_control=control)
+        res = evaluate("always", message_control=control)
         assert res["message_control"] == control
         assert res["steps"]["send"] == real["steps"]["send"]
         assert res["messages"] == real["messages"]
@@ -106,12 +103,13 @@ def test_shuffled_messages_come_from_other_episodes_and_noise_matches_the_scale(
 
 
 # ------------------------------------------------------------------ labels at the source
-def test_records_carry_the_env_episode_index_when_episodes_finish_out_of_order() -> None:
+def test_records_carry_the_env_episode_index_when_episodes_finish_out_of_order(tiny_world) -> None:
     from coopvln_env.core import EnvConfig, VectorCoopVLN
 
-    w = tiny_world()
-    core = VectorCoopVLN(w, num_envs=3, config=EnvConfig(split="train", msg_dim=MSG, max_steps=8), seed=0)
-    agent = CoopAgent(backbone(w), make_gate("always"), record="summary")
+    core = VectorCoopVLN(
+        tiny_world, num_envs=3, config=EnvConfig(split="train", msg_dim=MSG, max_steps=8), seed=0
+    )
+    agent = CoopAgent(tiny_backbone(tiny_world), make_gate("always"), record="summary")
     obs, infos = core.reset(seed=0)
     agent.reset(np.ones(3, dtype=bool))
     agent.observe(infos)
@@ -128,10 +126,10 @@ def test_records_carry_the_env_episode_index_when_episodes_finish_out_of_order()
         assert np.array_equal(rec.episode_index, expected)
 
 
-def test_padding_envs_are_recorded_once_and_rows_follow_the_episode_index(run_dir) -> None:
-    res = evaluate(run_dir, "always")  # 6 episodes in batches of 4: two padding envs
+def test_padding_envs_are_recorded_once_and_rows_follow_the_episode_index(evaluate, tiny_world) -> None:
+    res = evaluate("always")  # 6 episodes in batches of 4: two padding envs
     episodes = [r["episode_index"] for r in res["per_episode"]]
-    assert episodes == res["steps"]["episode_index"] == list(range(len(tiny_world().episodes(SPLIT))))
+    assert episodes == res["steps"]["episode_index"] == list(range(len(tiny_world.episodes(SPLIT))))
     assert res["steps"]["instr_id"] == [r["instr_id"] for r in res["per_episode"]]
     sends = np.array(res["steps"]["send"], dtype=bool).sum(axis=(1, 2))
     assert sends.tolist() == [
@@ -139,26 +137,27 @@ def test_padding_envs_are_recorded_once_and_rows_follow_the_episode_index(run_di
     ]
 
 
-def test_unlabelled_records_are_an_error() -> None:
-    w = tiny_world()
+def test_unlabelled_records_are_an_error(tiny_world) -> None:
     from coopvln_env.core import EnvConfig, VectorCoopVLN
 
-    core = VectorCoopVLN(w, num_envs=2, config=EnvConfig(split="train", msg_dim=MSG, max_steps=8), seed=0)
-    agent = CoopAgent(backbone(w), record="summary")
+    core = VectorCoopVLN(
+        tiny_world, num_envs=2, config=EnvConfig(split="train", msg_dim=MSG, max_steps=8), seed=0
+    )
+    agent = CoopAgent(tiny_backbone(tiny_world), record="summary")
     obs, _ = core.reset(seed=0)
     agent.act(obs)  # never told the episode
     with pytest.raises(RuntimeError, match="episode label"):
         step_table(agent.records, [(0, "a", [[], []]), (1, "b", [[], []])], 2, 8)
 
 
-def test_eligibility_and_gate_probability(run_dir) -> None:
-    res = evaluate(run_dir, "learned", budget=1)
+def test_eligibility_and_gate_probability(evaluate) -> None:
+    res = evaluate("learned", budget=1)
     s = analysis.load_steps(res["steps"])
     used_before = np.cumsum(s["send"], axis=1) - s["send"]
     assert np.array_equal(s["eligible"], s["active"] & (used_before < 1))
     assert np.isfinite(s["gate_probability"][s["active"]]).all()
     assert np.isnan(s["gate_probability"][~s["active"]]).all()
-    res = evaluate(run_dir, "always", budget=1)
+    res = evaluate("always", budget=1)
     assert np.isnan(analysis.load_steps(res["steps"])["gate_probability"]).all()
 
 
@@ -192,37 +191,37 @@ def open_loop_on_the_corridor(world, wrong=(), gate=None):
     cfg = EnvConfig(split="val_unseen", budget=1, msg_dim=MSG, max_steps=10, autoreset=False)
     core = VectorCoopVLN(world, num_envs=1, config=cfg, seed=0)
     agent = ScriptedAgent(
-        backbone(world), gate or make_gate("always"), core=core, wrong=wrong, record="summary"
+        tiny_backbone(world), gate or make_gate("always"), core=core, wrong=wrong, record="summary"
     )
     tally = _open_loop_batch(world, core, agent, np.array([0]))
     return tally, _open_loop_summary(tally, agent, list(core.agents), 1, "val_unseen", 10)
 
 
-def test_open_loop_scores_chosen_moves_against_the_gold_path(line_world_obj) -> None:
-    tally, res = open_loop_on_the_corridor(line_world_obj)
+def test_open_loop_scores_chosen_moves_against_the_gold_path(corridor_world) -> None:
+    tally, res = open_loop_on_the_corridor(corridor_world)
     assert tally[0]["steps"].tolist() == [6, 4]
     assert res["metrics"]["agent_0"] == {"action_accuracy": 1.0, "SR_proxy": 1.0, "steps": 6.0}
     assert res["metrics"]["agent_1"] == {"action_accuracy": 1.0, "SR_proxy": 1.0, "steps": 4.0}
     # STOP chosen at step 1: the env still walks the gold path, and the choice is scored wrong.
-    tally, res = open_loop_on_the_corridor(line_world_obj, wrong=(1,))
+    tally, res = open_loop_on_the_corridor(corridor_world, wrong=(1,))
     assert tally[0]["steps"].tolist() == [6, 4] and tally[0]["correct"].tolist() == [5, 3]
     assert res["metrics"]["agent_0"]["action_accuracy"] == pytest.approx(5 / 6)
     assert res["metrics"]["agent_1"]["action_accuracy"] == pytest.approx(3 / 4)
     assert res["metrics"]["agent_0"]["SR_proxy"] == res["metrics"]["agent_1"]["SR_proxy"] == 0.0
     # STOP at step 3 is agent_1's gold move (the end of its sub-path), not agent_0's.
-    tally, _ = open_loop_on_the_corridor(line_world_obj, wrong=(3,))
+    tally, _ = open_loop_on_the_corridor(corridor_world, wrong=(3,))
     assert tally[0]["correct"].tolist() == [5, 4]
 
 
-def test_open_loop_uses_agent_0s_gate_decision_for_both(line_world_obj) -> None:
-    tally, res = open_loop_on_the_corridor(line_world_obj)
+def test_open_loop_uses_agent_0s_gate_decision_for_both(corridor_world) -> None:
+    tally, res = open_loop_on_the_corridor(corridor_world)
     assert tally[0]["sent_steps"] == [[0], [0]]  # agent_0 fires at step 0: both send (budget 1)
-    tally, res = open_loop_on_the_corridor(line_world_obj, gate=AgentOneOnly())
+    tally, res = open_loop_on_the_corridor(corridor_world, gate=AgentOneOnly())
     assert tally[0]["sent_steps"] == [[], []] and res["messages"]["total"] == 0
 
 
-def test_open_loop_through_evaluate_run(run_dir) -> None:
-    res = evaluate(run_dir, "random", protocol="open-loop")
+def test_open_loop_through_evaluate_run(evaluate) -> None:
+    res = evaluate("random", protocol="open-loop")
     assert res["protocol"] == "open-loop" and set(res["metrics"]["agent_0"]) == {
         "action_accuracy",
         "SR_proxy",
@@ -232,7 +231,7 @@ def test_open_loop_through_evaluate_run(run_dir) -> None:
     both = s["active"].all(axis=2)  # where both act, both send or neither does
     assert np.array_equal(s["send"][..., 0][both], s["send"][..., 1][both])
     with pytest.raises(ConfigError):
-        evaluate(run_dir, "stop", protocol="open-loop")
+        evaluate("stop", protocol="open-loop")
 
 
 # ------------------------------------------------------------------ analyses by hand

@@ -233,7 +233,9 @@ def test_a_registered_gate_is_built_by_name_everywhere() -> None:
     register_gate("every-other")(lambda ctx: EveryOtherStep())
     try:
         assert "every-other" in gate_names()
-        inp = GateInputs(send_mask=np.ones((4, 2), np.int8), budget_left=np.ones(4, np.float32), step=np.arange(4))
+        inp = GateInputs(
+            send_mask=np.ones((4, 2), np.int8), budget_left=np.ones(4, np.float32), step=np.arange(4)
+        )
         assert make_gate("every-other")(inp).tolist() == [1, 0, 1, 0]
         with pytest.raises(ValueError, match="registered already"):
             register_gate("every-other")(lambda ctx: EveryOtherStep())

@@ -18,25 +18,19 @@ from agents.models import (
     TransformerInstructionEncoder,
     masked_entropy,
 )
+from tests.helpers import tiny_backbone_config
 
 D, K, A, V = 16, 15, 4, 40
 
 
 def small_config(**kw) -> BackboneConfig:
-    base = dict(
-        feature_dim=D,
-        vocab_size=V,
-        hidden_dim=32,
-        context_dim=24,
-        msg_dim=24,
-        text_dim=32,
-        msg_hidden_dim=8,
-        word_dim=16,
-        action_dim=8,
-        dropout=0.0,
-    )
-    base.update(kw)
-    return BackboneConfig(**base)
+    """The tiny backbone, fed by this module's synthetic inputs instead of a world."""
+    # feature_dim, vocab_size: the synthetic inputs' D and V (a world would fill them in).
+    # dropout 0: these tests call the model twice in training mode and compare h exactly.
+    return tiny_backbone_config(feature_dim=D, vocab_size=V, dropout=0.0, **kw)
+
+
+M = small_config().msg_dim  # width of a message on the channel
 
 
 def make_inputs(b: int, gen: torch.Generator, legal: int = 3, arrived: bool = False) -> StepInputs:
@@ -48,7 +42,7 @@ def make_inputs(b: int, gen: torch.Generator, legal: int = 3, arrived: bool = Fa
         candidates=torch.randn(b, K, D, generator=gen),
         candidate_angles=torch.randn(b, K, A, generator=gen),
         move_mask=mask,
-        message=torch.randn(b, 24, generator=gen),
+        message=torch.randn(b, M, generator=gen),
         message_arrived=torch.full((b,), arrived),
     )
 
@@ -109,7 +103,7 @@ def test_no_message_is_exact_zero() -> None:
     state = model.initial_state(b)
     inp = make_inputs(b, gen, arrived=False)
     h1 = model.step(inp, state, mem).hidden
-    inp.message = torch.randn(b, 24, generator=gen) * 100
+    inp.message = torch.randn(b, M, generator=gen) * 100
     h2 = model.step(inp, state, mem).hidden
     assert torch.equal(h1, h2)
     inp.message_arrived = torch.ones(b, dtype=torch.bool)

@@ -11,7 +11,6 @@ import torch
 import agents.training.imitation as imitation_mod
 from agents.analysis import alignment_table, firing_patterns, hidden_state_alignment, paired_ttest
 from agents.evaluation import evaluate_run
-from agents.models import BackboneConfig
 from agents.training import (
     ConfigMismatchError,
     TrainConfig,
@@ -22,66 +21,63 @@ from agents.training import (
     train,
 )
 from agents.training.rollout import episode_batch
-from tests.helpers import tiny_world
+from tests.helpers import tiny_train_config
+
+POLICIES = ("none", "learned", "random", "entropy", "always", "late")
+METRICS = {"TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS"}
 
 
-def tiny_config(**kw) -> TrainConfig:
-    model = BackboneConfig(
-        hidden_dim=16,
-        context_dim=8,
-        msg_dim=8,
-        text_dim=8,
-        msg_hidden_dim=4,
-        word_dim=8,
-        action_dim=4,
-        dropout=0.1,
-    )
-    base = dict(
-        model=model,
-        num_envs=4,
-        max_steps=6,
-        phase1_updates=4,
-        phase1_mode="mixed",
-        phase2_episodes=8,
-        gate_epochs=2,
-        gate_batch=16,
-        gate_width=8,
-        phase3_updates=2,
-        checkpoint_every=2,
-        eval_episodes=6,
-        calibration_episodes=8,
-        log_every=1,
-    )
-    base.update(kw)
-    return TrainConfig(**base)
+# ------------------------------------------------------------------ the shared run, layer by layer
+# ``tiny_run`` (tests/conftest.py) is trained once with ``tiny_train_config()``; each test below
+# reads one layer of it: the run directory, phase 1, phase 2, phase 3 (and calibration),
+# evaluation of every policy, and the CLI on top.
 
 
-def test_full_pipeline_writes_the_run_directory(tmp_path) -> None:
-    out = train(tiny_world(), tiny_config(), tmp_path / "run")
-    assert (out / "config.json").exists() and TrainConfig.load(out / "config.json") == tiny_config()
+def test_run_directory_has_the_config_and_atomic_checkpoints(tiny_run) -> None:
+    assert (tiny_run / "config.json").exists()
+    assert TrainConfig.load(tiny_run / "config.json") == tiny_train_config()
     for p in (1, 2, 3):
-        assert (out / "checkpoints" / f"phase{p}.pt").exists()
-        assert not (out / "checkpoints" / f"phase{p}.partial.pt").exists()
-    assert not list((out / "checkpoints").glob(".*.tmp"))  # atomic writes leave no temp file
-    ckpt = load_checkpoint(out / "checkpoints" / "phase3.pt", tiny_config())
-    assert set(ckpt["versions"]) == {"coopvln", "torch", "numpy"} and ckpt["seed"] == 0
-    assert ckpt["config"] == tiny_config().to_dict()
-    records = read_metrics(out / "metrics.jsonl")
-    assert {r["phase"] for r in records} >= {1, 2, 3, "calibration"}
-    assert any("gate_train_loss" in r for r in records)
-    stats = json.loads((out / "gate_stats.json").read_text())
-    assert 0.0 <= stats["rate"] <= 1.0 and "entropy_threshold" in stats
-    summary = json.loads((out / "summary.json").read_text())
-    assert "phase1" in summary["validation"] and "phase1" in summary["time_share"]
-    assert {"balanced_accuracy", "chance_balanced_accuracy"} <= set(summary["gate"]["val"])
+        assert (tiny_run / "checkpoints" / f"phase{p}.pt").exists()
+        assert not (tiny_run / "checkpoints" / f"phase{p}.partial.pt").exists()
+    assert not list((tiny_run / "checkpoints").glob(".*.tmp"))  # atomic writes leave no temp file
 
-    # Evaluation of every policy through coopvln_env.closed_loop.evaluate_policy.
-    world = tiny_world()
+
+def test_phase1_logs_updates_and_validation(tiny_run) -> None:
+    records = read_metrics(tiny_run / "metrics.jsonl")
+    assert [r["update"] for r in records if r["phase"] == 1 and "loss" in r] == [1, 2, 3, 4]  # log_every=1
+    summary = json.loads((tiny_run / "summary.json").read_text())
+    assert "phase1" in summary["validation"] and "phase1" in summary["time_share"]
+
+
+def test_phase2_trains_the_gate_and_reports_it(tiny_run) -> None:
+    records = read_metrics(tiny_run / "metrics.jsonl")
+    losses = [r for r in records if r["phase"] == 2 and "gate_train_loss" in r]
+    assert [r["epoch"] for r in losses] == [1, 2]  # gate_epochs=2
+    gate = json.loads((tiny_run / "summary.json").read_text())["gate"]
+    assert {"balanced_accuracy", "chance_balanced_accuracy"} <= set(gate["val"])
+    assert gate["train_loss"] == [r["gate_train_loss"] for r in losses]
+
+
+def test_phase3_checkpoint_and_calibration(tiny_run) -> None:
+    ckpt = load_checkpoint(tiny_run / "checkpoints" / "phase3.pt", tiny_train_config())
+    assert set(ckpt["versions"]) == {"coopvln", "torch", "numpy"} and ckpt["seed"] == 0
+    assert ckpt["config"] == tiny_train_config().to_dict()
+    records = read_metrics(tiny_run / "metrics.jsonl")
+    assert {r["phase"] for r in records} >= {1, 2, 3, "calibration"}
+    stats = json.loads((tiny_run / "gate_stats.json").read_text())
+    # The calibrated rate is the learned gate's share of sends over the steps it could send at.
+    assert stats["eligible_steps"] > 0 and "entropy_threshold" in stats
+    assert stats["rate"] == pytest.approx(stats["sends"] / stats["eligible_steps"])
+    assert json.loads((tiny_run / "summary.json").read_text())["calibration"]["rate"] == stats["rate"]
+
+
+def test_every_policy_evaluates_within_the_budget(tiny_run, tiny_world) -> None:
+    """Every gate through ``coopvln_env.closed_loop.evaluate_policy``, at B = 1."""
     results = {}
-    for policy in ("none", "learned", "random", "entropy", "always", "late"):
-        res = evaluate_run(world, out, policy, 1, "val_unseen", num_envs=4, include_steps=True)
-        assert set(res["metrics"]["agent_0"]) == {"TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS"}
-        assert res["episodes"] == len(world.episodes("val_unseen"))
+    for policy in POLICIES:
+        res = evaluate_run(tiny_world, tiny_run, policy, 1, "val_unseen", num_envs=4, include_steps=True)
+        assert set(res["metrics"]["agent_0"]) == METRICS
+        assert res["episodes"] == len(tiny_world.episodes("val_unseen"))
         assert res["gate"]["messages_per_episode_by_agent"]["agent_0"] <= 1.0
         json.dumps({k: v for k, v in res.items()})  # JSON-ready
         results[policy] = res
@@ -90,11 +86,20 @@ def test_full_pipeline_writes_the_run_directory(tmp_path) -> None:
     table = alignment_table(results)
     assert table["none"]["total"] == 0.0
     assert firing_patterns(results["always"])["sends"] == results["always"]["gate"]["sends"]
+
+
+def test_model_free_baselines_through_a_run(tiny_run, tiny_world) -> None:
+    episodes = len(tiny_world.episodes("val_unseen"))
     for base in ("stop", "random-walk"):
-        res = evaluate_run(world, out, base, 1, "val_unseen", num_envs=4)
-        assert res["metrics"]["agent_0"]["SR"] >= 0.0
-    assert evaluate_run(world, out, "stop", 1, "val_unseen")["metrics"]["agent_0"]["TL"] == 0.0
-    res = evaluate_run(world, out, "learned", None, "val_unseen", out_dir=tmp_path / "eval")
+        res = evaluate_run(tiny_world, tiny_run, base, 1, "val_unseen", num_envs=4)
+        sr = res["metrics"]["agent_0"]["SR"]
+        assert sr * episodes == pytest.approx(round(sr * episodes))  # a share of whole episodes
+        assert res["messages"]["total"] == 0  # model-free: nothing to send
+    assert evaluate_run(tiny_world, tiny_run, "stop", 1, "val_unseen")["metrics"]["agent_0"]["TL"] == 0.0
+
+
+def test_evaluation_writes_submissions_and_the_result(tiny_run, tiny_world, tmp_path) -> None:
+    res = evaluate_run(tiny_world, tiny_run, "learned", None, "val_unseen", out_dir=tmp_path / "eval")
     assert (tmp_path / "eval" / "val_unseen_agent_0.json").exists()
     assert (
         json.loads((tmp_path / "eval" / "eval_learned_val_unseen_BNone.json").read_text())["episodes"]
@@ -102,10 +107,25 @@ def test_full_pipeline_writes_the_run_directory(tmp_path) -> None:
     )
 
 
-def test_interrupted_run_resumes_to_the_same_weights(tmp_path, monkeypatch) -> None:
-    world = tiny_world()
-    cfg = tiny_config(phase1_updates=5, phase1_mode="student", student_action="sample")
-    reference = train(world, cfg, tmp_path / "ref", phases=(1,))
+def test_cli_eval_of_a_run_prints_what_evaluate_run_returns(
+    tiny_run, tiny_world, monkeypatch, capsys
+) -> None:
+    import agents.cli as cli
+
+    monkeypatch.setattr(cli, "_load_world", lambda args, splits=None: tiny_world)
+    argv = ["eval", "--run", str(tiny_run), "--policy", "learned", "--budget", "1", "--split", "val_unseen"]
+    assert cli.main([*argv, "--num-envs", "4", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    expected = evaluate_run(tiny_world, tiny_run, "learned", 1, "val_unseen", num_envs=4)
+    assert printed["metrics"] == expected["metrics"] and printed["messages"] == expected["messages"]
+    assert cli.main([*argv, "--policy", "all"]) == 0
+    table = capsys.readouterr().out
+    assert all(name in table for name in ("learned", "always", "none", "entropy"))
+
+
+def test_interrupted_run_resumes_to_the_same_weights(tiny_world, tmp_path, monkeypatch) -> None:
+    cfg = tiny_train_config(phase1_updates=5, phase1_mode="student", student_action="sample")
+    reference = train(tiny_world, cfg, tmp_path / "ref", phases=(1,))
     ref_state = load_checkpoint(reference / "checkpoints" / "phase1.pt")["backbone"]
 
     real_batch = imitation_mod.imitation_batch
@@ -119,11 +139,11 @@ def test_interrupted_run_resumes_to_the_same_weights(tmp_path, monkeypatch) -> N
 
     monkeypatch.setattr(imitation_mod, "imitation_batch", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        train(world, cfg, tmp_path / "run", phases=(1,))
+        train(tiny_world, cfg, tmp_path / "run", phases=(1,))
     partial = tmp_path / "run" / "checkpoints" / "phase1.partial.pt"
     assert partial.exists() and load_checkpoint(partial)["update"] == 2
     monkeypatch.setattr(imitation_mod, "imitation_batch", real_batch)
-    train(world, cfg, tmp_path / "run", phases=(1,))
+    train(tiny_world, cfg, tmp_path / "run", phases=(1,))
     state = load_checkpoint(tmp_path / "run" / "checkpoints" / "phase1.pt")["backbone"]
     for name, value in ref_state.items():
         assert torch.allclose(value.float(), state[name].float(), atol=1e-6), name
@@ -131,17 +151,16 @@ def test_interrupted_run_resumes_to_the_same_weights(tmp_path, monkeypatch) -> N
     assert updates == [1, 2, 3, 3, 4, 5]  # update 3 logged before the interruption, again after
 
     # Later phases start from the saved phase 1.
-    train(world, cfg, tmp_path / "run", phases=(2, 3))
+    train(tiny_world, cfg, tmp_path / "run", phases=(2, 3))
     assert (tmp_path / "run" / "checkpoints" / "phase3.pt").exists()
 
 
-def test_config_mismatch_is_a_clear_error(tmp_path) -> None:
-    world = tiny_world()
-    cfg = tiny_config(phase1_updates=1, phase3_updates=0)
-    out = train(world, cfg, tmp_path / "run", phases=(1,))
+def test_config_mismatch_is_a_clear_error(tiny_world, tmp_path) -> None:
+    cfg = tiny_train_config(phase1_updates=1, phase3_updates=0)
+    out = train(tiny_world, cfg, tmp_path / "run", phases=(1,))
     other = cfg.replace(phase1_lr=5e-4, budget=5)
     with pytest.raises(ConfigMismatchError) as err:
-        train(world, other, out)
+        train(tiny_world, other, out)
     assert "phase1_lr" in str(err.value) and "budget" in str(err.value)
     assert set(err.value.differences) == {"phase1_lr", "budget"}
     with pytest.raises(ConfigMismatchError, match="model.hidden_dim"):
@@ -151,11 +170,11 @@ def test_config_mismatch_is_a_clear_error(tmp_path) -> None:
     # Fields that only say where/how fast to run may change on resume.
     load_checkpoint(out / "checkpoints" / "phase1.pt", cfg.replace(threads=1, log_every=7))
     with pytest.raises(FileNotFoundError, match="phase 2"):
-        train(world, cfg, tmp_path / "fresh", phases=(3,))
+        train(tiny_world, cfg, tmp_path / "fresh", phases=(3,))
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch) -> None:
-    cfg = tiny_config()
+    cfg = tiny_train_config()
     path = tmp_path / "c.pt"
     save_checkpoint(path, {"phase": 1, "x": torch.ones(2)}, cfg)
 
@@ -235,29 +254,27 @@ def test_paired_ttest() -> None:
     assert np.isnan(paired_ttest(a[:1], b[:1])["p"])
 
 
-def test_fork_run_shares_phase1_across_budgets(tmp_path) -> None:
-    world = tiny_world()
-    cfg = tiny_config(phase1_updates=2, phase3_updates=1)
-    src = train(world, cfg, tmp_path / "b3", phases=(1,))
+def test_fork_run_shares_phase1_across_budgets(tiny_world, tmp_path) -> None:
+    cfg = tiny_train_config(phase1_updates=2, phase3_updates=1)
+    src = train(tiny_world, cfg, tmp_path / "b3", phases=(1,))
     for budget in (1, None):
         other = cfg.replace(budget=budget)
         out = fork_run(src, tmp_path / f"b{budget}", other)
-        train(world, other, out, phases=(2, 3))
+        train(tiny_world, other, out, phases=(2, 3))
         assert load_checkpoint(out / "checkpoints" / "phase3.pt", other)["config"]["budget"] == budget
     with pytest.raises(ConfigMismatchError, match="phase1_lr"):
         fork_run(src, tmp_path / "bad", cfg.replace(phase1_lr=0.5))
 
 
-def test_reinforce_gate_variant(tmp_path) -> None:
-    world = tiny_world()
-    cfg = tiny_config(gate_kind="reinforce", reinforce_updates=3, phase3_updates=1, message_cost=0.1)
-    out = train(world, cfg, tmp_path / "rf")
+def test_reinforce_gate_variant(tiny_world, tmp_path) -> None:
+    cfg = tiny_train_config(gate_kind="reinforce", reinforce_updates=3, phase3_updates=1, message_cost=0.1)
+    out = train(tiny_world, cfg, tmp_path / "rf")
     ckpt = load_checkpoint(out / "checkpoints" / "phase3.pt", cfg)
     assert ckpt["talk_head"] is not None and ckpt["gate_mlp"] is None
-    res = evaluate_run(world, out, "reinforce", 2, "val_unseen", num_envs=4)
+    res = evaluate_run(tiny_world, out, "reinforce", 2, "val_unseen", num_envs=4)
     assert res["gate"]["messages_per_episode_by_agent"]["agent_0"] <= 2
     with pytest.raises(ValueError, match="no learned gate"):
-        evaluate_run(world, out, "learned", 2, "val_unseen")
+        evaluate_run(tiny_world, out, "learned", 2, "val_unseen")
 
 
 def test_import_agents_does_not_import_torch() -> None:
@@ -268,36 +285,34 @@ def test_import_agents_does_not_import_torch() -> None:
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_run_directory_errors_belong_to_the_hierarchy(tmp_path) -> None:
+def test_run_directory_errors_belong_to_the_hierarchy(tiny_world, tmp_path) -> None:
     from agents.training import MissingCheckpointError, NotACheckpointError
     from coopvln_env.errors import RunDirectoryError
 
     assert issubclass(ConfigMismatchError, RunDirectoryError)
     with pytest.raises(MissingCheckpointError, match="phase 2") as err:
-        train(tiny_world(), tiny_config(), tmp_path / "fresh", phases=(3,))
+        train(tiny_world, tiny_train_config(), tmp_path / "fresh", phases=(3,))
     assert isinstance(err.value, RunDirectoryError) and isinstance(err.value, FileNotFoundError)
     torch.save({"foo": 1}, tmp_path / "other.pt")
     with pytest.raises(NotACheckpointError):
         load_checkpoint(tmp_path / "other.pt")
     with pytest.raises(MissingCheckpointError):
-        fork_run(tmp_path / "nowhere", tmp_path / "b", tiny_config())
+        fork_run(tmp_path / "nowhere", tmp_path / "b", tiny_train_config())
 
 
-def test_feature_rows_match_the_core_layout() -> None:
+def test_feature_rows_match_the_core_layout(tiny_world) -> None:
     from agents.training import feature_rows, make_core
 
-    world = tiny_world()
-    core = make_core(world, tiny_config(), "train", 0)
-    rows = feature_rows(world)
+    core = make_core(tiny_world, tiny_train_config(), "train", 0)
+    rows = feature_rows(tiny_world)
     assert rows.dtype == np.float32 and np.array_equal(rows, core.feature_table)
 
 
-def test_gate_loss_option_reaches_phase_2(tmp_path) -> None:
-    world = tiny_world()
+def test_gate_loss_option_reaches_phase_2(tiny_world, tmp_path) -> None:
     reports = {}
     for loss in ("balanced", "plain"):
-        cfg = tiny_config(phase1_updates=1, phase3_updates=0, gate_loss=loss)
-        out = train(world, cfg, tmp_path / loss, phases=(1, 2), progress=False)
+        cfg = tiny_train_config(phase1_updates=1, phase3_updates=0, gate_loss=loss)
+        out = train(tiny_world, cfg, tmp_path / loss, phases=(1, 2), progress=False)
         reports[loss] = json.loads((out / "summary.json").read_text())["gate"]
     assert reports["plain"]["pos_weight"] == 1.0
     assert reports["balanced"]["pos_weight"] > 1.0  # positives are the rare class
@@ -308,9 +323,9 @@ def test_gate_loss_option_reaches_phase_2(tmp_path) -> None:
         TrainConfig(gate_loss="focal")
 
 
-def test_train_writes_progress_lines_when_stderr_is_not_a_terminal(tmp_path, capsys) -> None:
-    cfg = tiny_config(phase1_updates=4, log_every=2, phase3_updates=2)
-    train(tiny_world(), cfg, tmp_path / "run")
+def test_train_writes_progress_lines_when_stderr_is_not_a_terminal(tiny_world, tmp_path, capsys) -> None:
+    cfg = tiny_train_config(phase1_updates=4, log_every=2, phase3_updates=2)
+    train(tiny_world, cfg, tmp_path / "run")
     lines = capsys.readouterr().err.splitlines()
     phase1 = [x for x in lines if x.startswith("phase 1: ")]
     assert [x.split(",")[0] for x in phase1] == ["phase 1: 2/4 updates", "phase 1: 4/4 updates"]
@@ -318,7 +333,7 @@ def test_train_writes_progress_lines_when_stderr_is_not_a_terminal(tmp_path, cap
     assert phase1[-1].split(", ")[2] == "done"
     for desc in ("phase 2 labels", "phase 2 gate", "phase 3", "calibration", "phase 3 validation"):
         assert any(x.startswith(f"{desc}: ") for x in lines), desc
-    train(tiny_world(), cfg, tmp_path / "quiet", progress=False)
+    train(tiny_world, cfg, tmp_path / "quiet", progress=False)
     assert capsys.readouterr().err == ""
 
 
@@ -358,7 +373,7 @@ def test_cli_train_flags_reach_the_config(monkeypatch, tmp_path) -> None:
     seen = {}
     monkeypatch.setattr(cli, "_load_world", lambda args, splits=None: "world")
     monkeypatch.setattr(
-        training, "train", lambda world, cfg, out, phases: seen.update(cfg=cfg, phases=phases) or out
+        training, "train", lambda tiny_world, cfg, out, phases: seen.update(cfg=cfg, phases=phases) or out
     )
     argv = [
         "train",

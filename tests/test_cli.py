@@ -38,8 +38,8 @@ def test_data_stats_on_real_data(connectivity_dir, r2r_dir):
     assert "8,589 nodes" in text and "val_unseen" in text
 
 
-def test_data_stats_on_graphs_never_seen(line_world_dirs):
-    conn, r2r, _ = line_world_dirs
+def test_data_stats_on_graphs_never_seen(corridor_world_files):
+    conn, r2r, _ = corridor_world_files
     d = json.loads(run_cli("data", "stats", "--connectivity", conn, "--r2r", r2r, "--json").stdout)
     assert (d["scans"], d["nodes"], d["edges"], d["max_degree"]) == (1, 8, 7, 2)
     assert d["splits"]["train"] == {**d["splits"]["train"], "paths": 3, "instructions": 9, "scans": 1}
@@ -73,9 +73,9 @@ def test_broken_copies_of_real_files_fail_with_the_file_named(tmp_path, connecti
     assert proc.returncode == 2 and "unknown scan 'XXXXXXXXXXX'" in proc.stderr
 
 
-def test_policy_random_without_a_run_is_an_error_not_a_random_walk(line_world_dirs):
+def test_policy_random_without_a_run_is_an_error_not_a_random_walk(corridor_world_files):
     """``random`` is the matched-rate gate of a run; without ``--run`` it must not mean the random walk."""
-    conn, r2r, feats = line_world_dirs
+    conn, r2r, feats = corridor_world_files
     proc = run_cli("eval", "--policy", "random", "--connectivity", conn, "--r2r", r2r, check=False)
     assert proc.returncode == 2 and "--run" in proc.stderr and "random-walk" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -145,11 +145,12 @@ def test_eval_stop_baseline_matches_the_standard_evaluator(connectivity_dir, r2r
         )
 
 
-def test_eval_random_walk_writes_trajectories_that_score_offline(tmp_path, line_world_dirs):
-    conn, r2r, feats = line_world_dirs
+def test_eval_random_walk_writes_trajectories_that_score_offline(tmp_path, corridor_world_files):
+    conn, r2r, feats = corridor_world_files
     flags = ["--connectivity", conn, "--r2r", r2r, "--features", feats, "--split", "val_unseen"]
     out = json.loads(run_cli("eval", "--policy", "random-walk", *flags, "--out", tmp_path, "--json").stdout)
-    assert out["episodes"] == 6 and 0.0 <= out["metrics"]["agent_0"]["SR"] <= 1.0
+    sr = out["metrics"]["agent_0"]["SR"]
+    assert out["episodes"] == 6 and sr * 6 == pytest.approx(round(sr * 6)) and 0 <= round(sr * 6) <= 6
     for agent in ("agent_0", "agent_1"):
         sub = tmp_path / f"val_unseen_{agent}.json"
         scores = json.loads(run_cli("score", *flags, "--submission", sub, "--agent", agent, "--json").stdout)
@@ -160,8 +161,8 @@ def test_eval_random_walk_writes_trajectories_that_score_offline(tmp_path, line_
     assert proc.returncode == 2 and "have no trajectory" in proc.stderr and "partial.json" in proc.stderr
 
 
-def test_unknown_policy_without_run_and_bad_world_flags(line_world_dirs):
-    conn, r2r, feats = line_world_dirs
+def test_unknown_policy_without_run_and_bad_world_flags(corridor_world_files):
+    conn, r2r, feats = corridor_world_files
     proc = run_cli(
         "eval", "--policy", "learned", "--connectivity", conn, "--r2r", r2r, "--features", feats, check=False
     )
@@ -170,10 +171,10 @@ def test_unknown_policy_without_run_and_bad_world_flags(line_world_dirs):
     assert proc.returncode == 2 and "cannot be combined" in proc.stderr
 
 
-def test_bench_rows_have_the_documented_fields(line_world_obj):
+def test_bench_rows_have_the_documented_fields(corridor_world):
     from coopvln_env.bench.env_bench import bench_world
 
-    rows = bench_world(line_world_obj, "line", seconds=0.02, batches=(1, 4))
+    rows = bench_world(corridor_world, "line", seconds=0.02, batches=(1, 4))
     assert {r["impl"] for r in rows} == {"naive", "parallel_env", "vector_core"}
     for r in rows:
         assert {"impl", "batch", "mode", "dtype", "agent_steps_per_s", "vs_naive", "vs_memcpy"} <= set(r)

@@ -29,10 +29,10 @@ steps_strategy = st.lists(
     seed=st.integers(0, 9),
 )
 def test_budget_never_exceeded_and_messages_arrive_exactly_when_sent(
-    line_world_obj, budget, steps, num_agents, seed
+    corridor_world, budget, steps, num_agents, seed
 ):
     env = CoopVLNParallelEnv(
-        line_world_obj, split="val_unseen", budget=budget, num_agents=num_agents, max_steps=12
+        corridor_world, split="val_unseen", budget=budget, num_agents=num_agents, max_steps=12
     )
     obs, _ = env.reset(seed=seed)
     space = env.observation_space("agent_0")
@@ -76,17 +76,17 @@ def test_budget_never_exceeded_and_messages_arrive_exactly_when_sent(
     seed=st.integers(0, 5),
     budget=st.integers(0, 3),
 )
-def test_vector_core_equals_parallel_env_step_for_step(line_world_obj, moves, seed, budget):
+def test_vector_core_equals_parallel_env_step_for_step(corridor_world, moves, seed, budget):
     """E episodes in the core == E ParallelEnvs on the same episodes (absorbing, so shapes match)."""
     e = 3
     core = VectorCoopVLN(
-        line_world_obj,
+        corridor_world,
         num_envs=e,
         config=EnvConfig(split="val_unseen", budget=budget, autoreset=False),
         seed=seed,
     )
     envs = [
-        CoopVLNParallelEnv(line_world_obj, split="val_unseen", budget=budget, absorbing=True)
+        CoopVLNParallelEnv(corridor_world, split="val_unseen", budget=budget, absorbing=True)
         for _ in range(e)
     ]
     idx = np.arange(e) % len(core.episodes)
@@ -123,11 +123,11 @@ def test_vector_core_equals_parallel_env_step_for_step(line_world_obj, moves, se
                     assert pinfo[a]["transmitted"] == bool(cinfo["transmitted"][i, j])
 
 
-def test_naive_reference_has_the_same_semantics(line_world_obj):
+def test_naive_reference_has_the_same_semantics(corridor_world):
     """The benchmark's naive env must compute what ours computes, or its speed means nothing."""
     cfg = EnvConfig(split="val_unseen", budget=2)
-    naive = NaiveCoopVLN(line_world_obj, cfg)
-    env = CoopVLNParallelEnv(line_world_obj, split="val_unseen", budget=2, absorbing=True)
+    naive = NaiveCoopVLN(corridor_world, cfg)
+    env = CoopVLNParallelEnv(corridor_world, split="val_unseen", budget=2, absorbing=True)
     rng = np.random.default_rng(1)
     for episode in range(6):
         nobs = naive.reset(seed=episode)

@@ -14,7 +14,7 @@ import pytest
 from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
 
 
-def test_torchrl_wrapper_specs_and_rollout(line_world_obj):
+def test_torchrl_wrapper_specs_and_rollout(corridor_world):
     pytest.importorskip("torchrl")
     from torchrl.envs.libs.pettingzoo import PettingZooWrapper
     from torchrl.envs.utils import check_env_specs
@@ -22,7 +22,7 @@ def test_torchrl_wrapper_specs_and_rollout(line_world_obj):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         env = PettingZooWrapper(
-            CoopVLNParallelEnv(line_world_obj, split="val_unseen", absorbing=True), use_mask=True, seed=0
+            CoopVLNParallelEnv(corridor_world, split="val_unseen", absorbing=True), use_mask=True, seed=0
         )
         check_env_specs(env)
         td = env.rollout(10)
@@ -30,9 +30,9 @@ def test_torchrl_wrapper_specs_and_rollout(line_world_obj):
     assert set(td["agent", "action"].keys()) == {"move", "send", "message"}
 
 
-def test_supersuit_vector_env_with_absorbing_agents(line_world_obj):
+def test_supersuit_vector_env_with_absorbing_agents(corridor_world):
     ss = pytest.importorskip("supersuit")
-    env = CoopVLNParallelEnv(line_world_obj, split="val_unseen", absorbing=True)
+    env = CoopVLNParallelEnv(corridor_world, split="val_unseen", absorbing=True)
     venv = ss.pettingzoo_env_to_vec_env_v1(env)
     obs, _ = venv.reset(seed=0)
     assert obs["candidates"].shape == (2, 15, 8)
@@ -46,10 +46,10 @@ def test_supersuit_vector_env_with_absorbing_agents(line_world_obj):
         assert rew.shape == (2,)
 
 
-def test_rllib_flattened_observations(line_world_obj):
+def test_rllib_flattened_observations(corridor_world):
     pytest.importorskip("ray.rllib")
     from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 
-    env = ParallelPettingZooEnv(CoopVLNParallelEnv(line_world_obj, split="val_unseen", absorbing=True))
+    env = ParallelPettingZooEnv(CoopVLNParallelEnv(corridor_world, split="val_unseen", absorbing=True))
     obs, _ = env.reset(seed=0)
     assert set(obs) == {"agent_0", "agent_1"}

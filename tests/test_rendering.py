@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pettingzoo.test import collect_render_results, render_test
+from pettingzoo.utils.conversions import parallel_to_aec
 
+from coopvln_env.errors import ConfigError
 from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
 
 
@@ -15,9 +18,9 @@ def _play(env):
         env.step({a: {"move": env.oracle.teacher_action(a), "send": 1, "message": msg} for a in env.agents})
 
 
-def test_rgb_array_plan(line_world_obj):
+def test_rgb_array_plan(corridor_world):
     pytest.importorskip("matplotlib")
-    env = CoopVLNParallelEnv(line_world_obj, split="val_unseen", render_mode="rgb_array")
+    env = CoopVLNParallelEnv(corridor_world, split="val_unseen", render_mode="rgb_array")
     env.reset(options={"episode_index": 0})
     before = env.render()
     _play(env)
@@ -28,9 +31,41 @@ def test_rgb_array_plan(line_world_obj):
     assert (31, 119, 180) in colours and (214, 39, 40) in colours  # agent_0 and agent_1 lines
 
 
-def test_ansi_summary_and_no_mode(line_world_obj):
-    env = CoopVLNParallelEnv(line_world_obj, split="val_unseen", render_mode="ansi", budget=2)
+def test_ansi_summary_and_no_mode(corridor_world):
+    env = CoopVLNParallelEnv(corridor_world, split="val_unseen", render_mode="ansi", budget=2)
     _play(env)
     text = env.render()
     assert "agent_0" in text and "sent 2/2 at steps [0, 1]" in text and "stopped" in text
-    assert CoopVLNParallelEnv(line_world_obj, split="val_unseen").render() is None
+    assert CoopVLNParallelEnv(corridor_world, split="val_unseen").render() is None
+
+
+def test_pettingzoo_render_harness(corridor_world):
+    """PettingZoo's render checks, per mode of ``metadata["render_modes"]``, on the AEC form.
+
+    ``render_test`` itself first builds the env with ``render_mode="human"``, which this env
+    refuses (it has no window: ``rgb_array`` and ``ansi`` only), so the modes are run through the
+    harness's ``collect_render_results`` with ``render_test``'s own checks written out.
+    """
+    pytest.importorskip("matplotlib")
+
+    def make(render_mode=None):
+        return parallel_to_aec(
+            CoopVLNParallelEnv(corridor_world, split="val_unseen", render_mode=render_mode)
+        )
+
+    with pytest.raises(ConfigError, match="render_mode='human'"):
+        render_test(make)
+    assert make().metadata["render_modes"] == ["rgb_array", "ansi"]
+    for mode in make().metadata["render_modes"]:
+        results = collect_render_results(make(mode))
+        assert len(results) == 5, mode
+        for res in results:
+            if mode == "rgb_array":
+                assert (
+                    isinstance(res, np.ndarray)
+                    and res.ndim == 3
+                    and res.shape[2] == 3
+                    and res.dtype == np.uint8
+                )
+            else:
+                assert isinstance(res, str) and "agent_0" in res

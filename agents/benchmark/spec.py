@@ -1,7 +1,7 @@
 """What a benchmark is: the grid axes, the pseudo-policies, cell keys and the settings file.
 
 A *cell* is one closed-loop (or open-loop) evaluation: protocol x split x policy x budget x
-seed. A policy name is a gate of :data:`agents.gating.GATE_NAMES`, optionally with one
+seed. A policy name is a registered gate (:func:`agents.gating.gate_names`), optionally with one
 modifier after a ``+``:
 
 - ``always+shuffled`` / ``always+noise``: the gate's messages replaced by a real message of an
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agents.gating import GATE_NAMES
+from agents.gating import gate_names
 from coopvln_env.errors import ConfigError, RunDirectoryError
 
 PROTOCOLS = ("closed-loop", "open-loop")
@@ -79,8 +79,8 @@ def parse_policy(name: str) -> PolicySpec:
             )
         return PolicySpec(name, "none", baseline_of=kind)
     gate, _, mod = name.partition("+")
-    if gate not in GATE_NAMES:
-        raise ConfigError(f"unknown policy {name!r}: {gate!r} is not a gate ({', '.join(GATE_NAMES)})")
+    if gate not in gate_names():  # read now: gates registered after import count too
+        raise ConfigError(f"unknown policy {name!r}: {gate!r} is not a gate ({', '.join(gate_names())})")
     if not mod:
         return PolicySpec(name, gate)
     if mod in MESSAGE_CONTROLS:
