@@ -174,6 +174,7 @@ def _check_options(policy: str, protocol: str, message_control: str | None) -> N
         raise ConfigError(f"the model-free baseline {policy!r} runs closed loop with no message control")
 
 
+# Over 80 lines only for its docstring (every argument documented); the body is ~30 lines.
 def evaluate_run(
     world,
     run_dir: str | Path,

@@ -190,6 +190,7 @@ def fit_epoch(
     return total / max(seen, 1)
 
 
+# Over 80 lines only for its signature and docstring; the body is ~45 lines.
 def train_gate(
     hidden: np.ndarray,
     budget_left: np.ndarray,
