@@ -29,6 +29,7 @@ still enforces the budget; only contents change.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from collections.abc import Mapping
@@ -252,7 +253,7 @@ class CoopAgent:
         dev = self.device
 
         def t(name: str, dtype: torch.dtype = torch.float32) -> Tensor:
-            return _as_tensor(obs[name]).to(device=dev, dtype=dtype)
+            return _as_tensor(obs[name], dev, dtype)
 
         if "view" in obs:
             view = t("view").reshape(b, -1)
@@ -262,8 +263,9 @@ class CoopAgent:
                 raise ConfigError(
                     "observations in obs_mode='indices' need CoopAgent(feature_table=core.feature_table)"
                 )
-            view = self.feature_table[t("view_row", torch.long).reshape(b)]
-            cand = self.feature_table[t("candidate_rows", torch.long).reshape(b, -1)]
+            # Rows are gathered in the table's storage dtype (float16 stays float16) and cast per batch.
+            view = self.feature_table[t("view_row", torch.long).reshape(b)].to(torch.float32)
+            cand = self.feature_table[t("candidate_rows", torch.long).reshape(b, -1)].to(torch.float32)
         k = cand.shape[1]
         message_from = np.asarray(obs["message_from"])
         arrived = torch.as_tensor(message_from.reshape(b, -1).any(axis=1)).to(dev)
@@ -307,8 +309,13 @@ class CoopAgent:
         self._env_step[envs] = 0
 
     # ------------------------------------------------------------ one step
-    def forward(self, obs: Mapping[str, np.ndarray]) -> StepResult:
-        """Run the backbone on a batched observation (E, N, ...); gradients follow torch's mode."""
+    def forward(self, obs: Mapping[str, np.ndarray], message: Tensor | None = None) -> StepResult:
+        """Run the backbone on a batched observation (E, N, ...); gradients follow torch's mode.
+
+        ``message`` (B, M) replaces the observation's message contents (not whether one arrived,
+        which stays the env's ``message_from``): the training rollout passes the senders' own
+        tensors there, so that messages carry gradient (``TrainConfig.message_grad``).
+        """
         mm = np.asarray(obs["move_mask"])
         e, n = mm.shape[:2]
         if self._shape != (e, n):
@@ -317,6 +324,8 @@ class CoopAgent:
         b = e * n
         t0 = time.perf_counter()
         inputs = self._to_inputs(obs, b)
+        if message is not None:
+            inputs = dataclasses.replace(inputs, message=message)
         self.input_seconds += time.perf_counter() - t0
         out = self.backbone.step(inputs, self._state, self._memory)
         can_move = mm[..., :-1].any(axis=-1)
@@ -426,7 +435,7 @@ class CoopAgent:
     def messages(self, result: StepResult, sends: np.ndarray) -> np.ndarray:
         """(E, N, M) message contents: the contexts c(t), or the control's replacements."""
         e, n = self._shape
-        msg = result.output.context.detach().cpu().numpy().reshape(e, n, -1).astype(np.float32)
+        msg = result.output.outgoing.detach().cpu().numpy().reshape(e, n, -1).astype(np.float32)
         if self.control is None:
             return msg
         active = result.active.cpu().numpy().reshape(e, n)
@@ -556,20 +565,26 @@ class MessageControl:
 
 
 def shared_rows(table: np.ndarray, device: torch.device) -> Tensor:
-    """The env's read-only feature table as a tensor, without a copy on the CPU.
+    """The env's read-only feature table as a tensor in its own dtype, without a copy on the CPU.
 
-    The agent only gathers rows from it; torch's warning about a non-writable array is
-    therefore moot, and copying would double the features' memory.
+    The agent only gathers rows from it and casts the gathered rows to float32 per batch, so a
+    float16 (or memory-mapped) table is never widened or copied whole; torch's warning about a
+    non-writable array is therefore moot.
     """
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
-        return torch.as_tensor(np.asarray(table, dtype=np.float32)).to(device)
+        return torch.as_tensor(np.asarray(table)).to(device)
 
 
-def _as_tensor(x: Any) -> Tensor:
-    """A tensor view of an array (copied only when read-only, which torch cannot share)."""
-    a = np.asarray(x)
-    return torch.from_numpy(a if a.flags.writeable else a.copy())
+def _as_tensor(x: Any, device: torch.device, dtype: torch.dtype) -> Tensor:
+    """A tensor copy of an observation array.
+
+    A copy, never a view: the core refills its observation arrays at every step, and autograd
+    keeps the inputs of a step until the backward pass of the whole rollout.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return torch.from_numpy(np.asarray(x)).to(device=device, dtype=dtype, copy=True)
 
 
 def detach_state(state: RecurrentState) -> RecurrentState:

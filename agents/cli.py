@@ -4,14 +4,19 @@
     coopvln eval         [world flags] --policy NAME [--run RUN_DIR] [--split S] [--budget B] [--json]
                          (NAME without --run: stop | random-walk; with --run: a gate, or all)
     coopvln train        [world flags] [--budget B] [--seed S] [--out RUN_DIR] [--phases 1,2,3] [--quick]
+                         [--threads N] [--gate learned|reinforce] [--gate-loss balanced|plain]
+    coopvln benchmark    [world flags] --policies P,.. --budgets B,.. --seeds S-S --splits S,.. --out DIR
+                         [--workers N | --ray [ADDRESS]] [--threads N] [--protocol closed-loop|open-loop]
+    coopvln reproduce    [world flags] [--quick] [--out DIR] [--seeds S-S] [--workers N | --ray [ADDRESS]]
     coopvln score        [world flags] --submission FILE [--split S] [--agent agent_k]
     coopvln bench env    [--json] [--quick] [--connectivity DIR --r2r DIR]
 
-World flags, taken by ``data stats``, ``eval``, ``train`` and ``score`` (``data stats`` without the
-feature flags): ``--world procedural|r2r``, ``--world-seed N``, ``--connectivity DIR``, ``--r2r DIR``,
+World flags, taken by ``data stats``, ``eval``, ``train``, ``score``, ``benchmark`` and ``reproduce``
+(``data stats`` without the feature flags): ``--world procedural|r2r``, ``--world-seed N``, ``--connectivity DIR``, ``--r2r DIR``,
 ``--features geometric|FILE``, ``--feature-dtype``; ``coopvln_env.worlds.world_kind`` checks them.
 ``bench env`` takes only ``--connectivity``/``--r2r`` (default: under ``$COOPVLN_DATA``).
-torch is imported only by the commands that need a model (``train``, ``eval --run``).
+torch is imported only by the commands that need a model (``train``, ``eval --run``, ``benchmark``,
+``reproduce``).
 
 Errors of ``coopvln_env.errors.CoopVLNError`` (bad input) print one line and exit 2, as argparse
 usage errors do; anything else is a bug and shows its traceback (exit 1).
@@ -22,12 +27,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
 from coopvln_env.errors import CoopVLNError
 
-MODEL_FREE = ("stop", "random-walk")
 """Policies ``eval`` runs without ``--run``: never move, or the uniform random walk."""
 
 
@@ -81,6 +86,57 @@ def _budget(value: str) -> int | None:
     return b
 
 
+def _threads(value: str) -> int:
+    n = int(value)
+    if n < 1:
+        raise argparse.ArgumentTypeError("threads must be >= 1")
+    return n
+
+
+def _check_out_dir(path: str | None, flag: str) -> None:
+    """An output directory flag must name a directory or nothing yet (checked before any work)."""
+    if path is None or not os.path.lexists(path):
+        return
+    try:
+        is_dir = Path(path).stat() and Path(path).is_dir()
+    except OSError as exc:  # a symlink loop, a dangling link
+        raise CoopVLNError(f"{flag} {path}: {exc.strerror or exc}") from None
+    if not is_dir:
+        raise CoopVLNError(f"{flag} {path} is an existing file, not a directory")
+
+
+def _check_in_dir(path: str | None, flag: str) -> None:
+    """An input directory flag given explicitly must be a directory (not silently skipped)."""
+    if path is not None and not Path(path).is_dir():
+        raise CoopVLNError(f"{flag} {path} is not a directory")
+
+
+def _check_device(name: str) -> None:
+    """A torch device that exists here: ``cuda`` without CUDA is a one-line error, not an assert."""
+    import torch
+
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError, ValueError) as exc:
+        raise CoopVLNError(f"--device {name!r} is not a torch device ({exc})") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise CoopVLNError(f"--device {name}: CUDA is not available on this machine; use --device cpu")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise CoopVLNError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    if device.type not in ("cpu", "cuda"):
+        raise CoopVLNError(f"--device {name}: only cpu and cuda devices are supported")
+
+
+def _check_run_world(args) -> None:
+    """On resume, the world flags against the run's ``world.json``, before any world is generated."""
+    from agents.training.checkpoint import check_world_flags
+    from coopvln_env.worlds import procedural_world_name, world_kind
+
+    kind = world_kind(args.world, args.connectivity, args.r2r)
+    name = procedural_world_name(args.world_seed) if kind == "procedural" else kind
+    check_world_flags(args.out, name, args.feature_dtype)
+
+
 def _emit(obj, as_json: bool, text: str) -> None:
     print(json.dumps(obj) if as_json else text)
 
@@ -128,12 +184,15 @@ def _eval_model_free(args) -> int:
             "--policy random is the trained run's random gate (sends at the learned gate's rate): "
             "pass --run RUN_DIR, or use --policy random-walk for the model-free random walk"
         )
-    if args.policy not in MODEL_FREE:
+    from coopvln_env.closed_loop import MODEL_FREE_POLICIES
+
+    if args.policy not in MODEL_FREE_POLICIES:
         raise CoopVLNError(
-            f"--policy {args.policy} needs a trained model: pass --run RUN_DIR (model-free policies: {MODEL_FREE})"
+            f"--policy {args.policy} needs a trained model: pass --run RUN_DIR (model-free policies: {tuple(MODEL_FREE_POLICIES)})"
         )
     from coopvln_env.closed_loop import RandomWalkPolicy, StopPolicy, evaluate_policy, write_trajectories
 
+    _check_out_dir(args.out, "--out")
     world = _load_world(args, splits=None)
     policy = StopPolicy() if args.policy == "stop" else RandomWalkPolicy(args.seed)
     res = evaluate_policy(
@@ -143,7 +202,7 @@ def _eval_model_free(args) -> int:
         budget=args.budget,
         num_envs=args.num_envs,
         seed=args.seed,
-        num_agents=args.num_agents,
+        num_agents=2 if args.num_agents is None else args.num_agents,
     )
     if args.out:
         write_trajectories(res, world, args.out)
@@ -156,15 +215,21 @@ def _eval_run(args) -> int:
     """``eval --run``: a trained run with one gating policy, or every gate as a table."""
     from agents.evaluation import evaluate_run, policy_names
     from agents.gating import gate_names
+    from agents.training import TrainConfig
 
     if args.policy != "all" and args.policy not in policy_names():
         raise CoopVLNError(f"unknown policy {args.policy!r}; choose one of {list(policy_names())} or 'all'")
+    run_config = TrainConfig.load(Path(args.run) / "config.json")  # a named error before any world work
+    if args.num_agents is not None and args.num_agents != run_config.num_agents:
+        raise CoopVLNError(
+            f"--num-agents {args.num_agents}: run {args.run} was trained with {run_config.num_agents} agents"
+        )
+    _check_out_dir(args.out, "--out")
+    _check_device(args.device)
     world = _load_world(args, splits=None)
     if args.policy == "all":
         # Every heuristic gate, plus the trained gate this run has (hindsight MLP or REINFORCE head).
-        from agents.training import TrainConfig
-
-        trained = TrainConfig.load(Path(args.run) / "config.json").gate_kind
+        trained = run_config.gate_kind
         names = [g for g in gate_names() if g not in ("learned", "reinforce") or g == trained]
     else:
         names = [args.policy]
@@ -183,6 +248,7 @@ def _eval_run(args) -> int:
             seed=args.seed,
             out_dir=out_dir,
             device=args.device,
+            threads=args.threads if args.threads is not None else default_threads(),
         )
     if args.policy != "all":
         out = results[args.policy]
@@ -233,12 +299,16 @@ def cmd_train(args) -> int:
         phases = (0,)
     if not phases or any(p not in (1, 2, 3) for p in phases):
         raise CoopVLNError(f"--phases takes a comma list of 1, 2, 3; got {args.phases!r}")
+    _check_out_dir(args.out, "--out")
+    _check_device(args.device)
+    _check_run_world(args)
     world = _load_world(args, splits=None)
     cfg = TrainConfig.quick() if args.quick else TrainConfig()
     changes = {"budget": args.budget, "seed": args.seed, "gate_kind": args.gate, "device": args.device}
     for flag in ("phase1_mode", "student_action", "threads", "gate_loss"):
         if getattr(args, flag) is not None:
             changes[flag] = getattr(args, flag)
+    changes.update(variant_changes(args, cfg))
     cfg = dataclasses.replace(cfg, **changes)
     run_dir = train(world, cfg, args.out, phases=phases)
     print(f"run directory: {run_dir}")
@@ -263,11 +333,57 @@ def cmd_score(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------- data
+def cmd_data_convert_features(args) -> int:
+    """``data convert-features``: any feature file to the memory-mapped ``.npy`` format."""
+    from coopvln_env.features import convert_features
+    from coopvln_env.features.npy import keys_path
+
+    table = convert_features(args.src, args.out, dtype=args.dtype)
+    out = {
+        "out": str(args.out),
+        "keys": str(keys_path(args.out)),
+        "rows": len(table),
+        "dim": table.dim,
+        "dtype": table.dtype.name,
+        "bytes": table.nbytes,
+    }
+    _emit(
+        out,
+        args.json,
+        f"wrote {out['out']} ({out['rows']} viewpoints x 36 x {out['dim']} {out['dtype']}, "
+        f"{out['bytes'] / 2**20:,.1f} MiB) and {out['keys']}",
+    )
+    return 0
+
+
+def default_threads(workers: int = 1) -> int:
+    """Torch threads per worker that fit the cores: cores // workers, at least 1."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def quiet_omp_wait() -> None:
+    """Make OpenMP threads sleep, not spin, while they wait (unless the user chose a policy).
+
+    libgomp's default spin-wait made ``train --quick`` with 2 threads on a busy 2-core host take
+    20 minutes instead of 1; it must be set before torch (and its OpenMP runtime) starts.
+    """
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
 # ----------------------------------------------------------------------- bench
 def cmd_bench_env(args) -> int:
     from coopvln_env.bench.env_bench import format_rows, run_env_bench
 
-    rows = run_env_bench(quick=args.quick, connectivity_dir=args.connectivity, r2r_dir=args.r2r)
+    _check_in_dir(args.connectivity, "--connectivity")
+    _check_in_dir(args.r2r, "--r2r")
+    rows = run_env_bench(
+        quick=args.quick,
+        connectivity_dir=args.connectivity,
+        r2r_dir=args.r2r,
+        real_widths=args.real_widths,
+        memory=args.memory,
+    )
     _emit(rows, args.json, format_rows(rows))
     return 0
 
@@ -282,6 +398,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_world_flags(st, features=False)
     st.add_argument("--json", action="store_true", help="print one JSON object")
     st.set_defaults(func=cmd_data_stats)
+    cf = data.add_parser(
+        "convert-features", help="write a feature file as a memory-mapped .npy (+ .keys.txt) for fast loads"
+    )
+    cf.add_argument("src", metavar="SRC", help="a .tsv (EnvDrop), .h5/.hdf5 (HAMT/DUET) or .npz feature file")
+    cf.add_argument(
+        "--out", required=True, metavar="FEATS.npy", help="the .npy to write (its key index beside it)"
+    )
+    cf.add_argument("--dtype", choices=("float32", "float16"), default="float32", help="storage dtype")
+    cf.add_argument("--json", action="store_true", help="print one JSON object")
+    cf.set_defaults(func=cmd_data_convert_features)
 
     _add_eval_parser(sub)
 
@@ -330,6 +456,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="phase-2 gate BCE: class-balanced (default) or the paper's plain BCE (ablation)",
     )
+    _add_variant_flags(tr)
     tr.set_defaults(func=cmd_train)
 
     _add_score_parser(sub)
@@ -338,6 +465,67 @@ def build_parser() -> argparse.ArgumentParser:
 
     register_benchmark(sub)
     return p
+
+
+VARIANT_FLAGS = ("instruction_access", "finished_can_send", "phase1_messages", "label_rule", "message_grad")
+"""TrainConfig fields of the communication variants (docs/variants.md) that ``train`` sets."""
+
+
+def variant_changes(args, cfg) -> dict:
+    """TrainConfig changes the variant flags ask for (``train`` and ``benchmark``).
+
+    A variant other than ``all`` turns phase-1 messages on unless ``--phase1-messages`` says
+    otherwise: a guided agent must learn to read messages before phase 2.
+    """
+    changes = {f: getattr(args, f) for f in VARIANT_FLAGS if getattr(args, f) is not None}
+    if changes.get("instruction_access", "all") != "all" and args.phase1_messages is None:
+        changes["phase1_messages"] = "always"
+    if args.message_head:
+        changes["model"] = cfg.model.replace(message_head=True)
+    return changes
+
+
+def _add_variant_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("variants (docs/variants.md)")
+    g.add_argument(
+        "--instruction-access",
+        choices=("all", "leader", "split"),
+        default=None,
+        help="who observes the instruction: all (the paper), leader (agent_0 only) or split",
+    )
+    g.add_argument(
+        "--finished-can-send",
+        action="store_const",
+        const=True,
+        default=None,
+        help="a stopped agent may keep transmitting within its budget",
+    )
+    g.add_argument(
+        "--phase1-messages",
+        choices=("off", "always", "random"),
+        default=None,
+        help="messages in phase 1 (default off; always when --instruction-access is not all)",
+    )
+    g.add_argument(
+        "--label-rule",
+        choices=("paper", "sender"),
+        default=None,
+        help="phase-2 hindsight label: the paper's (wrong receiver) or the sender-side rule",
+    )
+    g.add_argument(
+        "--message-grad",
+        action="store_const",
+        const=True,
+        default=None,
+        help="messages carry gradient from the receiver's loss to the sender in training",
+    )
+    g.add_argument(
+        "--message-head",
+        action="store_const",
+        const=True,
+        default=None,
+        help="broadcast a learned message (pooled instruction and context) instead of the context",
+    )
 
 
 def _add_eval_parser(sub) -> None:
@@ -359,13 +547,22 @@ def _add_eval_parser(sub) -> None:
     ev.add_argument(
         "--budget", type=_budget, default=3, help="transmissions per agent per episode; 'none' for unlimited"
     )
-    ev.add_argument("--num-agents", type=int, default=2)
+    ev.add_argument(
+        "--num-agents", type=int, default=None, help="agents per episode (default 2; with --run: the run's)"
+    )
     ev.add_argument("--num-envs", type=int, default=64, help="episodes stepped together")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument(
         "--out", default=None, metavar="DIR", help="write per-agent trajectories in the R2R submission format"
     )
     ev.add_argument("--device", default="cpu", help="torch device for --run models, e.g. cpu or cuda")
+    ev.add_argument(
+        "--threads",
+        type=_threads,
+        default=None,
+        metavar="N",
+        help="torch CPU threads for --run models (default: the cores)",
+    )
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     ev.set_defaults(func=cmd_eval)
 
@@ -387,6 +584,16 @@ def _add_bench_parser(sub) -> None:
     be.add_argument("--json", action="store_true", help="print a JSON list of rows")
     be.add_argument("--quick", action="store_true", help="fewer steps per row (smoke test)")
     be.add_argument(
+        "--real-widths",
+        action="store_true",
+        help="add rows at D = 512, 768, 2048 (synthetic tables on the real graph; ~4 GB of RAM)",
+    )
+    be.add_argument(
+        "--memory",
+        action="store_true",
+        help="add peak-RSS rows: a world, its cores, a training process (subprocesses; minutes)",
+    )
+    be.add_argument(
         "--connectivity",
         default=None,
         metavar="DIR",
@@ -399,6 +606,7 @@ def _add_bench_parser(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    quiet_omp_wait()  # before any command imports torch
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
@@ -412,9 +620,10 @@ def main(argv: list[str] | None = None) -> int:
             logging.exception("coopvln failed")
         print(f"coopvln: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("coopvln: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        # Training stops on SIGTERM/SIGINT after saving, and says where (TrainingInterrupted).
+        print(f"coopvln: interrupted: {e}" if str(e) else "coopvln: interrupted", file=sys.stderr)
+        return 128 + getattr(e, "signum", 2)
 
 
 if __name__ == "__main__":

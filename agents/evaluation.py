@@ -193,8 +193,11 @@ def evaluate_run(
     rate: float | None = None,
     threshold: float | None = None,
     out_dir: str | Path | None = None,
+    threads: int | None = None,
 ) -> dict[str, Any]:
     """Evaluate a trained run with gate ``policy`` at ``budget`` on every episode of ``split``.
+
+    ``threads``: torch CPU threads while evaluating (None: the run's ``TrainConfig.threads``).
 
     Args:
         world: the loaded World the run was trained on.
@@ -234,13 +237,16 @@ def evaluate_run(
         "num_agents": config.num_agents,
         "max_steps": config.max_steps,
         "msg_dim": config.model.context_dim,
+        # The run's variant: an env other than the one it was trained in would be another task.
+        "instruction_access": config.instruction_access,
+        "finished_can_send": config.finished_can_send,
     }
     common = dict(split=split, budget=budget, num_envs=num_envs, seed=seed, max_episodes=max_episodes)
     if policy in MODEL_FREE:
         out = _evaluate_model_free(world, policy, env_options, **common)
     else:
         old = torch.get_num_threads()
-        torch.set_num_threads(config.threads)
+        torch.set_num_threads(config.threads if threads is None else threads)
         try:
             run = load_run(run_dir, world, device=device)
             if protocol == "open-loop" and policy == "random" and rate is None:

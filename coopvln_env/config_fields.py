@@ -7,8 +7,11 @@ typo in a sweep never silently trains the default.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
+
+import numpy as np
 
 from coopvln_env.errors import ConfigError
 
@@ -54,3 +57,36 @@ def dataclass_from_mapping(
         if isinstance(values.get(name), Mapping):
             values[name] = build(values[name])
     return cls(**values)
+
+
+# ----------------------------------------------------------------------------- exact types
+# Strict where a wrong type would be misread (``"false"`` is truthy, ``1.7`` truncates to 1, a
+# bool is an int to Python), lenient where the value is exact: numpy integers and bools, which
+# numpy-based sweeps pass, become the Python values, so configs still compare and serialise.
+
+
+def exact_int(value: object, what: str, low: int | None = None) -> int:
+    """``value`` as a Python int (numpy integers accepted); ConfigError for bools, floats, strings."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f"{what} must be an integer, got {value!r} ({type(value).__name__})")
+    value = int(value)
+    if low is not None and value < low:
+        raise ConfigError(f"{what} must be >= {low}, got {value}")
+    return value
+
+
+def exact_bool(value: object, what: str) -> bool:
+    """``value`` as a Python bool (numpy bools accepted); ConfigError for strings, numbers, None."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ConfigError(f"{what} must be True or False, got {value!r} ({type(value).__name__})")
+    return bool(value)
+
+
+def finite_float(value: object, what: str) -> float:
+    """``value`` as a finite Python float; ConfigError for NaN, inf, bools, strings, None."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigError(f"{what} must be a number, got {value!r} ({type(value).__name__})")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"{what} must be finite, got {value}")
+    return value

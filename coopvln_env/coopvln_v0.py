@@ -1,11 +1,54 @@
 """coopvln-v0: bandwidth-constrained cooperative VLN on the Matterport3D navigation graph.
 
-Entry points, PettingZoo style: ``parallel_env(**options)`` (a ParallelEnv), ``env(**options)``
-(the AEC form through ``parallel_to_aec``) and ``raw_env`` (the ParallelEnv class).
+N agents (default 2) follow one R2R instruction on a navigation graph; each may broadcast at
+most B messages per episode (default 3), and the env enforces the budget.
+
+Import::
+
+    from coopvln_env import coopvln_v0
+    env = coopvln_v0.parallel_env(budget=3)   # ParallelEnv; coopvln_v0.env(...) is the AEC form
+
+| | |
+|---|---|
+| Actions | Discrete parts in a Dict |
+| Parallel API | yes |
+| Manual control | no |
+| Agents | ``agents = ["agent_0", "agent_1"]`` (``num_agents=N``: ``agent_0 .. agent_{N-1}``) |
+| Action shape | ``Dict(move=Discrete(K+1), send=Discrete(2)[, message=Box(M,)])`` |
+| Action values | move 0..K-1: a candidate neighbour, K: STOP; send 0/1; message float32 (M,) |
+| Observation shape | ``Dict`` of Boxes (below) |
+| Observation values | features float32; masks int8 0/1; token ids int64 |
+
+Actions: ``move`` indexes the K=15 padded candidate slots in R2R candidate order, K is STOP (it
+ends the agent: removed from ``env.agents`` unless ``absorbing=True``). A padded slot is a no-op
+(``infos[agent]["illegal_move"]``) or an error with ``illegal_move="raise"``. ``send=1`` spends one
+transmission; with none left it transmits nothing (``infos[agent]["send_blocked"]``). ``message``
+(M=``msg_dim``, 512) exists only with ``message_source="action"``; with ``"observation"`` the env
+sends the sender's current view feature instead (M = D, the feature width).
+
+Observations (per agent; D feature width, A=4 angle width, L=80 instruction length):
+``view`` (D,), ``candidates`` (K, D), ``candidate_angles`` (K, A), ``move_mask`` (K+1,) int8,
+``send_mask`` (2,) int8, ``instruction`` (L,) int64, ``instruction_mask`` (L,) int8, ``message`` (M,)
+(the mean of the partners' messages received this step), ``message_from`` (N-1,) int8,
+``budget_left`` (1,), ``step_fraction`` (1,); with ``include_panorama=True`` also ``panorama``
+(36, D) and ``panorama_angles`` (36, A); ``obs_mode="indices"`` replaces the feature arrays by
+int64 rows of ``env.feature_table``. No goal, path or distance is observed (``env.oracle`` is the
+teacher). Rewards: metres of geodesic progress per step, +2 / -2 at STOP within / beyond 3 m.
+Truncation after ``max_steps`` (20) moves.
+
+Arguments (all keyword; unknown keys are a ConfigError): world flags ``world`` ("procedural" |
+"r2r"), ``world_seed``, ``connectivity_dir``, ``r2r_dir``, ``features``, or ``world_obj``; and
+every ``EnvConfig`` field: ``split``, ``num_agents``, ``budget``, ``max_steps``, ``max_candidates``,
+``msg_dim``, ``message_source``, ``obs_mode``, ``include_panorama``, ``angle_feat_size``,
+``instruction_len``, ``rewards``, ``illegal_move``, ``absorbing``, ``episode_order``,
+``feature_dtype``; ``render_mode`` ("rgb_array" | "ansi"). See docs/environment.md.
+
+Trainers (RLlib, TorchRL, BenchMARL, SuperSuit + SB3): ``coopvln_env.integrations`` and
+docs/integrations.md.
 
 Version History
 ---------------
-- v0: first release. Observations, actions, rewards and termination as in docs/environment.md.
+- v0: first release. Observations, actions, rewards and termination as above.
   Any change to them bumps the version.
 """
 

@@ -671,10 +671,29 @@ def score_submission_by_episode(
         ref = viewpoint_indices(
             ep.path, graph.index, path=src, item=f"{instr_id} (scan {ep.scan}) reference path"
         )
+        _check_walkable(pred, graph, src, instr_id)
         results[instr_id] = episode_metrics(
             pred, ref, np.asarray(graph.distances), spl_form=spl_form, radius=radius
         )
     return results
+
+
+def _check_walkable(pred: Sequence[int], graph: DistanceGraph, src: object, instr_id: str) -> None:
+    """Each move of a trajectory must follow an edge: a teleport would be scored as a short walk.
+
+    Graphs that do not expose their edges (``neighbours_of``, as ``NavGraph`` does) are not checked.
+    """
+    neighbours_of = getattr(graph, "neighbours_of", None)
+    if neighbours_of is None:
+        return
+    for a, b in zip(pred, pred[1:]):
+        if a != b and b not in neighbours_of(a):
+            ids = getattr(graph, "viewpoints", None) or [str(i) for i in range(max(a, b) + 1)]
+            raise DataError(
+                f"trajectory jumps from {ids[a]} to {ids[b]}, which are not adjacent",
+                path=src,
+                item=instr_id,
+            )
 
 
 def _predicted_paths(

@@ -12,7 +12,8 @@ from collections.abc import Mapping
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from coopvln_env.core.actions import require_fields
+from coopvln_env.config_fields import exact_int
+from coopvln_env.core.actions import check_options, require_fields
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.errors import ActionError, ConfigError, UnknownAgentError
@@ -51,6 +52,7 @@ class CoopVLNParallelEnv(ParallelEnv):
         self.config = cfg
         self.render_mode = render_mode
         self.core = VectorCoopVLN(world_obj, num_envs=1, config=cfg)
+        self.core.reuse_observations = False  # PettingZoo callers own (and may keep) their observations
         self.possible_agents = list(self.core.agents)
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
@@ -88,14 +90,14 @@ class CoopVLNParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start an episode: drawn from the seeded generator, or chosen with
         ``options={"episode_index": i}`` or ``options={"instr_id": "4332_1"}``."""
-        options = dict(options or {})
+        options = check_options(options)
         if "instr_id" in options:
             iid = options.pop("instr_id")
-            if iid not in self._instr_index:
+            if not isinstance(iid, str) or iid not in self._instr_index:
                 raise ConfigError(f"unknown instr_id {iid!r} in split {self.config.split!r}")
             options["episode_indices"] = [self._instr_index[iid]]
         elif "episode_index" in options:
-            options["episode_indices"] = [int(options.pop("episode_index"))]
+            options["episode_indices"] = [exact_int(options.pop("episode_index"), "episode_index")]
         obs, info = self.core.reset(seed=seed, options=options)
         self.agents = list(self.possible_agents)
         self._done[:] = False
@@ -184,9 +186,11 @@ class CoopVLNParallelEnv(ParallelEnv):
     def _batch_actions(self, actions: Mapping[str, Mapping]) -> dict[str, np.ndarray]:
         """Per-agent action dicts as the core's (1, N) batch; the core's ``step`` checks the values.
 
-        Finished agents get the idle action; PettingZoo lets callers pass actions for them anyway.
+        A finished agent without an action (or with None) gets the idle action; one given for it is
+        checked like any other (the core checks every agent's action too), then ignored by the core.
         """
-        live = set(self.agents)
+        if not isinstance(actions, Mapping):
+            raise ActionError(f"actions must be a dict of agent id -> action, got {type(actions).__name__}")
         for a in self.agents:
             if a not in actions:
                 raise ActionError(f"no action for live agent {a}")
@@ -194,9 +198,9 @@ class CoopVLNParallelEnv(ParallelEnv):
         for a, act in actions.items():
             if a not in self._index:
                 raise ActionError(f"action for unknown agent {a!r}; agents are {self.possible_agents}")
-            if a in live:
+            if act is not None or a in self.agents:
                 require_fields(act, checker.fields, f"{a}: action")
-        rows = [actions[a] if a in live else self._idle_action for a in self.possible_agents]
+        rows = [self._idle_action if actions.get(a) is None else actions[a] for a in self.possible_agents]
         return {f: checker.stack(f, [row[f] for row in rows]) for f in checker.fields}
 
     # ----------------------------------------------------------- extras

@@ -17,6 +17,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from coopvln_env.config_fields import exact_int
 from coopvln_env.data.episodes import (
     Episode,
     episodes_from_items,
@@ -24,7 +25,7 @@ from coopvln_env.data.episodes import (
     read_r2r_items,
     validate_item_on_graphs,
 )
-from coopvln_env.data.tokenizer import Vocab
+from coopvln_env.data.tokenizer import Vocab, tokenize
 from coopvln_env.errors import ConfigError
 from coopvln_env.features import FeatureTable, load_features
 from coopvln_env.graph.navgraph import NavGraph, load_connectivity_dir
@@ -79,6 +80,11 @@ class World:
     def viewpoint_of(self, global_node: int) -> tuple[str, str]:
         """(scan, viewpoint) of a global node id."""
         return self.scans[int(self.scan_of_node[global_node])], self.viewpoint_names[global_node]
+
+
+def procedural_world_name(seed: int) -> str:
+    """``World.name`` of the procedural world of ``seed`` (known before it is generated)."""
+    return f"procedural(seed={seed})"
 
 
 def world_kind(
@@ -146,7 +152,7 @@ def load_world(
         root = ensure_procedural_world(cfg)
         connectivity_dir, r2r_dir = root / "connectivity", root / "r2r"
         default_features: str | Path = root / "features" / "procedural_features.npz"
-        name = f"procedural(seed={cfg.seed})"
+        name = procedural_world_name(cfg.seed)
     else:
         default_features = "geometric"
         name = "r2r"
@@ -165,13 +171,14 @@ def load_world(
         episodes[s] = episodes_from_items(items, s)
 
     vocab = None
+    tokens: dict[str, list[str]] = {}  # instruction -> tokens, shared with the episode tables
     if "train" in split_files:
         train = (
             episodes["train"]
             if "train" in episodes
             else episodes_from_items(read_r2r_items(split_files["train"]), "train")
         )
-        vocab = Vocab.build([e.instruction for e in train])
+        vocab = Vocab.build_from_tokens(_tokenized(tokens, [e.instruction for e in train]))
     else:
         logger.warning("%s has no R2R_train.json: no vocabulary can be built", r2r_dir)
 
@@ -180,7 +187,7 @@ def load_world(
     table = load_features(
         spec, _feature_keys(graphs, used), connectivity_dir=connectivity_dir, dtype=feature_dtype
     )
-    return World(
+    loaded = World(
         name=name,
         graphs=graphs,
         splits=episodes,
@@ -192,6 +199,25 @@ def load_world(
             "features": str(features or default_features),
         },
     )
+    derived_table(loaded, "instruction_tokens", lambda: tokens)
+    return loaded
+
+
+def _tokenized(cache: dict[str, list[str]], texts: list[str]) -> list[list[str]]:
+    """:func:`tokenize` of each text, each distinct text split once and kept in ``cache``."""
+    out = []
+    for text in texts:
+        toks = cache.get(text)
+        if toks is None:
+            toks = cache[text] = tokenize(text)
+        out.append(toks)
+    return out
+
+
+def instruction_tokens(world: World, texts: list[str]) -> list[list[str]]:
+    """The tokens of ``texts``, split once per world: the vocabulary build's tokenization, reused
+    by every core's episode tables (R2R start-up spent half its time tokenizing twice)."""
+    return _tokenized(derived_table(world, "instruction_tokens", dict), texts)
 
 
 @functools.lru_cache(maxsize=4)
@@ -222,7 +248,7 @@ def world_from_flags(feature_dtype: str = "float32", **flags) -> World:
         paths["features"] = str(Path(paths["features"]).resolve())
     return _cached_world(
         paths.get("world"),
-        int(paths.get("world_seed", 0)),
+        exact_int(paths.get("world_seed", 0), "world_seed", low=0),
         paths.get("connectivity_dir"),
         paths.get("r2r_dir"),
         paths.get("features"),

@@ -148,7 +148,10 @@ def test_interrupted_run_resumes_to_the_same_weights(tiny_world, tmp_path, monke
     for name, value in ref_state.items():
         assert torch.allclose(value.float(), state[name].float(), atol=1e-6), name
     updates = [r["update"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl") if "loss" in r]
-    assert updates == [1, 2, 3, 3, 4, 5]  # update 3 logged before the interruption, again after
+    # Update 3 was logged before the interruption and re-done after it: logged once (issue 12).
+    assert updates == [1, 2, 3, 4, 5]
+    losses = [r["loss"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl") if "loss" in r]
+    assert losses == [r["loss"] for r in read_metrics(reference / "metrics.jsonl") if "loss" in r]
 
     # Later phases start from the saved phase 1.
     train(tiny_world, cfg, tmp_path / "run", phases=(2, 3))

@@ -53,3 +53,197 @@ def test_rllib_flattened_observations(corridor_world):
     env = ParallelPettingZooEnv(CoopVLNParallelEnv(corridor_world, split="val_unseen", absorbing=True))
     obs, _ = env.reset(seed=0)
     assert set(obs) == {"agent_0", "agent_1"}
+
+
+# ----------------------------------------------------------------- coopvln_env.integrations
+# Each trainer trains for real (at least one optimisation step), the loss moves, and no illegal
+# move (padded slot, send without budget) is chosen; each fix is tested against its failure.
+
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+
+from coopvln_env.integrations import FlatDiscreteParallelEnv, count_illegal, flat_discrete_env  # noqa: E402
+
+
+def _first_legal_move(obs: dict) -> int:
+    return int(np.flatnonzero(obs["move_mask"][:-1])[0])
+
+
+def test_integrations_import_no_torch():
+    code = "import sys, coopvln_env.integrations, coopvln_env.integrations.rllib, coopvln_env.integrations.torchrl, coopvln_env.integrations.sb3, coopvln_env.integrations.benchmarl; sys.exit('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code]).returncode == 0, (
+        "importing the adapters imported torch"
+    )
+
+
+def test_flat_wrapper_masks_and_pettingzoo_api(corridor_world):
+    from pettingzoo.test import parallel_api_test
+
+    env = flat_discrete_env(world_obj=corridor_world, split="val_unseen", absorbing=True)
+    assert env.action_space("agent_0").n == 32
+    obs, _ = env.reset(seed=0)
+    o = obs["agent_0"]
+    inner = env.env.core
+    assert o["action_mask"].dtype == np.int8 and o["observation"].dtype == np.float32
+    assert env.observation_space("agent_0")["observation"].contains(o["observation"])
+    legal = np.flatnonzero(o["action_mask"])
+    assert all(a // 2 <= inner.max_candidates for a in legal)
+    parallel_api_test(flat_discrete_env(world_obj=corridor_world, split="val_unseen"), num_cycles=30)
+    with pytest.raises(Exception, match="message_source"):
+        FlatDiscreteParallelEnv(CoopVLNParallelEnv(corridor_world, split="val_unseen"))
+
+
+def test_flat_wrapper_masked_random_policy_is_never_illegal(corridor_world):
+    env = flat_discrete_env(world_obj=corridor_world, split="val_unseen", budget=1)
+    rng, bad = np.random.default_rng(0), 0
+    for ep in range(5):
+        obs, _ = env.reset(seed=ep)
+        while env.agents:
+            acts = {a: int(rng.choice(np.flatnonzero(obs[a]["action_mask"]))) for a in env.agents}
+            obs, _, _, _, infos = env.step(acts)
+            bad += count_illegal(infos)
+    assert bad == 0
+
+
+def _mixed_end_actions(obs, step, last):
+    """agent_0 walks then STOPs on the last step; agent_1 walks and hits max_steps on the same step."""
+    stop = len(obs["agent_0"]["move_mask"]) - 1
+    return {
+        "agent_0": {"move": stop if step == last else _first_legal_move(obs["agent_0"]), "send": 0},
+        "agent_1": {"move": _first_legal_move(obs["agent_1"]), "send": 0},
+    }
+
+
+def test_rllib_wrapper_misses_mixed_stop_and_truncation(corridor_world):
+    """The failure: RLlib's own wrapper sets neither __all__ when the last agents end differently."""
+    pytest.importorskip("ray.rllib")
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    env = ParallelPettingZooEnv(
+        CoopVLNParallelEnv(corridor_world, split="val_unseen", max_steps=2, message_source="observation")
+    )
+    obs, _ = env.reset(seed=0)
+    for step in range(2):
+        obs, _, term, trunc, _ = env.step(_mixed_end_actions(obs, step, 1))
+    assert not env.par_env.agents and not term["__all__"] and not trunc["__all__"]
+
+
+@pytest.mark.parametrize("absorbing", [False, True])
+def test_rllib_env_ends_mixed_stop_and_truncation(corridor_world, absorbing):
+    pytest.importorskip("ray.rllib")
+    from coopvln_env.integrations.rllib import CoopVLNMultiAgentEnv, episode_end_flags
+
+    assert episode_end_flags(
+        {"agent_0": True, "agent_1": False}, {"agent_0": False, "agent_1": True}, []
+    ) == (
+        False,
+        True,
+    )
+    env = CoopVLNMultiAgentEnv(
+        {"world_obj": corridor_world, "split": "val_unseen", "max_steps": 2, "absorbing": absorbing}
+    )
+    obs, _ = env.reset(seed=0)
+    assert env.agents == ["agent_0", "agent_1"]
+    flat = {a: {"move_mask": None} for a in obs}
+    for step in range(2):
+        raw = env.par_env.core  # masks of the raw observation, for the scripted moves
+        for i, a in enumerate(env.possible_agents):
+            flat[a] = {"move_mask": raw._observe()["move_mask"][0, i]}
+        obs, _, term, trunc, _ = env.step(_mixed_end_actions(flat, step, 1))
+    assert term["agent_0"] and trunc["agent_1"]
+    assert trunc["__all__"] and not term["__all__"]
+    env.reset(seed=1)  # and the next episode starts cleanly
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    pytest.importorskip("ray.rllib")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+    yield ray
+    ray.shutdown()
+
+
+def test_rllib_ppo_trains_with_masks(local_ray):
+    from coopvln_env.integrations.rllib import ppo_config
+
+    config = (
+        ppo_config({"budget": 1, "max_steps": 10})
+        .env_runners(num_env_runners=0)
+        .learners(num_learners=0)
+        .training(train_batch_size_per_learner=200, minibatch_size=100, num_epochs=2)
+    )
+    algo = config.build_algo()
+    losses, illegal = [], 0
+    for _ in range(2):
+        r = algo.train()
+        losses.append(float(r["learners"]["shared"]["total_loss"]))
+        illegal += int(r["env_runners"]["illegal_moves"])
+        steps = r["env_runners"]["num_env_steps_sampled_lifetime"]
+    algo.stop()
+    assert steps >= 400 and illegal == 0 and losses[0] != losses[1]
+
+
+def test_torchrl_one_agent_stops_first_episode_goes_on(corridor_world):
+    pytest.importorskip("torchrl")
+    import torch
+
+    from coopvln_env.integrations.torchrl import ACTION_KEY, MASK_KEY, make_env
+
+    with pytest.raises(Exception, match="absorbing"):
+        make_env(world_obj=corridor_world, split="val_unseen", absorbing=False)
+    env = make_env(world_obj=corridor_world, split="val_unseen", max_steps=4)
+    td = env.reset()
+    stop = 2 * 15  # move K, no send
+    walked = 0
+    for _ in range(4):
+        legal = td[MASK_KEY][1].nonzero().flatten()
+        td[ACTION_KEY] = torch.tensor([stop, int(legal[legal < stop][0])])
+        td = env.step(td)
+        nxt = td["next"]
+        if nxt["done"].item():
+            break
+        walked += 1
+        assert nxt[MASK_KEY][0].nonzero().flatten().tolist() == [stop]  # agent_0 absorbed: only STOP
+        td = nxt
+    assert walked >= 2, "the episode ended at the first STOP while agent_1 was still walking"
+
+
+def test_torchrl_mappo_example_trains():
+    pytest.importorskip("torchrl")
+    row = _run_example("torchrl_mappo.py")
+    assert row["illegal_moves"] == 0 and row["first_loss"] != row["last_loss"]
+
+
+def test_sb3_maskable_ppo_trains():
+    pytest.importorskip("sb3_contrib")
+    pytest.importorskip("supersuit")
+    from sb3_contrib import MaskablePPO
+
+    from coopvln_env.integrations.sb3 import make_vec_env
+
+    venv = make_vec_env(1, budget=1)
+    model = MaskablePPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, seed=0, verbose=0)
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(total_timesteps=128)
+    after = list(model.policy.parameters())
+    assert any(not np.allclose(b.numpy(), a.detach().numpy()) for b, a in zip(before, after))
+    assert venv.illegal_moves == 0 and model.num_timesteps >= 128
+
+
+def test_benchmarl_mappo_example_trains():
+    pytest.importorskip("benchmarl.experiment", reason="BenchMARL: pip install benchmarl==1.5.2 --no-deps")
+    row = _run_example("benchmarl_mappo.py")
+    assert row["illegal_moves"] == 0 and row["iterations"] >= 1 and row["first_loss"] != row["last_loss"]
+
+
+def _run_example(name: str) -> dict:
+    import json
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples" / name
+    proc = subprocess.run(
+        [sys.executable, str(script), "--smoke"], capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads([line for line in proc.stdout.splitlines() if line.startswith("{")][-1])

@@ -64,15 +64,25 @@ def _execution(args):
     return Execution(workers=args.workers, ray=args.ray)
 
 
+def _train_config(args):
+    """The benchmark's training config with the variant flags applied (docs/variants.md)."""
+    import dataclasses
+
+    from agents.benchmark.presets import benchmark_train_config
+    from agents.cli import variant_changes
+
+    cfg = benchmark_train_config(args.quick)
+    return dataclasses.replace(cfg, **variant_changes(args, cfg))
+
+
 def cmd_benchmark(args) -> int:
     from agents.benchmark.benchmark import run_benchmark
-    from agents.benchmark.presets import benchmark_train_config
     from agents.benchmark.spec import BenchmarkSpec, parse_budgets, parse_list, parse_seeds
 
     threads = args.threads or max(1, (os.cpu_count() or 1) // args.workers)
     spec = BenchmarkSpec(
         world=_world_spec(args),
-        train=benchmark_train_config(args.quick).to_dict(),
+        train=_train_config(args).to_dict(),
         policies=parse_list(args.policies),
         budgets=parse_budgets(args.budgets),
         seeds=parse_seeds(args.seeds),
@@ -133,7 +143,7 @@ def _add_execution_flags(p: argparse.ArgumentParser) -> None:
 
 def register(subparsers) -> None:
     """Add ``benchmark`` and ``reproduce`` to the ``coopvln`` command's subparsers."""
-    from agents.cli import _add_world_flags
+    from agents.cli import _add_variant_flags, _add_world_flags
 
     b = subparsers.add_parser(
         "benchmark", help="a seeded grid of gating policies x budgets x seeds x splits, with statistics"
@@ -150,6 +160,7 @@ def register(subparsers) -> None:
         "--max-episodes", type=int, default=None, help="evaluate only the first episodes of a split"
     )
     _add_execution_flags(b)
+    _add_variant_flags(b)
     b.set_defaults(func=cmd_benchmark)
 
     r = subparsers.add_parser(

@@ -93,14 +93,21 @@ class StepOutput:
     Attributes:
         logits: (B, K+1) masked move logits.
         hidden: (B, H) new hidden state h(t) (the gate's input).
-        context: (B, C) context c(t) (the message to broadcast).
+        context: (B, C) context c(t) (the message to broadcast, unless ``message`` is set).
         attention: (B, heads, L') attention weights over the instruction tokens.
+        message: (B, C) the learned message of ``BackboneConfig.message_head`` (else None).
     """
 
     logits: Tensor
     hidden: Tensor
     context: Tensor
     attention: Tensor
+    message: Tensor | None = None
+
+    @property
+    def outgoing(self) -> Tensor:
+        """What the agent broadcasts: the learned message, or the context c(t) (the paper)."""
+        return self.context if self.message is None else self.message
 
 
 class CrossModalAttention(nn.Module):
@@ -190,6 +197,8 @@ class NavBackbone(nn.Module):
         if self.role is not None:
             nn.init.normal_(self.role.weight, std=0.1)
         self.dropout = nn.Dropout(c.dropout)
+        # Built last, and only when asked: the paper's modules keep their initialisation draws.
+        self.message_head = nn.Linear(c.text_dim + c.context_dim, c.context_dim) if c.message_head else None
         if not self.encoder.trainable:
             for p in self.encoder.parameters():
                 p.requires_grad_(False)
@@ -237,7 +246,10 @@ class NavBackbone(nn.Module):
         scores = torch.einsum("bh,bkh->bk", hidden, phi)
         stop = hidden @ self.stop_embedding
         logits = torch.cat([scores, stop[:, None]], dim=-1).masked_fill(~inputs.move_mask, MASKED_LOGIT)
-        return StepOutput(logits=logits, hidden=hidden, context=context, attention=weights)
+        out = StepOutput(logits=logits, hidden=hidden, context=context, attention=weights)
+        if self.message_head is not None:
+            out.message = torch.tanh(self.message_head(torch.cat([pooled_values(memory), context], dim=-1)))
+        return out
 
     def next_state(self, inputs: StepInputs, output: StepOutput, moves: Tensor) -> RecurrentState:
         """The recurrent state after taking ``moves`` (B,) int64.
@@ -255,6 +267,13 @@ class NavBackbone(nn.Module):
         feat = feat * (~is_stop).to(feat.dtype)[:, None]
         kind = torch.where(is_stop, KIND_STOP, KIND_MOVE)
         return RecurrentState(hidden=output.hidden, prev_action=feat, prev_kind=kind)
+
+
+def pooled_values(memory: InstructionMemory) -> Tensor:
+    """(B, T) mean of the instruction's value vectors over its real tokens (all heads joined)."""
+    m = memory.mask[:, None, :, None].to(memory.values.dtype)  # (B, 1, L, 1)
+    pooled = (memory.values * m).sum(dim=2) / m.sum(dim=2).clamp(min=1.0)  # (B, heads, T/heads)
+    return pooled.reshape(pooled.shape[0], -1)
 
 
 def merge_state(keep: Tensor, new: RecurrentState, old: RecurrentState) -> RecurrentState:

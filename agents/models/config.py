@@ -51,6 +51,10 @@ class BackboneConfig:
         max_agents: rows of the role table (only with ``role_embedding``).
         minilm_mode: ``"tokens"`` (wordpiece-level embeddings, the attention has something to
             attend over) or ``"sentence"`` (the pooled sentence embedding as a 1-token sequence).
+        message_head: broadcast a learned message ``tanh(W [mean instruction state; c(t)])``
+            instead of the context c(t) (False: the paper). The context carries little of the
+            instruction (it is what the agent needs to act now); a variant in which the
+            partner's message is the only route to the instruction needs more of it.
     """
 
     feature_dim: int = 512
@@ -74,6 +78,7 @@ class BackboneConfig:
     role_embedding: bool = True
     max_agents: int = 8
     minilm_mode: str = "tokens"
+    message_head: bool = False
 
     def __post_init__(self) -> None:
         positive = [f.name for f in dataclasses.fields(self) if f.type in ("int", int)]

@@ -22,6 +22,9 @@ STUDENT_ACTIONS = ("sample", "argmax")
 GATE_KINDS = ("learned", "reinforce")
 FINISHED_PARTNER_RULES = ("exclude", "zero")
 GATE_LOSSES = ("balanced", "plain")
+INSTRUCTION_ACCESS = ("all", "leader", "split")
+PHASE1_MESSAGES = ("off", "always", "random")
+LABEL_RULES = ("paper", "sender")
 
 __all__ = ["GATE_KINDS", "GATE_LOSSES", "PHASE1_MODES", "ConfigMismatchError", "TrainConfig"]
 
@@ -88,6 +91,20 @@ class TrainConfig:
         calibration_episodes: training episodes rolled out after phase 3 to measure the
             learned gate's firing rate and calibrate the entropy gate to it.
         log_every: updates between two metrics lines.
+        instruction_access: the env variant trained and evaluated (``EnvConfig.instruction_access``:
+            ``"all"``, the paper; ``"leader"``; ``"split"``); ``coopvln eval --run`` reads it.
+        finished_can_send: the env's ``finished_can_send`` (a stopped agent may keep sending).
+        phase1_messages: messages in phase 1: ``"off"`` (the paper: budget 0, nobody sends),
+            ``"always"`` (every active agent sends at every step, unlimited budget) or
+            ``"random"`` (each active agent-step sends with probability 0.5, unlimited budget).
+            A variant in which a partner's message is the only route to the instruction needs
+            them: a policy imitated without messages learns to ignore the message input.
+        label_rule: phase-2 hindsight label: ``"paper"`` (Eq. 2 on the agent's own state: it is
+            wrong, a partner right) or ``"sender"`` (the agent is right and a partner will be wrong
+            when the message lands, one step later; :mod:`agents.training.labels`).
+        message_grad: messages carry gradient in training: the rollout delivers the senders'
+            message tensors in torch, where the env's infos say a message was transmitted, so
+            the receiver's loss reaches the sender's parameters (CommNet / DIAL).
     """
 
     seed: int = 0
@@ -125,6 +142,11 @@ class TrainConfig:
     eval_episodes: int | None = 0
     calibration_episodes: int = 512
     log_every: int = 10
+    instruction_access: str = "all"
+    finished_can_send: bool = False
+    phase1_messages: str = "off"
+    label_rule: str = "paper"
+    message_grad: bool = False
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ConfigError:
@@ -162,6 +184,9 @@ class TrainConfig:
             ("gate_loss", GATE_LOSSES),
             ("finished_partner", FINISHED_PARTNER_RULES),
             ("obs_mode", ("indices", "features")),
+            ("instruction_access", INSTRUCTION_ACCESS),
+            ("phase1_messages", PHASE1_MESSAGES),
+            ("label_rule", LABEL_RULES),
         ):
             if getattr(self, name) not in options:
                 raise bad(name, f"must be one of {options}")
@@ -241,7 +266,14 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
-        return cls.from_dict(json.loads(Path(path).read_text(encoding="utf-8")))
+        from coopvln_env.errors import DataError
+        from coopvln_env.io import read_json
+
+        data = read_json(path, "run config file", expect=dict)
+        try:
+            return cls.from_dict(data)
+        except (ConfigError, TypeError) as exc:  # a field of the wrong kind, or one that is missing
+            raise DataError(f"run config file does not hold a TrainConfig: {exc}", path=path) from None
 
     def differences(self, other: TrainConfig) -> dict[str, tuple[Any, Any]]:
         """Fields (dotted for the model) whose values differ: name -> (self's, other's)."""

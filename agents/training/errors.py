@@ -36,5 +36,21 @@ class NotACheckpointError(RunDirectoryError):
     """A file in a run directory is not a checkpoint of this package (or of another format)."""
 
 
+class CorruptCheckpointError(NotACheckpointError):
+    """A checkpoint file is truncated, unreadable, a directory, or fails its checksum."""
+
+
+class RunLockedError(RunDirectoryError):
+    """Another live process is training into the run directory."""
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGTERM or SIGINT stopped the training after a checkpoint was saved; names the signal."""
+
+    def __init__(self, message: str, signum: int):
+        super().__init__(message)
+        self.signum = signum
+
+
 class WorldMismatchError(RunDirectoryError):
     """A checkpoint was trained on another world (features, vocabulary or episodes differ)."""

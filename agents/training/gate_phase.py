@@ -75,7 +75,9 @@ def collect_labels(run: Run, episodes: int) -> LabelSet:
         for u in range(batches):
             idx = episode_batch(cfg.seed, STREAM_PHASE2, u, core.num_envs, len(core.episodes))
             a = no_message_batch(core, agent, idx)
-            y, valid = hindsight_labels(a["predicted"], a["teacher"], a["active"], cfg.finished_partner)
+            y, valid = hindsight_labels(
+                a["predicted"], a["teacher"], a["active"], cfg.finished_partner, cfg.label_rule
+            )
             b_rem = simulated_budget_left(y, valid, cfg.budget)
             t_idx, e_idx, n_idx = np.nonzero(valid)
             hs.append(a["hidden"][t_idx, e_idx, n_idx])

@@ -12,7 +12,7 @@ in the middle resumes to the same weights.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -21,11 +21,13 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from agents.agent import CoopAgent
-from agents.gating import Gate
+from agents.gating import AlwaysGate, Gate, RandomGate
 from agents.training.calibration import validate
-from agents.training.checkpoint import save_checkpoint
+from agents.training.checkpoint import previous_path, save_checkpoint
+from agents.training.errors import CorruptCheckpointError
 from agents.training.rollout import MOVE_CHOICES, BatchRollout, MoveChoice, PhaseTimer, episode_batch
 from agents.training.run import STREAM_PHASE1, STREAM_PHASE3, Run
+from agents.training.signals import interrupted, stop_requested
 from coopvln_env.core import VectorCoopVLN
 
 logger = logging.getLogger(__name__)
@@ -49,13 +51,17 @@ def imitation_batch(
     episode_indices: np.ndarray,
     choose_move: MoveChoice,
     timer: PhaseTimer,
+    message_grad: bool = False,
 ) -> tuple[Tensor, np.ndarray]:
     """Mean cross-entropy against the oracle over the active agent-steps of one batch.
+
+    With ``message_grad`` the messages reach the partners in torch, so each receiver's
+    cross-entropy also trains what its partners said.
 
     Returns:
         ``(loss, success)``: the loss with its graph, and (E, N) bool success of the batch.
     """
-    episodes = BatchRollout(core, agent, episode_indices, choose_move, timer=timer)
+    episodes = BatchRollout(core, agent, episode_indices, choose_move, timer=timer, message_grad=message_grad)
     total = torch.zeros((), device=agent.device)
     count = 0
     for step in episodes:
@@ -76,17 +82,18 @@ def train_imitation(
     opt = torch.optim.Adam(params, lr=lr)
     agent = run.agent(gate, greedy=False, seed_offset=phase)
     partial = run.ckpt_dir / f"phase{phase}.partial.pt"
-    start = resume_partial(run, partial, opt, agent) if partial.exists() else 0
+    start, window = resume_partial(run, partial, opt, agent)
     schedule = move_schedule(mode, cfg.student_action)
     stream = STREAM_PHASE1 if phase == 1 else STREAM_PHASE3
     timer = PhaseTimer()
     progress = run.progress(updates, f"phase {phase}", every=cfg.log_every, initial=start)
-    window: list[float] = []
     for u in range(start, updates):
         move_source = schedule(u)
         idx = episode_batch(cfg.seed, stream, u, core.num_envs, len(core.episodes))
         run.backbone.train()
-        loss, success = imitation_batch(core, agent, idx, MOVE_CHOICES[move_source], timer)
+        loss, success = imitation_batch(
+            core, agent, idx, MOVE_CHOICES[move_source], timer, message_grad=cfg.message_grad
+        )
         with timer("backward"):
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -107,8 +114,11 @@ def train_imitation(
             progress.update(1, loss=mean_loss)
         else:
             progress.update(1)
+        if stop_requested() and u + 1 < updates:
+            save_partial(run, partial, phase, opt, u + 1, agent, window)
+            raise interrupted(f"phase {phase} saved at update {u + 1} in {partial}")
         if (u + 1) % cfg.checkpoint_every == 0 and u + 1 < updates:
-            save_partial(run, partial, phase, opt, u + 1, agent)
+            save_partial(run, partial, phase, opt, u + 1, agent, window)
     progress.close()
     run.backbone.eval()
     key = f"phase{phase}"
@@ -120,35 +130,68 @@ def train_imitation(
         run.log.log(phase=phase, event="validation", **val)
 
 
-def resume_partial(run: Run, partial: Path, opt: torch.optim.Optimizer, agent: CoopAgent) -> int:
-    """Load a partial checkpoint: weights, optimizer, both generators; returns its update."""
-    data = run.load(partial)
-    opt.load_state_dict(data["optimizer"])
-    torch.set_rng_state(data["torch_rng"].cpu())
-    agent.generator.set_state(data["agent_rng"].cpu())
-    start = int(data["update"])
-    logger.info("resuming %s at update %d", partial.name, start)
-    return start
+def resume_partial(
+    run: Run, partial: Path, opt: torch.optim.Optimizer, agent: CoopAgent
+) -> tuple[int, list[float]]:
+    """Load the latest good partial checkpoint: weights, optimizer, both generators, loss window.
+
+    Returns its update and the losses not yet logged; (0, []) when there is none. A corrupted
+    one is reported by name and the one before it (:func:`previous_path`) is tried: the phase
+    then re-does a few updates, to the same weights.
+    """
+    for path in (partial, previous_path(partial)):
+        if not path.exists():
+            continue
+        try:
+            data = run.load(path)
+        except CorruptCheckpointError as exc:
+            logger.warning("%s; trying the checkpoint before it", exc)
+            continue
+        opt.load_state_dict(data["optimizer"])
+        torch.set_rng_state(data["torch_rng"].cpu())
+        agent.generator.set_state(data["agent_rng"].cpu())
+        start = int(data["update"])
+        logger.info("resuming %s at update %d", path.name, start)
+        return start, list(data.get("loss_window", []))
+    return 0, []
 
 
 def save_partial(
-    run: Run, partial: Path, phase: int, opt: torch.optim.Optimizer, update: int, agent: CoopAgent
+    run: Run,
+    partial: Path,
+    phase: int,
+    opt: torch.optim.Optimizer,
+    update: int,
+    agent: CoopAgent,
+    window: Sequence[float] = (),
 ) -> None:
-    """Everything :func:`resume_partial` needs to go on as if uninterrupted."""
+    """Everything :func:`resume_partial` needs to go on as if uninterrupted (the previous one is kept)."""
     state = dict(
         optimizer=opt.state_dict(),
         update=update,
         torch_rng=torch.get_rng_state(),
         agent_rng=agent.generator.get_state(),
+        loss_window=list(window),
     )
-    save_checkpoint(partial, run.payload(phase, **state), run.config)
+    save_checkpoint(partial, run.payload(phase, **state), run.config, keep_previous=True)
+
+
+def phase1_gate(run: Run) -> tuple[int | None, Gate | None]:
+    """Budget and gate of phase 1: none at budget 0 (the paper), or ``phase1_messages`` unlimited."""
+    cfg = run.config
+    if cfg.phase1_messages == "off":
+        return 0, None
+    if cfg.phase1_messages == "always":
+        return None, AlwaysGate()
+    return None, RandomGate(0.5, seed=cfg.seed * 1000 + 1)
 
 
 def phase1(run: Run) -> None:
-    """Imitation learning without messages (budget 0, no gate)."""
+    """Imitation learning, without messages unless ``phase1_messages`` asks for them."""
     cfg = run.config
+    budget, gate = phase1_gate(run)
     train_imitation(
-        run, 1, updates=cfg.phase1_updates, lr=cfg.phase1_lr, budget=0, gate=None, mode=cfg.phase1_mode
+        run, 1, updates=cfg.phase1_updates, lr=cfg.phase1_lr, budget=budget, gate=gate, mode=cfg.phase1_mode
     )
 
 

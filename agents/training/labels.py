@@ -12,6 +12,14 @@ Which steps carry a label:
   helps. With ``finished_partner="exclude"`` (default) steps where every partner has
   finished are dropped from the label set, as the paper labels "steps where both are
   active"; with ``"zero"`` they are kept with label 0.
+
+``rule="sender"`` labels the agent that should *send* instead (the paper's rule trains agent
+i's gate, which makes i broadcast, on steps where i needed to *receive*):
+``y_j(t) = [a_hat_j(t) == a*_j(t)] and [a_hat_i(t+1) != a*_i(t+1)]`` for a partner i: j is right
+now and a partner will be wrong when the message lands (one step of latency), all from
+quantities of j's own rollout. A step of j belongs to the label set when j is active at t and
+a partner is active at t+1 (``"exclude"``), or whenever j is active (``"zero"``); the last step
+has no t+1, so no partner counts as active after it.
 """
 
 from __future__ import annotations
@@ -20,9 +28,15 @@ import numpy as np
 
 from coopvln_env.errors import ConfigError, DataError
 
+LABEL_RULES = ("paper", "sender")
+
 
 def hindsight_labels(
-    predicted: np.ndarray, teacher: np.ndarray, active: np.ndarray, finished_partner: str = "exclude"
+    predicted: np.ndarray,
+    teacher: np.ndarray,
+    active: np.ndarray,
+    finished_partner: str = "exclude",
+    rule: str = "paper",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Labels of every (step, env, agent) of a no-message rollout.
 
@@ -31,6 +45,7 @@ def hindsight_labels(
         teacher: (T, E, N) int, the oracle's move a*_i(t) at the state reached.
         active: (T, E, N) bool, whether agent i acted at step t.
         finished_partner: ``"exclude"`` or ``"zero"`` (see the module docstring).
+        rule: ``"paper"`` (Eq. 2) or ``"sender"`` (see the module docstring).
 
     Returns:
         ``(labels, valid)``: (T, E, N) int8 in {0, 1} (0 where not valid) and (T, E, N) bool,
@@ -45,13 +60,19 @@ def hindsight_labels(
         )
     if finished_partner not in ("exclude", "zero"):
         raise ConfigError(f"finished_partner must be 'exclude' or 'zero', got {finished_partner!r}")
+    if rule not in LABEL_RULES:
+        raise ConfigError(f"label rule must be one of {LABEL_RULES}, got {rule!r}")
     right = (predicted == teacher) & active
     wrong = (predicted != teacher) & active
     n = active.shape[-1]
-    # Count over partners: totals minus self.
-    partners_right = right.sum(axis=-1, keepdims=True) - right
-    partners_active = active.sum(axis=-1, keepdims=True) - active
-    labels = wrong & (partners_right > 0)
+    if rule == "sender":
+        # The partner's side is read one step later, when a message sent at t lands.
+        wrong_next, active_next = _next_step(wrong), _next_step(active)
+        labels = right & (_partners(wrong_next) > 0)
+        partners_active = _partners(active_next)
+    else:
+        labels = wrong & (_partners(right) > 0)
+        partners_active = _partners(active)
     if finished_partner == "exclude":
         valid = active & (partners_active > 0)
     else:
@@ -60,6 +81,18 @@ def hindsight_labels(
         valid = np.zeros_like(active)
     labels &= valid
     return labels.astype(np.int8), valid
+
+
+def _partners(x: np.ndarray) -> np.ndarray:
+    """(T, E, N) count of partners with ``x`` set: the total over agents minus self."""
+    return x.sum(axis=-1, keepdims=True) - x
+
+
+def _next_step(x: np.ndarray) -> np.ndarray:
+    """(T, E, N) ``x`` one step ahead: row t holds x(t+1), the last row False."""
+    out = np.zeros_like(x)
+    out[:-1] = x[1:]
+    return out
 
 
 def simulated_budget_left(labels: np.ndarray, valid: np.ndarray, budget: int | None) -> np.ndarray:

@@ -147,6 +147,23 @@ class TalkSampler:
         return sample.send
 
 
+# ------------------------------------------------------------------ messages in torch
+def deliver_messages(context: Tensor, transmitted: np.ndarray) -> Tensor:
+    """(B, M) inbox built in torch from the senders' (B, M) ``context`` and the env's (E, N)
+    ``infos["transmitted"]``, by the env's rule: a receiver gets its partners' transmitted
+    messages, averaged (one partner's message exactly, at N = 2); zeros where none arrived.
+
+    The env decides who transmitted (budget, send mask, latency); this only carries the
+    contents with their graph, so the receiver's loss reaches the sender (CommNet / DIAL).
+    """
+    e, n = transmitted.shape
+    sent = torch.as_tensor(np.asarray(transmitted, dtype=bool), device=context.device)
+    others = ~torch.eye(n, dtype=torch.bool, device=context.device)
+    w = (sent[:, None, :] & others[None]).to(context.dtype)  # (E, receiver, sender)
+    w = w / w.sum(dim=2, keepdim=True).clamp(min=1.0)
+    return (w @ context.reshape(e, n, -1)).reshape(e * n, -1)
+
+
 # ------------------------------------------------------------------ the rollout
 @dataclass
 class Step:
@@ -188,6 +205,9 @@ class BatchRollout:
         choose_move: how moves are chosen (:data:`MOVE_CHOICES`).
         choose_send: how sends are chosen (:func:`gate_sends` or a :class:`TalkSampler`).
         timer: where the time of the env, the data and the forward pass goes.
+        message_grad: deliver the messages in torch (:func:`deliver_messages`, where the env's
+            infos say they were transmitted) instead of the env's numpy copies, so they carry
+            gradient; the contents are the same.
 
     Attributes (once the iteration has ended):
         rewards: the env's (E, N) rewards of every step taken.
@@ -204,8 +224,11 @@ class BatchRollout:
         choose_move: MoveChoice,
         choose_send: SendChoice = gate_sends,
         timer: PhaseTimer | None = None,
+        message_grad: bool = False,
     ):
         self.core = core
+        self.message_grad = message_grad
+        self.obs: dict[str, np.ndarray] = {}
         self.agent = agent
         self.episode_indices = np.asarray(episode_indices)
         self.choose_move = choose_move
@@ -221,12 +244,14 @@ class BatchRollout:
         with timer("env"):
             obs, self.infos = core.reset(options={"episode_indices": self.episode_indices})
         agent.reset(None)
+        inbox: Tensor | None = None
         for _ in range(core.config.max_steps):
+            self.obs = obs
             with timer("env"):
                 teacher_np = core.oracle.teacher_moves()
             t0 = time.perf_counter()
             data0 = agent.input_seconds
-            result = agent.forward(obs)
+            result = agent.forward(obs, inbox)
             data_s = agent.input_seconds - data0
             timer.add("data", data_s)
             timer.add("forward", time.perf_counter() - t0 - data_s)
@@ -244,8 +269,10 @@ class BatchRollout:
                     "send": sends.cpu().numpy().reshape(e, n),
                 }
                 if with_message:
-                    actions["message"] = result.output.context.detach().cpu().numpy().reshape(e, n, -1)
+                    actions["message"] = result.output.outgoing.detach().cpu().numpy().reshape(e, n, -1)
                 obs, rewards, _, _, self.infos = core.step(actions)
+            if self.message_grad and with_message:
+                inbox = deliver_messages(result.output.outgoing, self.infos["transmitted"])
             self.rewards.append(np.asarray(rewards, dtype=np.float32))
             if not self.infos["active"].any():
                 break

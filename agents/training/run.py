@@ -22,7 +22,9 @@ from agents.training.checkpoint import (
     MetricsLog,
     atomic_write_json,
     check_run_dir,
+    check_run_world,
     load_checkpoint,
+    previous_path,
     save_checkpoint,
 )
 from agents.training.config import TrainConfig
@@ -46,6 +48,12 @@ def world_fingerprint(world: World) -> dict[str, Any]:
         "vocab_size": len(world.vocab) if world.vocab is not None else None,
         "train_episodes": len(world.splits.get("train", [])),
     }
+
+
+def world_record(world: World) -> dict[str, Any]:
+    """:func:`world_fingerprint` and the feature dtype: what a resumed run must find again."""
+    dtype = str(world.features.data.dtype) if world.features is not None else None
+    return {**world_fingerprint(world), "feature_dtype": dtype}
 
 
 def resolve_model_config(world: World, config: TrainConfig) -> BackboneConfig:
@@ -85,13 +93,18 @@ def make_core(world: World, config: TrainConfig, split: str, budget: int | None)
         msg_dim=config.model.context_dim,
         obs_mode=config.obs_mode,
         autoreset=False,
+        instruction_access=config.instruction_access,
+        finished_can_send=config.finished_can_send,
     )
     return VectorCoopVLN(world, num_envs=config.num_envs, config=env_cfg, seed=config.seed)
 
 
 def feature_rows(world: World) -> np.ndarray:
-    """The float32 rows ``obs_mode="indices"`` observations point into (the cores' shared table)."""
-    return flat_feature_table(world, "float32")
+    """The rows ``obs_mode="indices"`` observations point into: the world's own table, in its
+    storage dtype (no float32 copy of float16 features; the agent casts the rows it gathers)."""
+    if world.features is None:
+        raise DataError(f"world {world.name} has no features; the backbone needs them")
+    return flat_feature_table(world, world.features.dtype)
 
 
 @dataclass(eq=False)
@@ -131,6 +144,7 @@ class Run:
         run_dir = Path(run_dir)
         check_run_dir(run_dir, config)
         fingerprint = world_fingerprint(world)
+        check_run_world(run_dir, world_record(world))
         model_config = resolve_model_config(world, config)
         device = torch.device(config.device)
         log = MetricsLog(run_dir / "metrics.jsonl")
@@ -213,5 +227,7 @@ class Run:
     def save_phase(self, phase: int) -> None:
         """The end-of-phase checkpoint (its partial one goes) and the summary so far."""
         save_checkpoint(self.ckpt_dir / f"phase{phase}.pt", self.payload(phase), self.config)
-        (self.ckpt_dir / f"phase{phase}.partial.pt").unlink(missing_ok=True)
+        partial = self.ckpt_dir / f"phase{phase}.partial.pt"
+        partial.unlink(missing_ok=True)
+        previous_path(partial).unlink(missing_ok=True)
         atomic_write_json(self.run_dir / "summary.json", self.summary)

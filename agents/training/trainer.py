@@ -30,16 +30,24 @@ from pathlib import Path
 import torch
 
 from agents.training.calibration import calibrate
-from agents.training.checkpoint import atomic_write_json, check_run_dir, load_checkpoint, save_checkpoint
+from agents.training.checkpoint import (
+    RunLock,
+    atomic_write_json,
+    check_run_dir,
+    load_checkpoint,
+    save_checkpoint,
+)
 from agents.training.config import TrainConfig
-from agents.training.errors import ConfigMismatchError, MissingCheckpointError
+from agents.training.errors import ConfigMismatchError, CorruptCheckpointError, MissingCheckpointError
 from agents.training.gate_phase import phase2
 from agents.training.imitation import phase1, phase3
 from agents.training.run import Run
 from agents.training.run import (
     world_fingerprint as world_fingerprint,
 )  # agents.evaluation imports it from here
+from agents.training.signals import interrupted, stop_on_signals, stop_requested
 from coopvln_env.errors import ConfigError
+from coopvln_env.io import remove_stale_temps
 from coopvln_env.worlds import World
 
 logger = logging.getLogger(__name__)
@@ -76,17 +84,22 @@ def train(
     bad = [p for p in wanted if p not in PHASES]
     if bad or not wanted:
         raise ConfigError(f"phases must be among 1, 2, 3; got {list(phases)}")
-    run = Run.open(world, config, out_dir, show_progress=progress)
-    old_threads = torch.get_num_threads()
-    torch.set_num_threads(config.threads)
-    try:
-        cuda = [run.device.index or 0] if run.device.type == "cuda" else []
-        with torch.random.fork_rng(devices=cuda):
-            torch.manual_seed(config.seed)
-            run_phases(run, wanted)
-    finally:
-        torch.set_num_threads(old_threads)
-        run.log.close()
+    with RunLock(out_dir), stop_on_signals():
+        # Locked: no other process writes here, so temp files are a killed writer's leftovers.
+        for d in (Path(out_dir), Path(out_dir) / "checkpoints"):
+            for stale in remove_stale_temps(d):
+                logger.info("removed %s, left by an interrupted write", stale)
+        run = Run.open(world, config, out_dir, show_progress=progress)
+        old_threads = torch.get_num_threads()
+        torch.set_num_threads(config.threads)
+        try:
+            cuda = [run.device.index or 0] if run.device.type == "cuda" else []
+            with torch.random.fork_rng(devices=cuda):
+                torch.manual_seed(config.seed)
+                run_phases(run, wanted)
+        finally:
+            torch.set_num_threads(old_threads)
+            run.log.close()
     return run.run_dir
 
 
@@ -95,11 +108,17 @@ def run_phases(run: Run, phases: list[int]) -> None:
     load_previous_phase(run, phases[0])
     ran = False
     for p in phases:
+        if stop_requested():
+            raise interrupted(f"before phase {p} (phases before it are saved)")
         done = run.ckpt_dir / f"phase{p}.pt"
         if done.exists():
             logger.info("phase %d already done (%s); loading it", p, done)
-            run.load(done)
-            continue
+            try:
+                run.load(done)
+                continue
+            except CorruptCheckpointError as exc:
+                # Phases are deterministic from their start: running it again gives the same file.
+                logger.warning("%s; running phase %d again", exc, p)
         ran = True
         # Each phase draws from its own stream, so a phase restarted from scratch after an
         # interruption draws what it would have drawn in an uninterrupted run.
@@ -139,6 +158,10 @@ PHASE1_FIELDS = frozenset(
         "phase1_updates",
         "phase1_lr",
         "grad_clip",
+        "instruction_access",
+        "finished_can_send",
+        "phase1_messages",
+        "message_grad",
     }
 )
 """TrainConfig fields that phase 1 depends on (``model.*`` too): runs that agree on them can share it."""

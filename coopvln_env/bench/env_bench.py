@@ -5,6 +5,13 @@ acting), its ratio to the naive reference measured in the same run on the same w
 ratio to the memcpy bound: the rate at which this machine could merely copy the bytes of one
 agent's observation (bytes per agent-step / memcpy bandwidth). Ratios, not absolute numbers,
 are what carries over between machines.
+
+Timing is in CPU time (``time.process_time``), in rounds that alternate an env window with a
+memcpy window of the same row's bytes, so that another process on a shared host slows both sides
+of a ratio alike; rows report the best and the median over the rounds. ``--real-widths`` adds
+rows at ResNet/CLIP widths (synthetic D = 512, 768, 2048 tables on the real graph when real data
+is given), ``--memory`` the peak RSS of a world, of its cores and of a training process, each
+measured in its own subprocess as a multiple of the feature table.
 """
 
 from __future__ import annotations
@@ -46,7 +53,8 @@ def real_data_dirs(connectivity_dir=None, r2r_dir=None) -> tuple[Path, Path] | N
 BATCHES = (1, 64, 1024)
 MODES = ("features", "indices")
 DTYPES = ("float32", "float16")
-WINDOWS = 4  # timing windows per row; the best counts
+ROUNDS = 5  # env / memcpy rounds per row: best and median
+REAL_WIDTHS = ((512, 1024), (768, 1024), (2048, 256))  # (D, E) of the real-width rows
 
 
 def _actions(
@@ -80,47 +88,87 @@ def memcpy_bandwidth(nbytes: int, min_time: float = 0.3) -> float:
     return nbytes / best
 
 
-def _time_vector(world, batch: int, mode: str, dtype: str, seconds: float) -> tuple[float, int]:
-    cfg = EnvConfig(
-        split="val_unseen" if "val_unseen" in world.splits else "train", obs_mode=mode, feature_dtype=dtype
-    )
-    core = VectorCoopVLN(world, num_envs=batch, config=cfg, seed=0)
+def paired_rounds(step, copy_bytes: int, seconds: float, rounds: int = ROUNDS) -> dict:
+    """CPU-time rounds of ``step()`` (returns (agent-steps, slots) it did), each followed by a memcpy
+    window of ``copy_bytes``: per round the env's rates and the memcpy bandwidth beside them."""
+    src = np.ones(max(int(copy_bytes), 1 << 16), dtype=np.uint8)
+    dst = np.empty_like(src)
+    np.copyto(dst, src)
+    out: dict[str, list[float]] = {"agent": [], "slot": [], "bw": []}
+    for _ in range(rounds):
+        agents = slots = 0
+        t0 = time.process_time()
+        while (dt := time.process_time() - t0) < seconds / rounds or agents == 0:
+            a, sl = step()
+            agents, slots = agents + a, slots + sl
+        out["agent"].append(agents / dt)
+        out["slot"].append(slots / dt)
+        copies, t0 = 0, time.process_time()
+        while (ct := time.process_time() - t0) < seconds / (2 * rounds) or copies == 0:
+            np.copyto(dst, src)
+            copies += 1
+        out["bw"].append(copies * src.size / ct)
+    return out
+
+
+def _row_rates(rounds: dict, nbytes: int) -> dict:
+    """Best and median rates, and their paired memcpy ratios (best: min CPU time on both sides)."""
+    bw_best = max(rounds["bw"])
+    paired = [a * nbytes / bw for a, bw in zip(rounds["agent"], rounds["bw"])]
+    return {
+        "agent_steps_per_s": max(rounds["agent"]),
+        "agent_steps_per_s_median": float(np.median(rounds["agent"])),
+        "slot_steps_per_s": max(rounds["slot"]),
+        "memcpy_bytes_per_s": bw_best,
+        "vs_memcpy": max(rounds["agent"]) * nbytes / bw_best,
+        "vs_memcpy_median": float(np.median(paired)),
+        "slot_vs_memcpy": max(rounds["slot"]) * nbytes / bw_best,
+    }
+
+
+def _core_stepper(core: VectorCoopVLN):
+    """A ``step()`` for :func:`paired_rounds`: pre-drawn uniform actions, (acting agents, slots)."""
+    batch = core.num_envs
     rng = np.random.default_rng(0)
     moves, sends = _actions(rng, (batch, core.num_agents), core.max_candidates, 64)
     msg = np.zeros((batch, core.num_agents, core.msg_dim), dtype=np.float32)
     core.reset(seed=0)
     for i in range(3):  # warm-up
         core.step({"move": moves[i], "send": sends[i], "message": msg})
-    steps = 0
+    count = [0]
+    slots = batch * core.num_agents
 
-    def window(length: float) -> float:
-        nonlocal steps
-        done, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < length or done == 0:
-            done += int(np.count_nonzero(core.active))
-            core.step({"move": moves[steps % 64], "send": sends[steps % 64], "message": msg})
-            steps += 1
-        return done / (time.perf_counter() - t0)
+    def step() -> tuple[int, int]:
+        i = count[0] = count[0] + 1
+        done = int(np.count_nonzero(core.active))
+        core.step({"move": moves[i % 64], "send": sends[i % 64], "message": msg})
+        return done, slots
 
-    return best_of_windows(window, seconds), obs_bytes_per_agent(core)
+    return step
 
 
-def best_of_windows(window, seconds: float, count: int = WINDOWS) -> float:
-    """The best rate over ``count`` windows: the same best-of rule as the memcpy yardstick, so that
-    interruptions by other processes on a shared machine bias neither side."""
-    return max(window(seconds / count) for _ in range(count))
+def _time_vector(world, batch: int, mode: str, dtype: str, seconds: float) -> tuple[dict, int]:
+    cfg = EnvConfig(
+        split="val_unseen" if "val_unseen" in world.splits else "train", obs_mode=mode, feature_dtype=dtype
+    )
+    core = VectorCoopVLN(world, num_envs=batch, config=cfg, seed=0)
+    nbytes = obs_bytes_per_agent(core)
+    rounds = paired_rounds(_core_stepper(core), nbytes * batch * core.num_agents, seconds)
+    return _row_rates(rounds, nbytes), nbytes
 
 
-def _time_parallel(world, mode: str, dtype: str, seconds: float) -> tuple[float, int]:
+def _time_parallel(world, mode: str, dtype: str, seconds: float) -> tuple[dict, int]:
     from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
 
     split = "val_unseen" if "val_unseen" in world.splits else "train"
     env = CoopVLNParallelEnv(world, split=split, obs_mode=mode, feature_dtype=dtype)
-    return _drive_per_agent(env, seconds), obs_bytes_per_agent(env.core)
+    nbytes = obs_bytes_per_agent(env.core)
+    rounds = paired_rounds(_drive_per_agent(env), nbytes * env.core.num_agents, seconds)
+    return _row_rates(rounds, nbytes), nbytes
 
 
-def _drive_per_agent(env, seconds: float) -> float:
-    """Step a per-agent env (ours or the naive one) with pre-drawn actions; agent-steps per second."""
+def _drive_per_agent(env):
+    """A ``step()`` for :func:`paired_rounds` over a per-agent env (ours or the naive one)."""
     rng = np.random.default_rng(0)
     agents = list(getattr(env, "possible_agents", None) or env.agents)
     k = env.config.max_candidates
@@ -135,109 +183,138 @@ def _drive_per_agent(env, seconds: float) -> float:
     ]
     naive = isinstance(env, NaiveCoopVLN)
     env.reset(seed=0)
-    steps = 0
+    count = [0]
 
-    def window(length: float) -> float:
-        nonlocal steps
-        done, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < length or done == 0:
-            acts = table[steps % 4096]
-            if naive:
-                done += sum(not st["done"] for st in env.state.values())
-                env.step(acts)
-                if env.all_done:
-                    env.reset()
-            else:
-                live = env.agents
-                done += len(live)
-                env.step({a: acts[a] for a in live})
-                if not env.agents:
-                    env.reset()
-            steps += 1
-        return done / (time.perf_counter() - t0)
+    def step() -> tuple[int, int]:
+        acts = table[count[0] % 4096]
+        count[0] += 1
+        if naive:
+            done = sum(not st["done"] for st in env.state.values())
+            env.step(acts)
+            if env.all_done:
+                env.reset()
+            return done, len(agents)
+        live = env.agents
+        env.step({a: acts[a] for a in live})
+        if not env.agents:
+            env.reset()
+        return len(live), len(agents)
 
-    return best_of_windows(window, seconds)
+    return step
 
 
 def bench_world(world, label: str, seconds: float, batches=BATCHES) -> list[dict]:
     """All rows for one world: naive, ParallelEnv (batch 1) and the core at each batch."""
     split = "val_unseen" if "val_unseen" in world.splits else "train"
     naive_env = NaiveCoopVLN(world, EnvConfig(split=split))
-    rows = []
-    world_agents = len(naive_env.agents)
-    naive_rate = _drive_per_agent(naive_env, seconds)
     ref_core = VectorCoopVLN(world, num_envs=1, config=EnvConfig(split=split))
-    rows.append(
-        {
-            "world": label,
-            "impl": "naive",
-            "batch": 1,
-            "mode": "features",
-            "dtype": "float32",
-            "agent_steps_per_s": naive_rate,
-            "bytes_per_agent_step": obs_bytes_per_agent(ref_core),
-        }
+    nbytes = obs_bytes_per_agent(ref_core)
+    naive = _row_rates(
+        paired_rounds(_drive_per_agent(naive_env), nbytes * ref_core.num_agents, seconds), nbytes
     )
+    rows = [_row(label, "naive", 1, "features", "float32", naive, nbytes)]
     for mode in MODES:
         for dtype in DTYPES:
-            rate, nbytes = _time_parallel(world, mode, dtype, seconds)
-            rows.append(
-                {
-                    "world": label,
-                    "impl": "parallel_env",
-                    "batch": 1,
-                    "mode": mode,
-                    "dtype": dtype,
-                    "agent_steps_per_s": rate,
-                    "bytes_per_agent_step": nbytes,
-                }
-            )
+            rates, nb = _time_parallel(world, mode, dtype, seconds)
+            rows.append(_row(label, "parallel_env", 1, mode, dtype, rates, nb))
             for b in batches:
-                rate, nbytes = _time_vector(world, b, mode, dtype, seconds)
-                rows.append(
-                    {
-                        "world": label,
-                        "impl": "vector_core",
-                        "batch": b,
-                        "mode": mode,
-                        "dtype": dtype,
-                        "agent_steps_per_s": rate,
-                        "bytes_per_agent_step": nbytes,
-                    }
-                )
-    # The memcpy bound of each row: copying its observation bytes for one full batch of agents.
+                rates, nb = _time_vector(world, b, mode, dtype, seconds)
+                rows.append(_row(label, "vector_core", b, mode, dtype, rates, nb))
     for r in rows:
-        nbytes = r["bytes_per_agent_step"] * r["batch"] * world_agents
-        bw = memcpy_bandwidth(nbytes)
-        r["memcpy_bytes_per_s"] = bw
-        r["vs_naive"] = r["agent_steps_per_s"] / naive_rate
-        r["vs_memcpy"] = r["agent_steps_per_s"] / (bw / r["bytes_per_agent_step"])
+        r["vs_naive"] = r["agent_steps_per_s"] / naive["agent_steps_per_s"]
     return rows
 
 
-def run_env_bench(quick: bool = False, connectivity_dir=None, r2r_dir=None) -> list[dict]:
-    """Rows for the real val_unseen episodes (geometric features, see :func:`real_data_dirs`)
-    and the procedural world."""
+def _row(world: str, impl: str, batch: int, mode: str, dtype: str, rates: dict, nbytes: int) -> dict:
+    return {
+        "world": world,
+        "impl": impl,
+        "batch": batch,
+        "mode": mode,
+        "dtype": dtype,
+        **rates,
+        "bytes_per_agent_step": nbytes,
+        "vs_naive": None,
+    }
+
+
+def synthetic_world(base, dim: int, dtype: str):
+    """``base`` (graphs, splits, vocabulary) with a synthetic (R, 36, ``dim``) table of ``dtype``.
+
+    Values are written (not left as untouched zero pages, which the kernel would share), so that
+    the gathers read real memory as with real features; graph tables and tokens are shared.
+    """
+    from coopvln_env.core.vector_env import graph_tables_for
+    from coopvln_env.features import FeatureTable
+    from coopvln_env.graph.geometry import NUM_VIEWS
+    from coopvln_env.worlds import World, derived_table
+
+    keys = base.features.keys
+    flat = np.empty((len(keys) * NUM_VIEWS + 1, dim), dtype=dtype)
+    flat[:-1] = (np.arange(dim, dtype=np.float32) / dim).astype(dtype)
+    flat[-1] = 0
+    table = FeatureTable.from_flat(keys, flat, source=f"synthetic(D={dim})")
+    world = World(f"{base.name}+synthetic(D={dim})", base.graphs, base.splits, table, base.vocab)
+    k = EnvConfig().max_candidates
+    derived_table(world, ("graph_tables", k), lambda: graph_tables_for(base, k))
+    derived_table(world, "instruction_tokens", lambda: derived_table(base, "instruction_tokens", dict))
+    return world
+
+
+def real_width_rows(base, label: str, seconds: float) -> list[dict]:
+    """The core at ResNet/CLIP widths (:data:`REAL_WIDTHS`), float32 and float16, both modes."""
+    rows = []
+    for dim, batch in REAL_WIDTHS:
+        for dtype in DTYPES:
+            world = synthetic_world(base, dim, dtype)
+            for mode in MODES:
+                rates, nb = _time_vector(world, batch, mode, dtype, seconds)
+                row = _row(f"{label}_D{dim}", "vector_core", batch, mode, dtype, rates, nb)
+                row["feature_dim"] = dim
+                rows.append(row)
+            del world
+    return rows
+
+
+def run_env_bench(
+    quick: bool = False,
+    connectivity_dir=None,
+    r2r_dir=None,
+    *,
+    real_widths: bool = False,
+    memory: bool = False,
+) -> list[dict]:
+    """Rows for the real val_unseen episodes (geometric features, see :func:`real_data_dirs`) and the
+    procedural world; with ``real_widths`` / ``memory`` the heavy rows too."""
     from coopvln_env.worlds import load_world
 
     seconds = 0.15 if quick else 0.8
     rows: list[dict] = []
     dirs = real_data_dirs(connectivity_dir, r2r_dir)
+    real = None
     if dirs is not None:
-        world = load_world(
+        real = load_world(
             "r2r",
             connectivity_dir=dirs[0],
             r2r_dir=dirs[1],
             features="geometric",
             splits=["train", "val_unseen"],
         )
-        rows += bench_world(world, "r2r_val_unseen_geometric", seconds)
+        rows += bench_world(real, "r2r_val_unseen_geometric", seconds)
     else:
         logger.warning(
             "no real data (pass --connectivity and --r2r, or set $%s): benchmarking the procedural world only",
             DATA_ENV,
         )
-    rows += bench_world(load_world("procedural"), "procedural", seconds)
+    procedural = load_world("procedural")
+    rows += bench_world(procedural, "procedural", seconds)
+    if real_widths:
+        base, label = (real, "r2r_real_graph") if real is not None else (procedural, "procedural")
+        rows += real_width_rows(base, label, seconds)
+    if memory:
+        from coopvln_env.bench.memory import memory_rows
+
+        rows += memory_rows(dirs, quick=quick)
     return rows
 
 
@@ -245,6 +322,12 @@ def format_rows(rows: list[dict]) -> str:
     head = f"{'world':<26} {'impl':<13} {'batch':>5} {'mode':<9} {'dtype':<8} {'agent-steps/s':>14} {'vs naive':>9} {'vs memcpy':>10} {'B/agent-step':>13}"
     out = [head, "-" * len(head)]
     for r in rows:
+        if r.get("impl") == "memory":
+            out.append(
+                f"{r['world']:<26} memory  {r['what']:<22} peak RSS {r['peak_rss_bytes'] / 2**20:>9,.0f} MiB = "
+                f"{r['rss_vs_table']:.2f}x the table ({r['beyond_python_vs_table']:.2f}x beyond the interpreter)"
+            )
+            continue
         out.append(
             f"{r['world']:<26} {r['impl']:<13} {r['batch']:>5} {r['mode']:<9} {r['dtype']:<8} "
             f"{r['agent_steps_per_s']:>14,.0f} {r['vs_naive']:>8.2f}x {r['vs_memcpy']:>9.2f}x {r['bytes_per_agent_step']:>13,}"

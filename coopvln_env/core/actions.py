@@ -11,7 +11,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from coopvln_env.errors import ActionError
+from coopvln_env.config_fields import exact_int
+from coopvln_env.errors import ActionError, ConfigError
 
 SMALL_MESSAGE_BATCH = 1 << 14  # message entries below which an elementwise finiteness test is cheapest
 
@@ -132,3 +133,39 @@ class ActionChecker:
         if item == ():
             raise ActionError(f"{agent}: action field {name!r} must be a scalar, got shape {a.shape}")
         raise ActionError(f"{agent}: action field {name!r} must have shape {item}, got {a.shape}")
+
+
+# ----------------------------------------------------------------------------- reset arguments
+# The other thing callers hand the env: checked here too, so that the core and the adapter
+# refuse (and accept) the same seeds and options.
+
+
+def check_seed(seed: object) -> int | None:
+    """A reset or constructor seed as a Python int (numpy integers accepted; bools refused)."""
+    if seed is None:
+        return None
+    return exact_int(seed, "seed", low=0)
+
+
+def check_options(options: object) -> dict:
+    """Reset ``options`` as a fresh dict; None is no options, anything but a mapping is refused."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ConfigError(f"reset options must be a dict, got {type(options).__name__}")
+    return dict(options)
+
+
+def check_episode_indices(value: object, num_envs: int, num_episodes: int, split: str) -> np.ndarray:
+    """``episode_indices`` as (E,) int64: integers (no floats, bools, strings) in [0, num_episodes)."""
+    idx = np.asarray(value) if not isinstance(value, (str, bytes)) else np.asarray(None)
+    if idx.dtype.kind not in "iu":
+        raise ConfigError(f"episode indices must be integers, got {value!r}")
+    idx = idx.astype(np.int64).reshape(-1)
+    if idx.shape != (num_envs,):
+        raise ConfigError(f"episode_indices must hold {num_envs} indices, got shape {idx.shape}")
+    if idx.min() < 0 or idx.max() >= num_episodes:
+        raise ConfigError(
+            f"episode_indices must lie in [0, {num_episodes}) for split {split!r}, got {value!r}"
+        )
+    return idx

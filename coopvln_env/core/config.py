@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from coopvln_env.config_fields import dataclass_from_mapping
+from coopvln_env.config_fields import dataclass_from_mapping, exact_bool, exact_int, finite_float
 from coopvln_env.errors import ConfigError
 
 MESSAGE_SOURCES = ("action", "observation")
@@ -12,6 +12,7 @@ OBS_MODES = ("features", "indices")
 ILLEGAL_MOVE_OPTIONS = ("stay", "raise")
 EPISODE_ORDERS = ("random", "sequential")
 FEATURE_DTYPES = ("float32", "float16")
+INSTRUCTION_ACCESS = ("all", "leader", "split")
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,11 @@ class RewardConfig:
     success: float = 2.0
     failure: float = -2.0
     message_cost: float = 0.0
+
+    def __post_init__(self) -> None:
+        # A string reward would fail only at the first STOP, NaN would poison every return.
+        for name in ("progress", "success", "failure", "message_cost"):
+            object.__setattr__(self, name, finite_float(getattr(self, name), f"RewardConfig.{name}"))
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,12 @@ class EnvConfig:
         episode_order: ``"random"`` (uniform draws from the seeded generator) or ``"sequential"``
             (episodes in split order, cycling).
         feature_dtype: storage dtype of the features, and of feature observations.
+        instruction_access: who observes the instruction: ``"all"`` (the paper), ``"leader"``
+            (only agent_0; the others observe all-``<PAD>`` tokens and a zero mask, so they must
+            be guided) or ``"split"`` (agent k observes only its contiguous share of the
+            instruction's sentences; see docs/variants.md).
+        finished_can_send: a stopped agent stays reachable and may keep transmitting within its
+            budget while its env runs (False: the paper, a finished agent is silent).
     """
 
     split: str = "train"
@@ -78,21 +90,32 @@ class EnvConfig:
     autoreset: bool = True
     episode_order: str = "random"
     feature_dtype: str = "float32"
+    instruction_access: str = "all"
+    finished_can_send: bool = False
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ConfigError:
             return ConfigError(f"EnvConfig.{name}={getattr(self, name)!r}: {why}")
 
-        if not isinstance(self.num_agents, int) or self.num_agents < 1:
-            raise bad("num_agents", "must be an int >= 1")
-        if self.budget is not None and (
-            not isinstance(self.budget, int) or isinstance(self.budget, bool) or self.budget < 0
+        def normalise(name: str, check) -> None:
+            # Frozen: store the checked Python value (a numpy int would not compare or serialise alike).
+            object.__setattr__(self, name, check(getattr(self, name), f"EnvConfig.{name}"))
+
+        if not isinstance(self.split, str) or not self.split:
+            raise bad("split", "must be a split name (a non-empty string)")
+        for name in (
+            "num_agents",
+            "max_steps",
+            "max_candidates",
+            "msg_dim",
+            "instruction_len",
+            "angle_feat_size",
         ):
-            raise bad("budget", "must be an int >= 0 or None (unlimited)")
-        for name in ("max_steps", "max_candidates", "msg_dim", "instruction_len"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise bad(name, "must be an int >= 1")
+            normalise(name, lambda v, what: exact_int(v, what, low=1))
+        if self.budget is not None:
+            normalise("budget", lambda v, what: exact_int(v, what, low=0))
+        for name in ("include_panorama", "absorbing", "autoreset", "finished_can_send"):
+            normalise(name, exact_bool)
         if self.instruction_len < 2:
             raise bad("instruction_len", "must hold at least <BOS> and <EOS>")
         if self.angle_feat_size < 4 or self.angle_feat_size % 4:
@@ -103,8 +126,9 @@ class EnvConfig:
             ("illegal_move", ILLEGAL_MOVE_OPTIONS),
             ("episode_order", EPISODE_ORDERS),
             ("feature_dtype", FEATURE_DTYPES),
+            ("instruction_access", INSTRUCTION_ACCESS),
         ):
-            if getattr(self, name) not in options:
+            if not isinstance(getattr(self, name), str) or getattr(self, name) not in options:
                 raise bad(name, f"must be one of {options}")
         if not isinstance(self.rewards, RewardConfig):
             raise bad("rewards", "must be a RewardConfig")

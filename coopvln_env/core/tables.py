@@ -23,7 +23,7 @@ from coopvln_env.graph.geometry import (
     start_view_index,
 )
 from coopvln_env.graph.navgraph import NavGraph
-from coopvln_env.worlds import World
+from coopvln_env.worlds import World, instruction_tokens
 
 
 @dataclass(eq=False)
@@ -184,7 +184,9 @@ def build_episode_tables(
                 prev = nodes[s - 1]
                 slot = int(np.flatnonzero(tables.neighbors[prev, : tables.degree[prev]] == nodes[s])[0])
                 start_view[e, a] = tables.point_ids[prev, slot]
-    tokens, mask = world.vocab.encode_batch([ep.instruction for ep in episodes], max_len=instruction_len)
+    tokens, mask = world.vocab.encode_tokens_batch(
+        instruction_tokens(world, [ep.instruction for ep in episodes]), max_len=instruction_len
+    )
     return EpisodeTables(
         episodes=episodes,
         start_node=start_node,

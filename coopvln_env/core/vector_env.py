@@ -12,18 +12,23 @@ from collections.abc import Mapping
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
+from gymnasium.vector.utils import batch_space
 
 from coopvln_env.agent_ids import agent_ids
-from coopvln_env.core.actions import ActionChecker
+from coopvln_env.config_fields import exact_int
+from coopvln_env.core.actions import ActionChecker, check_episode_indices, check_options, check_seed
 from coopvln_env.core.config import EnvConfig
+from coopvln_env.core.instructions import agent_instruction_rows
 from coopvln_env.core.tables import GraphTables, build_episode_tables, build_graph_tables
-from coopvln_env.errors import ConfigError, DataError
+from coopvln_env.errors import DataError
 from coopvln_env.graph.geometry import NUM_HEADINGS, NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS
 from coopvln_env.oracle import Oracle
 from coopvln_env.task import SUCCESS_RADIUS_M
 from coopvln_env.worlds import World, derived_table
 
-CANDIDATE_BLOCK_LIMIT_BYTES = 256 << 20  # per-node candidate feature blocks are kept up to this size
+CANDIDATE_BLOCK_LIMIT_BYTES = 32 << 20
+"""Per-node (K, D) candidate blocks are kept (once per world) only up to this size: at real widths
+they would add ~K/36 of the table to the process, and np.take streams rows at memcpy speed anyway."""
 
 
 def graph_tables_for(world: World, max_candidates: int) -> GraphTables:
@@ -37,21 +42,59 @@ def flat_feature_table(world: World, dtype: str | np.dtype = "float32") -> np.nd
     """The world's features as one (R*36 + 1, D) table of ``dtype``: row ``r*36 + view``, then a zero row.
 
     The zero row is what padded candidate slots gather (``obs_mode="indices"`` points into this
-    table). Built once per (world, dtype) and shared, read-only, by every core and trainer of
-    the process, so a run holds one copy of the features per dtype, not one per core.
+    table). In the world's own storage dtype this is the world's table itself (a read-only view of
+    `FeatureTable.flat_rows`, memory-mapped for ``.npy`` features): every core, ParallelEnv and
+    trainer of the process reads that one copy. Another dtype is cast once per (world, dtype).
     """
     dtype = np.dtype(dtype)
 
     def build() -> np.ndarray:
         if world.features is None:
             raise DataError(f"world {world.name} was loaded without features")
-        feats = world.features.data
-        flat = np.zeros((feats.shape[0] * NUM_VIEWS + 1, feats.shape[-1]), dtype=dtype)
-        flat[:-1] = feats.reshape(-1, feats.shape[-1])
+        own = world.features.flat_rows()
+        flat = own.view() if own.dtype == dtype else own.astype(dtype)
         flat.flags.writeable = False
         return flat
 
     return derived_table(world, ("flat_features", dtype.str), build)
+
+
+def candidate_blocks(world: World, dtype: np.dtype, max_candidates: int, cand_rows: np.ndarray):
+    """(G, K, D) candidate features per node, once per world, or None when over the size limit.
+
+    A node's candidates do not depend on the agent's heading, so a step can gather one contiguous
+    block per agent instead of K rows; worth it only for narrow features.
+    """
+    table = flat_feature_table(world, dtype)
+    size = cand_rows.size * table.shape[1] * table.itemsize
+    if size > CANDIDATE_BLOCK_LIMIT_BYTES:
+        return None
+    return derived_table(
+        world, ("candidate_blocks", np.dtype(dtype).str, max_candidates), lambda: _frozen(table[cand_rows])
+    )
+
+
+def _take(table: np.ndarray, rows: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``table[rows]`` written into ``out`` (same bytes as a fresh gather).
+
+    ``mode="clip"`` because rows are in range by construction, and with ``out=`` numpy's default
+    ``mode="raise"`` gathers into a temporary first (2x slower at real widths).
+    """
+    if out is None:
+        return np.take(table, rows, axis=0, mode="clip")
+    np.take(table, rows, axis=0, out=out.reshape(rows.shape + table.shape[1:]), mode="clip")
+    return out
+
+
+def _take_tiled(table: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
+    """``np.tile(table[rows], m)`` along the last axis into ``out`` (angle features wider than 4)."""
+    width = table.shape[-1]
+    reps = out.shape[-1] // width
+    if reps == 1:
+        _take(table, rows, out)
+        return
+    tiled = out.reshape(rows.shape + table.shape[1:-1] + (reps, width))
+    tiled[...] = np.take(table, rows, axis=0, mode="clip")[..., None, :]
 
 
 def _gather(table: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -72,6 +115,14 @@ def _read_only(a: np.ndarray, shape) -> np.ndarray:
     return view
 
 
+try:  # gymnasium >= 1.1 names the autoreset modes
+    from gymnasium.vector import AutoresetMode
+
+    _NEXT_STEP = AutoresetMode.NEXT_STEP
+except ImportError:  # pragma: no cover - gymnasium 1.0
+    _NEXT_STEP = "next_step"
+
+
 class VectorCoopVLN:
     """Batched cooperative VLN: ``num_envs`` episodes of ``config.num_agents`` agents each.
 
@@ -82,11 +133,14 @@ class VectorCoopVLN:
         seed: seed of the core's generator (episode draws); ``reset(seed=...)`` re-seeds it.
     """
 
+    # Gymnasium's vector contract: a finished env is reset by the step after it ends.
+    metadata = {"autoreset_mode": _NEXT_STEP}
+
     def __init__(
         self, world: World, num_envs: int = 1, config: EnvConfig | None = None, seed: int | None = None
     ):
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ConfigError(f"num_envs must be an int >= 1, got {num_envs!r}")
+        num_envs = exact_int(num_envs, "num_envs", low=1)
+        seed = check_seed(seed)
         cfg = config or EnvConfig()
         if world.features is None:
             raise DataError(f"world {world.name} was loaded without features")
@@ -97,12 +151,23 @@ class VectorCoopVLN:
         self.agents = agent_ids(n)
         self.tables = t = graph_tables_for(world, cfg.max_candidates)
         self.episodes = world.episodes(cfg.split)
+        if not self.episodes:
+            raise DataError(f"split {cfg.split!r} of world {world.name} holds no episodes")
         self.episode_tables = build_episode_tables(world, t, self.episodes, n, cfg.instruction_len)
+        # instruction_access other than "all": one token row per (episode, agent), see core/instructions.py.
+        self._agent_instructions = agent_instruction_rows(
+            world.vocab,
+            [ep.instruction for ep in self.episodes],
+            self.episode_tables.tokens,
+            self.episode_tables.token_mask,
+            n,
+            cfg.instruction_access,
+        )
         self.max_candidates = k = cfg.max_candidates
         self.STOP = k
-        self.feature_table = flat = flat_feature_table(world, cfg.feature_dtype)
-        self.feature_dim = d = flat.shape[-1]
-        self.pad_row = flat.shape[0] - 1
+        self._feature_table: np.ndarray | None = None  # built on first use: indices mode never needs it
+        self.feature_dim = d = world.features.dim
+        self.pad_row = len(world.features) * NUM_VIEWS
         missing = np.flatnonzero(t.feature_row < 0)
         used = np.unique(np.concatenate([self.episode_tables.start_node.ravel(), self.episode_tables.goal]))
         if np.isin(used, missing).any():
@@ -117,6 +182,9 @@ class VectorCoopVLN:
         ).reshape(n, n - 1)
         self.single_observation_space = self._make_observation_space()
         self.single_action_space = self._make_action_space()
+        # Gymnasium's vector contract: the batched spaces, (E, N, ...) like every array of step().
+        self.observation_space = batch_space(batch_space(self.single_observation_space, n), num_envs)
+        self.action_space = batch_space(batch_space(self.single_action_space, n), num_envs)
         self.action_checker = ActionChecker(
             self.agents, num_envs, k, self.msg_dim, with_message=cfg.message_source == "action"
         )
@@ -124,6 +192,19 @@ class VectorCoopVLN:
         self._next_sequential = 0
         self._alloc_state()
         self.oracle = Oracle(self)
+
+    reuse_observations: bool = True
+    """Fill the same observation arrays every step (valid until the next ``reset``/``step``, as in
+    Gymnasium's vector envs): at real widths a fresh (E*N, K, D) array per step is mapped, faulted
+    and zeroed by the kernel and costs ~1.8x the step. Set False for fresh arrays each step (the
+    ParallelEnv does: PettingZoo callers own their observations)."""
+
+    @property
+    def feature_table(self) -> np.ndarray:
+        """The read-only (R*36 + 1, D) table of ``config.feature_dtype`` that rows index (the world's own)."""
+        if self._feature_table is None:
+            self._feature_table = flat_feature_table(self.world, self.config.feature_dtype)
+        return self._feature_table
 
     # ----------------------------------------------------------------- spaces
     def _make_observation_space(self) -> spaces.Dict:
@@ -135,7 +216,7 @@ class VectorCoopVLN:
             self.angle_feat_size,
         )
         fdt = np.dtype(cfg.feature_dtype)
-        rows = self.feature_table.shape[0]
+        rows = self.pad_row + 1
         s: dict[str, spaces.Space] = {}
         if cfg.obs_mode == "features":
             s["view"] = spaces.Box(-np.inf, np.inf, (d,), fdt)
@@ -198,12 +279,14 @@ class VectorCoopVLN:
         self._cand_rows = np.where(
             t.move_mask[:, :k] == 1, self._feature_row[:, None] + t.point_ids, self.pad_row
         )
-        # A node's candidate features do not depend on the agent's heading: when it fits, keep them as
-        # one (K, D) block per node, so a step gathers one contiguous block per agent instead of K rows.
-        block_bytes = t.num_nodes * k * self.feature_table.shape[1] * self.feature_table.itemsize
         self._cand_block = (
-            self.feature_table[self._cand_rows] if block_bytes <= CANDIDATE_BLOCK_LIMIT_BYTES else None
+            candidate_blocks(self.world, np.dtype(self.config.feature_dtype), k, self._cand_rows)
+            if self.config.obs_mode == "features"
+            else None
         )
+        self._obs_buffers = self._make_obs_buffers()
+        self._obs_shape = {name: a.shape for name, a in self._obs_buffers.items()}
+        self._view_offsets = np.arange(NUM_VIEWS)
         self._inactive_mask = np.zeros(k + 1, dtype=np.int8)
         self._inactive_mask[k] = 1
         self._send_rows = np.array([[1, 0], [1, 1]], dtype=np.int8)  # indexed by "may send now"
@@ -258,10 +341,10 @@ class VectorCoopVLN:
 
     def reset(self, seed: int | None = None, options: Mapping | None = None):
         """Start every env on a new episode; returns ``(observations, infos)``."""
+        seed, options = check_seed(seed), check_options(options)
         if seed is not None:
             self.np_random, self._seed = seeding.np_random(seed)
             self._next_sequential = 0
-        options = dict(options or {})
         idx = options.pop("episode_indices", None)
         if options:
             # Gymnasium callers pass free-form options (PettingZoo's own tests do); say which we ignore.
@@ -272,13 +355,7 @@ class VectorCoopVLN:
         if idx is None:
             idx = self._draw_episodes(self.num_envs)
         else:
-            idx = np.asarray(idx, dtype=np.int64).reshape(-1)
-            if idx.shape != (self.num_envs,):
-                raise ConfigError(f"episode_indices must hold {self.num_envs} indices, got shape {idx.shape}")
-            if idx.min() < 0 or idx.max() >= len(self.episodes):
-                raise ConfigError(
-                    f"episode_indices must lie in [0, {len(self.episodes)}) for split {self.config.split!r}"
-                )
+            idx = check_episode_indices(idx, self.num_envs, len(self.episodes), self.config.split)
         self._start(np.arange(self.num_envs), idx)
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
         f = self._false
@@ -309,7 +386,7 @@ class VectorCoopVLN:
         if cfg.illegal_move == "raise" and np.count_nonzero(illegal):
             raise self.action_checker.error("move", illegal, "is masked (a padded candidate slot)")
         # Communication: what an agent sends describes its state before it moves.
-        wants = (send == 1) & active
+        wants = (send == 1) & self._may_talk(active)
         transmitted = wants if self._budget < 0 else wants & (self.used < self._budget)
         self.used = self.used + transmitted
         if cfg.message_source == "observation":
@@ -375,6 +452,14 @@ class VectorCoopVLN:
         count = w.sum(axis=2, keepdims=True)
         self.inbox = np.matmul(w / np.maximum(count, 1.0), msg.astype(np.float32, copy=False))
 
+    def _may_talk(self, active: np.ndarray) -> np.ndarray:
+        """(B,) agents allowed to transmit: the active ones, and with ``finished_can_send`` every
+        agent of an env that still has an active agent (a stopped scout keeps guiding)."""
+        if not self.config.finished_can_send:
+            return active
+        n = self.num_agents
+        return np.repeat(active.reshape(self.num_envs, n).any(axis=1), n)
+
     # ------------------------------------------------------------ observation
     def _observe(self) -> dict[str, np.ndarray]:
         cfg, t, k = self.config, self.tables, self.max_candidates
@@ -382,50 +467,85 @@ class VectorCoopVLN:
         node, view, active = self.node, self.view, self.active
         base = self._feature_row[node]
         heading_bin = view % NUM_HEADINGS
-        obs: dict[str, np.ndarray] = {}
+        # Reused arrays, or (ParallelEnv) none: then _fill gathers fresh ones, faster at E = 1.
+        obs = dict(self._obs_buffers) if self.reuse_observations else {}
+        fill = self._fill
+        b = e * n
         if cfg.obs_mode == "features":
-            obs["view"] = _gather(self.feature_table, base + view).reshape(e, n, -1)
+            fill(obs, "view", self.feature_table, base + view)
             if self._cand_block is not None:
-                obs["candidates"] = _gather(self._cand_block, node).reshape(e, n, k, -1)
+                fill(obs, "candidates", self._cand_block, node)
             else:
-                obs["candidates"] = _gather(self.feature_table, self._cand_rows[node]).reshape(e, n, k, -1)
+                fill(obs, "candidates", self.feature_table, _take(self._cand_rows, node))
         else:
-            obs["view_row"] = (base + view).reshape(e, n, 1)
-            obs["candidate_rows"] = self._cand_rows[node].reshape(e, n, k)
-        ang = _gather(t.cand_angles, node * NUM_HEADINGS + heading_bin)
-        if self.angle_feat_size > 4:
-            ang = np.tile(ang, self.angle_feat_size // 4)
-        obs["candidate_angles"] = ang.reshape(e, n, k, self.angle_feat_size)
-        mm = _gather(t.move_mask, node)
+            self._fill_sum(obs, "view_row", base, view)
+            fill(obs, "candidate_rows", self._cand_rows, node)
+        self._fill_tiled(obs, "candidate_angles", t.cand_angles, node * NUM_HEADINGS + heading_bin)
+        fill(obs, "move_mask", t.move_mask, node)
+        mm = obs["move_mask"].reshape(b, k + 1)
         if np.count_nonzero(active) != active.size:
             mm[~active] = self._inactive_mask  # a finished agent can only STOP (a no-op)
-        obs["move_mask"] = mm.reshape(e, n, k + 1)
-        can_send = active if self._budget < 0 else active & (self.used < self._budget)
+        talk = self._may_talk(active)
+        can_send = talk if self._budget < 0 else talk & (self.used < self._budget)
         obs["send_mask"] = self._send_rows.take(can_send.view(np.int8), axis=0).reshape(e, n, 2)
-        obs["instruction"] = _gather(self.episode_tables.tokens, self.agent_episode).reshape(e, n, -1)
-        obs["instruction_mask"] = _gather(self.episode_tables.token_mask, self.agent_episode).reshape(
-            e, n, -1
-        )
+        if self._agent_instructions is None:
+            obs["instruction"] = _gather(self.episode_tables.tokens, self.agent_episode).reshape(e, n, -1)
+            obs["instruction_mask"] = _gather(self.episode_tables.token_mask, self.agent_episode).reshape(
+                e, n, -1
+            )
+        else:
+            rows = self.agent_episode * n + np.tile(np.arange(n), e)
+            obs["instruction"] = _gather(self._agent_instructions[0], rows).reshape(e, n, -1)
+            obs["instruction_mask"] = _gather(self._agent_instructions[1], rows).reshape(e, n, -1)
         obs["message"] = self.inbox
         obs["message_from"] = self.inbox_from
-        left = (
-            _gather(self._budget_left, self.used)
-            if self._budget > 0
-            else np.repeat(self._budget_left, e * n, axis=0)
-        )
-        obs["budget_left"] = left.reshape(e, n, 1)
-        obs["step_fraction"] = _gather(self._step_fraction, self.steps).reshape(e, n, 1)
+        if self._budget > 0:
+            fill(obs, "budget_left", self._budget_left, self.used)
+        else:
+            fill(obs, "budget_left", self._budget_left, np.zeros(b, dtype=np.int64))
+        fill(obs, "step_fraction", self._step_fraction, self.steps)
         if cfg.include_panorama:
-            pano_rows = base[:, None] + np.arange(NUM_VIEWS)
             if cfg.obs_mode == "features":
-                obs["panorama"] = _gather(self.feature_table, pano_rows).reshape(e, n, NUM_VIEWS, -1)
+                fill(obs, "panorama", self.feature_table, base[:, None] + self._view_offsets)
             else:
-                obs["panorama_rows"] = pano_rows.reshape(e, n, NUM_VIEWS)
-            pa = t.pano_angles[heading_bin]
-            if self.angle_feat_size > 4:
-                pa = np.tile(pa, self.angle_feat_size // 4)
-            obs["panorama_angles"] = pa.reshape(e, n, NUM_VIEWS, self.angle_feat_size)
+                self._fill_sum(obs, "panorama_rows", base[:, None], self._view_offsets)
+            self._fill_tiled(obs, "panorama_angles", t.pano_angles, heading_bin)
         return obs
+
+    def _fill(self, obs: dict, name: str, table: np.ndarray, rows: np.ndarray) -> None:
+        """``obs[name] = table[rows]`` as (E, N, ...): into its reused array, or a fresh gather."""
+        out = obs.get(name)
+        if out is None:
+            obs[name] = _gather(table, rows).reshape(self._obs_shape[name])
+        else:
+            _take(table, rows, out)
+
+    def _fill_sum(self, obs: dict, name: str, a: np.ndarray, b: np.ndarray) -> None:
+        """``obs[name] = a + b`` as (E, N, ...), for row numbers in indices mode."""
+        out = obs.get(name)
+        if out is None:
+            obs[name] = (a + b).reshape(self._obs_shape[name])
+        else:
+            np.add(a, b, out=out.reshape(np.broadcast_shapes(a.shape, b.shape)))
+
+    def _fill_tiled(self, obs: dict, name: str, table: np.ndarray, rows: np.ndarray) -> None:
+        """Angle features, tiled to ``angle_feat_size`` along the last axis (``np.tile``)."""
+        if name not in obs:
+            obs[name] = np.empty(self._obs_shape[name], dtype=np.float32)
+        _take_tiled(table, rows, obs[name])
+
+    def _make_obs_buffers(self) -> dict[str, np.ndarray]:
+        """One (E, N, ...) array per observation key that ``_observe`` fills in place.
+
+        The instruction, message and send keys are built by their own code and are not here.
+        """
+        shape = (self.num_envs, self.num_agents)
+        skip = ("instruction", "instruction_mask", "message", "message_from", "send_mask")
+        return {
+            name: np.empty(shape + space.shape, dtype=space.dtype)
+            for name, space in self.single_observation_space.spaces.items()
+            if name not in skip
+        }
 
     def _infos(self, transmitted, blocked, illegal, reset) -> dict[str, np.ndarray]:
         """Read-only views: several alias the core's state (writing ``viewpoint`` would move agents)."""
@@ -449,6 +569,9 @@ class VectorCoopVLN:
     def episode(self, env: int = 0):
         """The Episode env ``env`` is running."""
         return self.episodes[int(self.episode_index[env])]
+
+    def close(self) -> None:
+        """Nothing to release (the core holds numpy arrays only); part of Gymnasium's vector contract."""
 
     def heading_of(self, view_index: int) -> tuple[float, float]:
         """(heading, elevation) in radians of a view index, for trajectory records."""

@@ -53,6 +53,8 @@ def read_r2r_items(path: str | Path) -> list[dict]:
     """Read a raw R2R JSON split and check the fields every item must have."""
     path = Path(path)
     items = read_json(path, "R2R split file", expect=list)
+    if not items and split_name(path) == "train":
+        raise DataError("the train split holds no items (the vocabulary is built from it)", path=path)
     seen: set[int] = set()
     for k, item in enumerate(items):
         where = (
@@ -78,19 +80,26 @@ def read_r2r_items(path: str | Path) -> list[dict]:
             raise DataError(
                 "instructions must be a non-empty list of non-empty strings", path=path, item=where
             )
-        try:
-            heading = float(item["heading"])
-            pid = int(item["path_id"])
-        except (TypeError, ValueError):
-            raise DataError(
-                "heading must be a number and path_id an integer", path=path, item=where
-            ) from None
-        if not math.isfinite(heading):
-            raise DataError("heading is not finite", path=path, item=where)
+        _check_item_types(item, path, where)
+        pid = item["path_id"]
         if pid in seen:
             raise DataError("duplicate path_id", path=path, item=where)
         seen.add(pid)
     return items
+
+
+def _check_item_types(item: dict, path: Path, where: str) -> None:
+    """Exact JSON types: a float or bool ``path_id`` or a string ``heading`` would be misread."""
+    if not isinstance(item["scan"], str) or not item["scan"]:
+        raise DataError(f"scan must be a scan id (a string), got {item['scan']!r}", path=path, item=where)
+    pid = item["path_id"]
+    if isinstance(pid, bool) or not isinstance(pid, int):
+        raise DataError(f"path_id must be an integer, got {pid!r}", path=path, item=where)
+    heading = item["heading"]
+    if isinstance(heading, bool) or not isinstance(heading, (int, float)):
+        raise DataError(f"heading must be a number (radians), got {heading!r}", path=path, item=where)
+    if not math.isfinite(heading):
+        raise DataError("heading is not finite", path=path, item=where)
 
 
 def validate_item_on_graphs(item: dict, graphs: Mapping[str, NavGraph], path: str | Path) -> None:

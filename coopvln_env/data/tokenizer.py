@@ -87,7 +87,12 @@ def tokenize(text: str) -> list[str]:
         word = piece.strip().lower()
         if not word:
             continue
-        if all(c in _PUNCTUATION for c in word) and not all(c == "." for c in word):
+        # A piece starting with a letter or digit is not punctuation only: skip the scan (most pieces).
+        if (
+            word[0] in _PUNCTUATION
+            and all(c in _PUNCTUATION for c in word)
+            and not all(c == "." for c in word)
+        ):
             tokens.extend(word)
         else:
             tokens.append(word)
@@ -142,11 +147,19 @@ class Vocab:
             Specials, then the kept tokens by descending count, ties by first occurrence
             (Counter.most_common's order), so the same corpus always gives the same ids.
         """
+        return cls.build_from_tokens((tokenize(text) for text in instructions), min_count)
+
+    @classmethod
+    def build_from_tokens(
+        cls, token_lists: Iterable[Sequence[str]], min_count: int = MIN_WORD_COUNT
+    ) -> Vocab:
+        """:meth:`build` from instructions already split by :func:`tokenize` (tokenized once, shared
+        with the episode tables)."""
         if min_count < 1:
             raise ConfigError(f"min_count must be >= 1, got {min_count}")
         counts: dict[str, int] = {}  # insertion order = first occurrence
-        for text in instructions:
-            for token in tokenize(text):
+        for tokens in token_lists:
+            for token in tokens:
                 counts[token] = counts.get(token, 0) + 1
         ranked = sorted(counts.items(), key=lambda kv: -kv[1])  # stable: ties keep first occurrence
         specials = set(SPECIAL_TOKENS)
@@ -292,10 +305,25 @@ class Vocab:
             self._encode_into(text, ids[k], mask[k])
         return ids, mask
 
+    def encode_tokens_batch(
+        self, token_lists: Sequence[Sequence[str]], max_len: int = MAX_INSTRUCTION_LENGTH
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`encode_batch` of instructions already split by :func:`tokenize`."""
+        _check_max_len(max_len)
+        n = len(token_lists)
+        ids = np.zeros((n, max_len), dtype=np.int64)
+        mask = np.zeros((n, max_len), dtype=np.int8)
+        for k, tokens in enumerate(token_lists):
+            self._encode_tokens_into(tokens, ids[k], mask[k])
+        return ids, mask
+
     def _encode_into(self, text: str, ids: np.ndarray, mask: np.ndarray) -> None:
+        self._encode_tokens_into(tokenize(text), ids, mask)
+
+    def _encode_tokens_into(self, tokens: Sequence[str], ids: np.ndarray, mask: np.ndarray) -> None:
         max_len = ids.shape[0]
         get = self._index.get
-        words = [get(t, UNK_ID) for t in tokenize(text)][: max_len - 2]
+        words = [get(t, UNK_ID) for t in tokens][: max_len - 2]
         n = len(words) + 2
         ids[0] = BOS_ID
         ids[1 : n - 1] = words

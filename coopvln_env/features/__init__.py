@@ -6,6 +6,8 @@ Sources:
 * ``*.h5`` / ``*.hdf5``: HAMT / DUET HDF5 (one dataset per viewpoint), `read_hdf5_features`,
   needs the ``hdf5`` extra;
 * ``*.npz``: the procedural world's own file, `read_npz_features`;
+* ``*.npy``: the memory-mapped format ``coopvln data convert-features`` writes (with its key index
+  ``*.keys.txt``), `read_npy_features`: no copy of the features in any process;
 * ``"geometric"``: features computed from the connectivity graphs alone,
   `compute_geometric_features`, for real graphs without images.
 
@@ -28,10 +30,12 @@ from coopvln_env.features.geometric import (
     scan_geometric_features,
 )
 from coopvln_env.features.hdf5 import read_hdf5_features
+from coopvln_env.features.npy import read_npy_features, source_keys, write_npy_features
 from coopvln_env.features.procedural_npz import read_npz_features
 from coopvln_env.features.table import STORAGE_DTYPES, ExpectedKeys, FeatureTable, Key
 from coopvln_env.graph.connectivity import ScanConnectivity, load_raw_connectivity, load_scan_connectivity
 from coopvln_env.graph.geometry import NUM_VIEWS
+from coopvln_env.io import check_file
 
 __all__ = [
     "FEATURE_FILE_SUFFIXES",
@@ -45,16 +49,24 @@ __all__ = [
     "Key",
     "ScanConnectivity",
     "compute_geometric_features",
+    "convert_features",
     "load_features",
     "load_raw_connectivity",
     "load_scan_connectivity",
     "read_envdrop_tsv",
     "read_hdf5_features",
+    "read_npy_features",
     "read_npz_features",
     "scan_geometric_features",
 ]
 
-FEATURE_FILE_SUFFIXES: dict[str, str] = {".tsv": "tsv", ".h5": "hdf5", ".hdf5": "hdf5", ".npz": "npz"}
+FEATURE_FILE_SUFFIXES: dict[str, str] = {
+    ".tsv": "tsv",
+    ".h5": "hdf5",
+    ".hdf5": "hdf5",
+    ".npz": "npz",
+    ".npy": "npy",
+}
 """File suffix (lower case) -> reader kind."""
 
 
@@ -69,7 +81,8 @@ def load_features(
     """Load per-view features for the expected keys from any supported source.
 
     Args:
-        spec: ``"geometric"`` or a path ending in ``.tsv``, ``.h5``, ``.hdf5`` or ``.npz``.
+        spec: ``"geometric"`` or a path ending in ``.tsv``, ``.h5``, ``.hdf5``, ``.npz`` or ``.npy``
+            (memory-mapped; its table keeps the file's rows, see `read_npy_features`).
         expected_keys: ``(scan, viewpoint)`` of each wanted row, in row order (the graph nodes of
             the loaded scans, in world order).
         connectivity_dir: folder of the connectivity JSON files; required for ``"geometric"``.
@@ -97,10 +110,36 @@ def load_features(
             f"{', '.join(FEATURE_FILE_SUFFIXES)}",
             path=path,
         )
-    if not path.is_file():
-        raise DataError("feature file not found", path=path)
+    check_file(path, "feature file")
     if kind == "tsv":
         return read_envdrop_tsv(path, expected_keys, dim=dim, dtype=dtype)
     if kind == "hdf5":
         return read_hdf5_features(path, expected_keys, dim=dim, dtype=dtype)
+    if kind == "npy":
+        return read_npy_features(path, expected_keys, dim=dim, dtype=dtype)
     return read_npz_features(path, expected_keys, dim=dim, dtype=dtype)
+
+
+def convert_features(src: str | Path, out: str | Path, *, dtype: object = "float32") -> FeatureTable:
+    """Convert every row of a ``.tsv`` / ``.hdf5`` / ``.npz`` feature file to the mapped ``.npy`` format.
+
+    The source is read by its own reader (all of its checks apply: widths, NaN / inf, float16
+    overflow, repeated keys), so the ``.npy`` loader can trust the values it maps.
+
+    Returns:
+        The table written (in memory).
+
+    Raises:
+        DataError: an unknown or missing source, anything wrong inside it, an output not ending
+            in ``.npy``.
+    """
+    path = Path(src)
+    kind = FEATURE_FILE_SUFFIXES.get(path.suffix.lower())
+    if kind is None or kind == "npy":
+        raise DataError("convert-features reads a .tsv, .h5/.hdf5 or .npz feature file", path=path)
+    if Path(out).suffix.lower() != ".npy":
+        raise DataError("the output of convert-features must end in .npy", path=out)
+    keys = source_keys(path, kind)
+    table = load_features(path, keys, dtype=dtype)
+    write_npy_features(table, out)
+    return table

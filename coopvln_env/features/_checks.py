@@ -24,6 +24,7 @@ from coopvln_env.features.table import (
     storage_dtype,
 )
 from coopvln_env.graph.geometry import NUM_VIEWS
+from coopvln_env.io import check_file
 
 logger = logging.getLogger(__name__)
 
@@ -42,10 +43,7 @@ def check_dim(dim: int | None) -> int | None:
 
 def check_path(path: str | Path) -> Path:
     """Return ``path`` as a Path, raising a `DataError` naming it when it is not a file."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError("feature file not found", path=path)
-    return path
+    return check_file(path, "feature file")
 
 
 @dataclass(frozen=True)
@@ -152,11 +150,16 @@ class RowWriter:
         self.path = path
         self.filled = np.zeros(len(request.keys), dtype=bool)
         self.data: np.ndarray | None = None
+        self.flat: np.ndarray | None = None
         if request.dim is not None:
-            self.data = np.empty((len(request.keys), NUM_VIEWS, request.dim), dtype=request.dtype)
+            self._allocate(request.dim)
 
     def _allocate(self, width: int) -> np.ndarray:
-        self.data = np.empty((len(self.request.keys), NUM_VIEWS, width), dtype=self.request.dtype)
+        """Rows go straight into the core's padded layout (see `FeatureTable.from_flat`): no copy later."""
+        r = len(self.request.keys)
+        self.flat = np.empty((r * NUM_VIEWS + 1, width), dtype=self.request.dtype)
+        self.flat[-1] = 0
+        self.data = self.flat[:-1].reshape(r, NUM_VIEWS, width)
         return self.data
 
     def take_width(self, r: int, width: int, *, where: str = "", sliceable: bool = False) -> int:
@@ -189,8 +192,10 @@ class RowWriter:
     def table(self, skipped: int) -> FeatureTable:
         """The finished table; a DataError listing the expected keys the file lacks."""
         raise_if_missing(self.filled, self.request.keys, self.path)
-        data = self.data
-        if data is None:  # no expected keys and no dim: an empty table
-            data = np.empty((0, NUM_VIEWS, 0), dtype=self.request.dtype)
         log_skipped(self.path, skipped, len(self.request.keys))
-        return FeatureTable(self.request.keys, data, source=str(self.path), skipped_rows=skipped)
+        if self.flat is None:  # no expected keys and no dim: an empty table
+            data = np.empty((0, NUM_VIEWS, 0), dtype=self.request.dtype)
+            return FeatureTable(self.request.keys, data, source=str(self.path), skipped_rows=skipped)
+        return FeatureTable.from_flat(
+            self.request.keys, self.flat, source=str(self.path), skipped_rows=skipped
+        )

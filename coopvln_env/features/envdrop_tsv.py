@@ -14,7 +14,9 @@ import base64
 import binascii
 import csv
 import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -27,6 +29,10 @@ TSV_FIELDS: tuple[str, ...] = ("scanId", "viewpointId", "image_w", "image_h", "v
 """Column order of the EnvDrop TSV (it has no header row)."""
 
 _FLOAT_BYTES = 4
+MAX_FEATURE_DIM = 1 << 16
+"""Widest feature row accepted (65,536 per view; real ones are 512 to 2,048)."""
+MAX_LINE_CHARS = 4 * (NUM_VIEWS * MAX_FEATURE_DIM * _FLOAT_BYTES) // 3 + 4096
+"""Longest line read: base64 of the widest row, plus the other fields."""
 
 
 def _raise_csv_field_limit() -> None:
@@ -81,8 +87,12 @@ def read_envdrop_tsv(
     row_of = {key: r for r, key in enumerate(writer.request.keys)}
     skipped = 0
     _raise_csv_field_limit()
-    with path.open("r", newline="", encoding="ascii", errors="strict") as handle:
-        reader = csv.reader(handle, delimiter="\t")
+    try:
+        handle = path.open("r", newline="", encoding="ascii", errors="strict")
+    except OSError as exc:
+        raise DataError(f"cannot read feature file: {exc.strerror or exc}", path=path) from None
+    with handle:
+        reader = csv.reader(_bounded_lines(handle, path), delimiter="\t")
         try:
             for fields in reader:  # a blank line (e.g. a trailing newline pair) has no fields
                 if fields and not _read_line(fields, reader.line_num, row_of, writer):
@@ -93,7 +103,30 @@ def read_envdrop_tsv(
             raise DataError(
                 f"non-ASCII bytes after line {reader.line_num}; not an EnvDrop feature TSV", path=path
             ) from exc
+        except OSError as exc:
+            raise DataError(f"cannot read feature file: {exc.strerror or exc}", path=path) from None
     return writer.table(skipped)
+
+
+def _bounded_lines(handle: IO[str], path: Path) -> Iterator[str]:
+    """The file's lines, refusing one longer than :data:`MAX_LINE_CHARS` before it is read whole.
+
+    A file iterator reads a line whatever its length: a 1 GiB file without newlines would cost
+    several GB before its single "line" is found to be no feature row.
+    """
+    line_no = 0
+    while True:
+        line = handle.readline(MAX_LINE_CHARS + 1)
+        if not line:
+            return
+        line_no += 1
+        if len(line) > MAX_LINE_CHARS:
+            raise DataError(
+                f"line {line_no} is longer than {MAX_LINE_CHARS} characters; not an EnvDrop feature TSV",
+                path=path,
+                item=f"line {line_no}",
+            )
+        yield line
 
 
 def _read_line(fields: list[str], line: int, row_of: dict[Key, int], writer: RowWriter) -> bool:

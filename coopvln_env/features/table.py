@@ -117,7 +117,7 @@ class FeatureTable:
             that nothing was dropped silently.
     """
 
-    __slots__ = ("data", "index", "keys", "skipped_rows", "source")
+    __slots__ = ("_flat", "data", "index", "keys", "skipped_rows", "source")
 
     def __init__(
         self,
@@ -151,6 +151,53 @@ class FeatureTable:
         self.index: dict[Key, int] = {key: r for r, key in enumerate(keys)}
         self.source: str = source
         self.skipped_rows: int = int(skipped_rows)
+        self._flat: np.ndarray | None = None
+
+    @classmethod
+    def from_flat(
+        cls, keys: Sequence[Key], flat: np.ndarray, *, source: str = "", skipped_rows: int = 0
+    ) -> FeatureTable:
+        """A table over a ``(R*36 + 1, D)`` array whose last row is zero, without a copy.
+
+        That is the layout the core gathers from (padded candidate slots read the zero row), so
+        readers that fill such a buffer, or memory-map one from disk, hand it over as it is.
+
+        Raises:
+            DataError: on a shape that does not fit the keys, or a non-zero padding row.
+        """
+        rows = len(keys) * NUM_VIEWS + 1
+        if flat.ndim != 2 or flat.shape[0] != rows:
+            raise DataError(
+                f"flat feature array must have shape ({rows}, D) for {len(keys)} keys, got {flat.shape}",
+                path=source or None,
+            )
+        if np.any(flat[-1]):
+            raise DataError(
+                "the padding row (the last row) of a flat feature array must be zero", path=source
+            )
+        table = cls(
+            keys,
+            flat[:-1].reshape(len(keys), NUM_VIEWS, flat.shape[1]),
+            source=source,
+            skipped_rows=skipped_rows,
+        )
+        table._flat = flat
+        return table
+
+    def flat_rows(self) -> np.ndarray:
+        """The features as ``(R*36 + 1, D)``: row ``r*36 + view``, then a zero padding row.
+
+        The same memory as `data` (a view) for tables read into or mapped from that layout; any
+        other table is moved into it once, and `data` becomes a view of it, so one copy stays.
+        """
+        if self._flat is None:
+            r, _, d = self.data.shape
+            flat = np.empty((r * NUM_VIEWS + 1, d), dtype=self.data.dtype)
+            flat[:-1] = self.data.reshape(-1, d)
+            flat[-1] = 0
+            self._flat = flat
+            self.data = flat[:-1].reshape(self.data.shape)
+        return self._flat
 
     @property
     def dim(self) -> int:

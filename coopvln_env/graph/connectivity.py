@@ -75,8 +75,9 @@ def connectivity_path(connectivity_dir: str | Path, scan: str) -> Path:
 
 def _bool_row(entry: dict, name: str, n: int, path: Path | str, vp: str) -> np.ndarray:
     row = entry[name]
-    if not isinstance(row, list) or len(row) != n:
-        raise DataError(f"{name} must be a list of {n} booleans", path=path, item=vp)
+    # Exactly true/false: numbers or null would be read as some edge (or none) without a word.
+    if not isinstance(row, list) or len(row) != n or not all(v is True or v is False for v in row):
+        raise DataError(f"{name} must be a list of {n} booleans (true/false)", path=path, item=vp)
     return np.asarray(row, dtype=bool)
 
 
@@ -123,7 +124,9 @@ def parse_scan_connectivity(entries: object, scan: str, path: Path | str = "<mem
     for i, entry in enumerate(entries):
         vp, positions[i] = _parse_entry(entry, i, n, path)
         ids.append(vp)
-        included[i] = bool(entry["included"])
+        if not isinstance(entry["included"], bool):  # "false" is a truthy string
+            raise DataError(f"included must be true or false, got {entry['included']!r}", path=path, item=vp)
+        included[i] = entry["included"]
         unobstructed[i] = _bool_row(entry, "unobstructed", n, path, vp)
         if ("visible" in entry) != has_visible:
             raise DataError("'visible' must be given for every entry or for none", path=path, item=vp)

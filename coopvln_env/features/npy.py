@@ -1,0 +1,142 @@
+"""The memory-mapped feature format: ``FEATS.npy`` plus its key index ``FEATS.keys.txt``.
+
+``FEATS.npy`` is a plain ``.npy`` array of shape ``(R*36 + 1, D)``, float32 or float16: row
+``r*36 + view`` is view ``view`` of key ``r`` and the last row is zero. That is exactly the flat
+table the core gathers from (padded candidate slots read the zero row), so a world maps the file
+with ``mmap_mode="r"`` and every core, ParallelEnv, evaluator and trainer of the process — and
+every process on the machine, through the page cache — reads the same pages: no copy at all.
+``FEATS.keys.txt`` holds one ``"{scan}_{viewpoint}"`` key per line, in row order.
+
+Loading trusts the file's values (``convert_features`` checked them when it wrote the file, and
+reading 2.5 GB to check again would defeat the point of mapping it); it checks shapes, dtype, the
+key index and the zero padding row. Write one with ``coopvln data convert-features``.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from coopvln_env.errors import DataError
+from coopvln_env.features._checks import FeatureRequest, check_path, check_width, raise_if_missing
+from coopvln_env.features.table import ExpectedKeys, FeatureTable, Key, key_string, storage_dtype
+from coopvln_env.graph.geometry import NUM_VIEWS
+from coopvln_env.io import atomic_write_text
+
+logger = logging.getLogger(__name__)
+
+KEYS_SUFFIX = ".keys.txt"
+"""The key index beside ``FEATS.npy`` is ``FEATS.keys.txt``."""
+
+
+def keys_path(npy_path: str | Path) -> Path:
+    """Where the key index of ``npy_path`` lives."""
+    p = Path(npy_path)
+    return p.with_name(p.stem + KEYS_SUFFIX)
+
+
+def read_npy_features(
+    path: str | Path, expected_keys: ExpectedKeys, *, dim: int | None = None, dtype: object = "float32"
+) -> FeatureTable:
+    """Map a converted ``.npy`` feature file; a view of the file, not a copy, when its dtype is ``dtype``.
+
+    Unlike the other readers, the table keeps the file's rows and their order (rows of scans that
+    are not loaded are mapped but never touched, so they cost no memory): a subset of rows could
+    not be a view. Rows are looked up by key (`FeatureTable.index`), as the core does.
+
+    Raises:
+        DataError: naming the file for a missing or malformed array or key index, a wrong width,
+            a non-zero padding row, and listing the expected keys the file lacks.
+    """
+    path = check_path(path)
+    request = FeatureRequest.make(expected_keys, dim, dtype)
+    names = _read_key_index(path)
+    try:
+        flat = np.load(path, mmap_mode="r", allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise DataError(f"cannot map as .npy: {exc}", path=path) from exc
+    if flat.ndim != 2 or flat.shape[0] != len(names) * NUM_VIEWS + 1:
+        raise DataError(
+            f"array must have shape ({len(names) * NUM_VIEWS + 1}, D) for the {len(names)} keys of "
+            f"{keys_path(path).name}, got {flat.shape}",
+            path=path,
+        )
+    if flat.dtype.kind != "f":
+        raise DataError(f"features are stored as {flat.dtype}, expected a float dtype", path=path)
+    keys = [_split_key(name, path) for name in names]
+    name_set = set(names)
+    filled = np.array([key_string(*k) in name_set for k in request.keys], dtype=bool)
+    raise_if_missing(filled, request.keys, path)
+    if request.keys:
+        check_width(request.keys[0], int(flat.shape[1]), request.dim, path)
+    if flat.dtype != request.dtype:
+        logger.info("%s stores %s: casting to %s in memory (a copy)", path, flat.dtype, request.dtype)
+        with np.errstate(over="ignore"):
+            flat = np.asarray(flat, dtype=request.dtype)
+    skipped = len(names) - len(request.keys)
+    return FeatureTable.from_flat(keys, flat, source=str(path), skipped_rows=skipped)
+
+
+def _read_key_index(path: Path) -> list[str]:
+    kpath = keys_path(path)
+    if not kpath.is_file():
+        raise DataError(f"key index {kpath.name} not found beside the .npy", path=path)
+    names = kpath.read_text(encoding="utf-8").splitlines()
+    if len(set(names)) != len(names):
+        raise DataError("key index lists a key twice", path=kpath)
+    return names
+
+
+def _split_key(name: str, path: Path) -> Key:
+    """``"{scan}_{viewpoint}"`` back into its pair (Matterport scan ids hold no underscore)."""
+    scan, sep, viewpoint = name.partition("_")
+    if not sep or not scan or not viewpoint:
+        raise DataError(f"key {name!r} is not '{{scan}}_{{viewpoint}}'", path=keys_path(path))
+    return scan, viewpoint
+
+
+def source_keys(path: str | Path, kind: str) -> list[Key]:
+    """Every ``(scan, viewpoint)`` a feature file holds, in file order, without decoding features."""
+    path = check_path(path)
+    if kind == "tsv":
+        from coopvln_env.features.envdrop_tsv import _raise_csv_field_limit
+
+        _raise_csv_field_limit()
+        with path.open("r", newline="", encoding="ascii", errors="replace") as handle:
+            return [(f[0], f[1]) for f in csv.reader(handle, delimiter="\t") if len(f) >= 2]
+    if kind == "hdf5":
+        from coopvln_env.features.hdf5 import import_h5py
+
+        try:
+            with import_h5py().File(path, "r") as f:
+                names = list(f.keys())
+        except OSError as exc:
+            raise DataError(f"cannot read as HDF5: {exc}", path=path) from exc
+    elif kind == "npz":
+        from coopvln_env.features.procedural_npz import NPZ_KEYS_ARRAY
+
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                names = archive[NPZ_KEYS_ARRAY].tolist()
+        except (OSError, ValueError, KeyError) as exc:
+            raise DataError(f"cannot read the keys of the .npz: {exc}", path=path) from exc
+    else:
+        raise DataError(f"cannot convert a {kind} source", path=path)
+    return [_split_key(str(n), path) for n in names]
+
+
+def write_npy_features(table: FeatureTable, out: str | Path) -> Path:
+    """Write ``table`` as ``out`` (``.npy``, the padded flat layout) and its key index."""
+    out = Path(out)
+    if out.suffix.lower() != ".npy":
+        raise DataError("the output of convert-features must end in .npy", path=out)
+    storage_dtype(table.dtype)
+    flat = table.flat_rows()
+    tmp = out.with_name(out.name + ".tmp.npy")
+    np.save(tmp, flat, allow_pickle=False)
+    tmp.replace(out)
+    atomic_write_text(keys_path(out), "".join(key_string(*k) + "\n" for k in table.keys))
+    return out

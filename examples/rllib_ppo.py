@@ -1,0 +1,73 @@
+"""PPO on coopvln with RLlib's new API stack: one policy shared by both agents, masks on the logits.
+
+Everything RLlib needs from the env lives in ``coopvln_env.integrations.rllib``: a MultiAgentEnv
+that ends episodes when the last agents finish on one step (by STOP and by ``max_steps``), flat
+observations with the move and send masks, and ``MaskedPPOTorchRLModule``, which applies them.
+
+    pip install "coopvln[rllib]"
+    python examples/rllib_ppo.py --smoke                     # ~30 s, in this process
+    python examples/rllib_ppo.py --num-env-runners 2         # env runners in separate processes
+    python examples/rllib_ppo.py --address auto              # on a running Ray cluster (`ray start`)
+
+Prints one JSON line: iterations, env_steps, illegal_moves, first and last loss.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--smoke", action="store_true", help="2 tiny iterations in this process")
+    p.add_argument("--iterations", type=int, default=20)
+    p.add_argument("--num-env-runners", type=int, default=2, help="env runner processes (0: in the driver)")
+    p.add_argument("--batch", type=int, default=2000, help="env steps per training iteration")
+    p.add_argument("--address", default=None, help='Ray cluster address, e.g. "auto"; default: a local Ray')
+    args = p.parse_args()
+    if args.smoke:
+        args.iterations, args.num_env_runners, args.batch = 2, 0, 200
+
+    import ray
+
+    from coopvln_env.integrations.rllib import ppo_config
+
+    if args.address:
+        ray.init(address=args.address)  # the driver joins the cluster; env runners go to its nodes
+    else:
+        ray.init(num_cpus=max(2, args.num_env_runners + 1), include_dashboard=False, log_to_driver=False)
+    # budget 3, message_source="observation" (no continuous message to sample), episodes end at
+    # the 20-step cap; the module masks padded candidates and sends with no budget left.
+    config = (
+        ppo_config({"budget": 3, "max_steps": 20})
+        .env_runners(num_env_runners=args.num_env_runners)
+        .learners(num_learners=0)
+        .training(train_batch_size_per_learner=args.batch, minibatch_size=64, num_epochs=2, lr=3e-4)
+    )
+    algo = config.build_algo()
+    losses, env_steps, illegal, t0 = [], 0, 0, time.perf_counter()
+    for _ in range(args.iterations):
+        result = algo.train()
+        losses.append(float(result["learners"]["shared"]["total_loss"]))
+        runners = result["env_runners"]
+        env_steps = int(runners.get("num_env_steps_sampled_lifetime", 0))
+        illegal += int(runners["illegal_moves"])  # logged by IllegalMoveCounter from the infos
+    seconds = time.perf_counter() - t0
+    algo.stop()
+    ray.shutdown()
+    summary = {
+        "example": "rllib_ppo",
+        "iterations": args.iterations,
+        "env_steps": env_steps,
+        "illegal_moves": illegal,
+        "first_loss": losses[0],
+        "last_loss": losses[-1],
+        "seconds_per_iteration": round(seconds / args.iterations, 2),
+    }
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
