@@ -41,7 +41,8 @@ Arguments (all keyword; unknown keys are a ConfigError): world flags ``world`` (
 every ``EnvConfig`` field: ``split``, ``num_agents``, ``budget``, ``max_steps``, ``max_candidates``,
 ``msg_dim``, ``message_source``, ``obs_mode``, ``include_panorama``, ``angle_feat_size``,
 ``instruction_len``, ``rewards``, ``illegal_move``, ``absorbing``, ``episode_order``,
-``feature_dtype``; ``render_mode`` ("rgb_array" | "ansi"). See docs/environment.md.
+``feature_dtype``, ``instruction_access`` ("all" | "leader" | "split": who observes the
+instruction), ``finished_can_send``; ``render_mode`` ("rgb_array" | "ansi"). See docs/environment.md.
 
 Trainers (RLlib, TorchRL, BenchMARL, SuperSuit + SB3): ``coopvln_env.integrations`` and
 docs/integrations.md.
@@ -50,6 +51,8 @@ Version History
 ---------------
 - v0: first release. Observations, actions, rewards and termination as above.
   Any change to them bumps the version.
+- v0, options ``instruction_access`` and ``finished_can_send`` added (docs/variants.md); their
+  defaults keep v0's observations, actions, rewards and termination unchanged.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
+from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from coopvln_env.config_fields import exact_int
@@ -17,6 +18,7 @@ from coopvln_env.core.actions import check_options, require_fields
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.errors import ActionError, ConfigError, UnknownAgentError
+from coopvln_env.graph.geometry import NUM_VIEWS
 from coopvln_env.worlds import WORLD_KEYS, World, world_from_flags
 
 
@@ -68,6 +70,7 @@ class CoopVLNParallelEnv(ParallelEnv):
         self._idle_action = {"move": self.core.STOP, "send": 0}
         if "message" in self.core.action_checker.fields:
             self._idle_action["message"] = np.zeros(self.core.msg_dim, dtype=np.float32)
+        self.state_space = self._state_space()
 
     # PettingZoo requires the very same space object on every call.
     def observation_space(self, agent: str):
@@ -223,8 +226,23 @@ class CoopVLNParallelEnv(ParallelEnv):
         """(scan, viewpoint id) of a global node id such as ``infos[agent]["viewpoint"]``."""
         return self.world.viewpoint_of(int(node))
 
+    def _state_space(self) -> spaces.Box:
+        """Bounds of :meth:`state`: node ids, view indices (0-35), transmissions used, steps taken."""
+        n, cfg = len(self.possible_agents), self.config
+        used_max = cfg.max_steps if cfg.budget is None else cfg.budget
+        high = np.concatenate(
+            [
+                np.full(n, self.world.num_nodes - 1),
+                np.full(n, NUM_VIEWS - 1),
+                np.full(n, used_max),
+                np.full(n, cfg.max_steps),
+            ]
+        ).astype(np.float32)
+        return spaces.Box(np.zeros_like(high), high, dtype=np.float32)
+
     def state(self) -> np.ndarray:
-        """A global state for centralised critics: each agent's node id, view index, steps and budget used."""
+        """A global state for centralised critics: each agent's node id, view index, transmissions used
+        and steps taken, in :attr:`state_space`."""
         c = self.core
         return np.concatenate([c.node, c.view, c.used, c.steps]).astype(np.float32)
 

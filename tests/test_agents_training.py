@@ -397,3 +397,22 @@ def test_cli_train_flags_reach_the_config(monkeypatch, tmp_path) -> None:
     args = cli.build_parser().parse_args(["train", "--phases", "1,x"])
     with pytest.raises(CoopVLNError, match="--phases"):
         cli.cmd_train(args)
+
+
+def test_checkpoints_written_before_checksums_still_load(tmp_path):
+    """A run directory from an earlier release (plain torch.save, torch's TorchVersion inside) loads."""
+    import torch
+
+    from agents.training.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
+
+    config = tiny_train_config()
+    legacy = {
+        "format": CHECKPOINT_FORMAT,
+        "config": config.to_dict(),
+        "versions": {"torch": torch.__version__},  # a torch.torch_version.TorchVersion, as earlier saves held
+        "weights": {"w": torch.arange(3.0)},
+    }
+    path = tmp_path / "phase1.pt"
+    torch.save(legacy, path)
+    loaded = load_checkpoint(path, config)
+    assert loaded["weights"]["w"].tolist() == [0.0, 1.0, 2.0]

@@ -628,3 +628,14 @@ def test_case_count() -> None:
     count += len(CHECKPOINT_BREAKS) + len(FLAG_CASES) + sum(len(k) for *_, k in PATH_ARGUMENTS)
     assert count >= 60, count
     assert sys.platform != "linux" or UNREADABLE_TARGET.exists()
+
+
+def test_atomic_writes_use_the_users_file_mode(tmp_path) -> None:
+    from coopvln_env.io import atomic_write_text
+
+    old = os.umask(0o027)
+    try:
+        path = atomic_write_text(tmp_path / "result.json", "{}")
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o640  # 0666 & ~umask, not mkstemp's 0600

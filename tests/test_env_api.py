@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test
+from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test, state_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
 import coopvln_env
@@ -65,6 +65,23 @@ def test_pettingzoo_api(make_env):
         warnings.simplefilter("ignore")
         parallel_api_test(make_env(), num_cycles=200)
         api_test(parallel_to_aec(make_env()), num_cycles=50)
+
+
+def test_pettingzoo_state_test(make_env):
+    """state() lies in state_space at every step, for the parallel and the AEC form."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        state_test(parallel_to_aec(make_env()), make_env(), num_cycles=100)
+
+
+def test_state_space_bounds_are_tight(corridor_world):
+    """The bounds are the real ones (not +-inf): a state outside them is refused by the space."""
+    env = CoopVLNParallelEnv(corridor_world, split="val_unseen", budget=2, max_steps=6)
+    env.reset(seed=0)
+    n = len(env.possible_agents)
+    assert env.state_space.high.tolist() == [corridor_world.num_nodes - 1] * n + [35] * n + [2] * n + [6] * n
+    assert env.state_space.contains(env.state())
+    assert not env.state_space.contains(env.state() + env.state_space.high + 1)
 
 
 def test_pettingzoo_seed_test(make_env):

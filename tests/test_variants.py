@@ -304,3 +304,15 @@ def test_paper_defaults_are_unchanged():
     assert not cfg.message_grad and not cfg.finished_can_send and not BackboneConfig().message_head
     env = EnvConfig()
     assert env.instruction_access == "all" and not env.finished_can_send
+
+
+def test_a_benchmark_made_before_the_variant_fields_still_matches():
+    from agents.benchmark.spec import _with_new_defaults
+    from agents.training import TrainConfig
+
+    now = TrainConfig.quick().to_dict()
+    old = {k: v for k, v in now.items() if k not in ("instruction_access", "label_rule", "message_grad")}
+    old["model"] = {k: v for k, v in now["model"].items() if k != "message_head"}
+    assert _with_new_defaults(old, now) == now
+    leader = TrainConfig.quick(instruction_access="leader").to_dict()
+    assert _with_new_defaults(old, leader) != leader  # a variant is other settings

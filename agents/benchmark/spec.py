@@ -234,6 +234,20 @@ class BenchmarkSpec:
 SETTINGS_FILE = "benchmark.json"
 
 
+def _with_new_defaults(saved: dict[str, Any], requested: dict[str, Any]) -> dict[str, Any]:
+    """A saved training identity with the TrainConfig fields added since it was written filled
+    in at their defaults, which is what that directory's runs were trained with."""
+    from agents.training import TrainConfig
+
+    defaults = TrainConfig().to_dict()
+    out = {k: (defaults[k] if k in defaults else None) for k in requested if k not in saved}
+    out.update(saved)
+    if isinstance(out.get("model"), dict) and isinstance(requested.get("model"), dict):
+        model = {k: defaults["model"].get(k) for k in requested["model"] if k not in out["model"]}
+        out["model"] = {**model, **out["model"]}
+    return out
+
+
 def check_settings(out_dir: Path, spec: BenchmarkSpec) -> None:
     """Create ``benchmark.json`` or check that the directory was made with the same settings.
 
@@ -246,6 +260,8 @@ def check_settings(out_dir: Path, spec: BenchmarkSpec) -> None:
     ident = json.loads(json.dumps(spec.identity()))
     if path.exists():
         saved = json.loads(path.read_text(encoding="utf-8")).get("identity", {})
+        if isinstance(saved.get("train"), dict):
+            saved["train"] = _with_new_defaults(saved["train"], ident["train"])
         diff = sorted(k for k in set(saved) | set(ident) if saved.get(k) != ident.get(k))
         if diff:
             detail = "; ".join(f"{k}: saved {saved.get(k)!r} != requested {ident.get(k)!r}" for k in diff)

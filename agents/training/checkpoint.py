@@ -125,8 +125,10 @@ def _read_verified(path: Path, map_location: Any, shown: Path | None = None) -> 
         outer = torch.load(path, map_location="cpu", weights_only=True)
     except IsADirectoryError:
         raise CorruptCheckpointError(f"checkpoint {shown} is a directory, not a file") from None
-    except Exception as exc:  # torch raises RuntimeError, UnpicklingError, EOFError, ... for bad bytes
-        raise CorruptCheckpointError(f"checkpoint {shown} is unreadable or truncated ({exc})") from None
+    except Exception:  # torch raises RuntimeError, UnpicklingError, EOFError, ... for bad bytes
+        # A checkpoint from before the envelope holds globals the safe loader refuses (e.g. torch's
+        # TorchVersion): the full loader reads it, and names the file if it is truly broken.
+        return _load_legacy(path, shown, map_location)
     if not (isinstance(outer, dict) and outer.get("envelope") == ENVELOPE):
         return _load_legacy(path, shown, map_location)
     blob = outer.get("checkpoint")
