@@ -42,7 +42,7 @@ every ``EnvConfig`` field: ``split``, ``num_agents``, ``budget``, ``max_steps``,
 ``msg_dim``, ``message_source``, ``obs_mode``, ``include_panorama``, ``angle_feat_size``,
 ``instruction_len``, ``rewards``, ``illegal_move``, ``absorbing``, ``episode_order``,
 ``feature_dtype``, ``instruction_access`` ("all" | "leader" | "split": who observes the
-instruction), ``finished_can_send``; ``render_mode`` ("rgb_array" | "ansi"). See docs/environment.md.
+instruction), ``finished_can_send``; ``render_mode`` ("human" | "rgb_array" | "ansi"). See docs/environment.md.
 
 Trainers (RLlib, TorchRL, BenchMARL, SuperSuit + SB3): ``coopvln_env.integrations`` and
 docs/integrations.md.

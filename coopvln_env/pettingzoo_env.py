@@ -34,7 +34,7 @@ class CoopVLNParallelEnv(ParallelEnv):
 
     metadata = {
         "name": "coopvln_v0",
-        "render_modes": ["rgb_array", "ansi"],
+        "render_modes": ["human", "rgb_array", "ansi"],
         "is_parallelizable": True,
         "render_fps": 2,
     }
@@ -247,10 +247,15 @@ class CoopVLNParallelEnv(ParallelEnv):
         return np.concatenate([c.node, c.view, c.used, c.steps]).astype(np.float32)
 
     def render(self):
+        """``rgb_array``: an (H, W, 3) uint8 plan; ``ansi``: the text summary; ``human``: that
+        summary printed to stdout (the env has no window), returning None as PettingZoo asks."""
         if self.render_mode is None:
             return None
         from coopvln_env import rendering
 
+        if self.render_mode == "human":
+            print(rendering.render_ansi(self), flush=True)
+            return None
         if self.render_mode == "ansi":
             return rendering.render_ansi(self)
         return rendering.render_rgb(self)

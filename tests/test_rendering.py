@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from pettingzoo.test import collect_render_results, render_test
+from pettingzoo.test import render_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from coopvln_env.errors import ConfigError
@@ -39,12 +39,10 @@ def test_ansi_summary_and_no_mode(corridor_world):
     assert CoopVLNParallelEnv(corridor_world, split="val_unseen").render() is None
 
 
-def test_pettingzoo_render_harness(corridor_world):
-    """PettingZoo's render checks, per mode of ``metadata["render_modes"]``, on the AEC form.
+def test_pettingzoo_render_harness(corridor_world, capsys):
+    """PettingZoo's ``render_test`` on the AEC form, every mode of ``metadata["render_modes"]``.
 
-    ``render_test`` itself first builds the env with ``render_mode="human"``, which this env
-    refuses (it has no window: ``rgb_array`` and ``ansi`` only), so the modes are run through the
-    harness's ``collect_render_results`` with ``render_test``'s own checks written out.
+    ``human`` prints the ansi summary to stdout (the env has no window) and returns None.
     """
     pytest.importorskip("matplotlib")
 
@@ -53,19 +51,8 @@ def test_pettingzoo_render_harness(corridor_world):
             CoopVLNParallelEnv(corridor_world, split="val_unseen", render_mode=render_mode)
         )
 
-    with pytest.raises(ConfigError, match="render_mode='human'"):
-        render_test(make)
-    assert make().metadata["render_modes"] == ["rgb_array", "ansi"]
-    for mode in make().metadata["render_modes"]:
-        results = collect_render_results(make(mode))
-        assert len(results) == 5, mode
-        for res in results:
-            if mode == "rgb_array":
-                assert (
-                    isinstance(res, np.ndarray)
-                    and res.ndim == 3
-                    and res.shape[2] == 3
-                    and res.dtype == np.uint8
-                )
-            else:
-                assert isinstance(res, str) and "agent_0" in res
+    assert make().metadata["render_modes"] == ["human", "rgb_array", "ansi"]
+    render_test(make, custom_tests={"ansi": lambda res: "agent_0" in res})
+    assert "agent_0" in capsys.readouterr().out  # what human mode showed
+    with pytest.raises(ConfigError, match="render_mode='window'"):
+        make("window")
