@@ -18,6 +18,7 @@ cumulative gain is sum_t Delta_t.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 from typing import Any
 
@@ -81,9 +82,20 @@ def paired_ttest(a: Any, b: Any) -> dict[str, Any]:
     diff = float(np.mean(a - b)) if n else math.nan
     out = {"test": PAIRED_T, "t": math.nan, "p": math.nan, "n": n, "mean_diff": diff}
     if n >= 2 and not np.allclose(a - b, (a - b)[0], rtol=0.0, atol=0.0):
-        res = sps.ttest_rel(a, b)
+        res = quiet_test(sps.ttest_rel, a, b)
         out.update(t=float(res.statistic), p=float(res.pvalue))
     return out
+
+
+def quiet_test(test: Any, *args: Any, **kwargs: Any) -> Any:
+    """Run a scipy test without its "precision loss" warning on nearly identical samples.
+
+    Such samples are common here (a gate that changes nothing gives equal SRs up to rounding);
+    the p-value is then meaningless but harmless, and the warning would flood every log.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Precision loss occurred", category=RuntimeWarning)
+        return test(*args, **kwargs)
 
 
 def welch_ttest(a: Any, b: Any) -> dict[str, Any]:
@@ -93,7 +105,7 @@ def welch_ttest(a: Any, b: Any) -> dict[str, Any]:
     a, b = a[np.isfinite(a)], b[np.isfinite(b)]
     out = {"test": WELCH_T, "t": math.nan, "p": math.nan, "n_a": len(a), "n_b": len(b)}
     if len(a) >= 2 and len(b) >= 2:
-        res = sps.ttest_ind(a, b, equal_var=False)
+        res = quiet_test(sps.ttest_ind, a, b, equal_var=False)
         out.update(t=float(res.statistic), p=float(res.pvalue))
     return out
 

@@ -237,13 +237,21 @@ def test_benchmarl_mappo_example_trains():
     assert row["illegal_moves"] == 0 and row["iterations"] >= 1 and row["first_loss"] != row["last_loss"]
 
 
-def _run_example(name: str) -> dict:
+def test_rllib_ppo_with_env_runner_processes():
+    """The path past one machine: env runners in their own processes sample and PPO trains."""
+    pytest.importorskip("ray.rllib")
+    row = _run_example("rllib_ppo.py", "--iterations", "2", "--batch", "400", "--num-env-runners", "2")
+    assert row["iterations"] == 2 and row["env_steps"] >= 800
+    assert row["illegal_moves"] == 0 and row["first_loss"] != row["last_loss"]
+
+
+def _run_example(name: str, *args: str) -> dict:
     import json
     from pathlib import Path
 
     script = Path(__file__).resolve().parents[1] / "examples" / name
     proc = subprocess.run(
-        [sys.executable, str(script), "--smoke"], capture_output=True, text=True, timeout=300
+        [sys.executable, str(script), *(args or ("--smoke",))], capture_output=True, text=True, timeout=300
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads([line for line in proc.stdout.splitlines() if line.startswith("{")][-1])

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from scipy import stats as sps
 
+from agents.analysis import quiet_test
 from agents.benchmark.cells import CellResult
 from agents.benchmark.spec import AGENT_TEAM, CellKey, budget_label, budget_sort_key, parse_policy
 
@@ -213,7 +214,7 @@ def paired_over_seeds(
     ci = t_interval(d)
     p = float("nan")
     if len(seeds) > 1 and np.ptp(d) > 0:
-        p = float(sps.ttest_rel([xa[s] for s in seeds], [xb[s] for s in seeds]).pvalue)
+        p = float(quiet_test(sps.ttest_rel, [xa[s] for s in seeds], [xb[s] for s in seeds]).pvalue)
     return {
         "metric": metric,
         "seeds": seeds,
