@@ -1,6 +1,6 @@
 """Render one episode to PNG frames and an animated GIF (top-down plan of the building).
 
-    python examples/render_episode.py [--out frames/] [--seed 0] [--smoke]
+    python examples/render_episode.py [--out runs/frames] [--seed 0] [--smoke]
 
 ``render_mode="rgb_array"`` returns an (H, W, 3) uint8 picture of the scan's plan with each
 agent's trajectory, the reference path and the goal; ``render_mode="ansi"`` a text summary.
@@ -21,7 +21,7 @@ import coopvln_env
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="frames", help="folder for frame_000.png ... and episode.gif")
+    p.add_argument("--out", default="runs/frames", help="folder for frame_000.png ... and episode.gif")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--smoke", action="store_true", help="tiny sizes (a test runs this)")
     args = p.parse_args()
