@@ -186,3 +186,22 @@ def test_cli_convert_features_errors_name_the_file(tmp_path: Path, capsys) -> No
     wrong.write_text("x")
     assert main(["data", "convert-features", str(wrong), "--out", str(tmp_path / "o.npy")]) == 2
     assert "feats.txt" in capsys.readouterr().err
+
+
+def test_bench_table_shows_rows_without_a_naive_figure():
+    """Real-width rows have no naive reference (vs_naive None): the text table shows '-' there."""
+    from coopvln_env.bench.env_bench import format_rows
+
+    row = {
+        "world": "r2r",
+        "impl": "VectorCoopVLN",
+        "batch": 256,
+        "mode": "features",
+        "dtype": "float32",
+        "agent_steps_per_s": 2.5e6,
+        "vs_naive": None,
+        "vs_memcpy": 0.81,
+        "bytes_per_agent_step": 9000,
+    }
+    line = format_rows([row]).splitlines()[-1]
+    assert "2,500,000" in line and "0.81x" in line and " - " in line

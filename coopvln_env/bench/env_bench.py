@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import time
 from pathlib import Path
 
@@ -328,8 +329,28 @@ def format_rows(rows: list[dict]) -> str:
                 f"{r['rss_vs_table']:.2f}x the table ({r['beyond_python_vs_table']:.2f}x beyond the interpreter)"
             )
             continue
-        out.append(
-            f"{r['world']:<26} {r['impl']:<13} {r['batch']:>5} {r['mode']:<9} {r['dtype']:<8} "
-            f"{r['agent_steps_per_s']:>14,.0f} {r['vs_naive']:>8.2f}x {r['vs_memcpy']:>9.2f}x {r['bytes_per_agent_step']:>13,}"
-        )
+        cells = [
+            _cell(r.get(k), spec)
+            for k, spec in (
+                ("world", "<26"),
+                ("impl", "<13"),
+                ("batch", ">5"),
+                ("mode", "<9"),
+                ("dtype", "<8"),
+                ("agent_steps_per_s", ">14,.0f"),
+                ("vs_naive", ">8.2f"),
+                ("vs_memcpy", ">9.2f"),
+                ("bytes_per_agent_step", ">13,"),
+            )
+        ]
+        ratios = [c if c.strip() == "-" else c + "x" for c in cells[6:8]]
+        out.append(" ".join(cells[:5]) + f" {cells[5]} {ratios[0]:>9} {ratios[1]:>10} {cells[8]}")
     return "\n".join(out)
+
+
+def _cell(value, spec: str) -> str:
+    """``value`` formatted with ``spec``; a row without that figure (e.g. no naive at real widths) shows '-'."""
+    if value is None:
+        width = re.match(r"[<>^]?(\d*)", spec).group(1) or "1"
+        return f"{'-':>{int(width)}}"
+    return f"{value:{spec}}"
