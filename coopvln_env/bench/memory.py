@@ -8,7 +8,6 @@ figure less the bare interpreter (numpy and the package imported, no table).
 from __future__ import annotations
 
 import json
-import resource
 import subprocess
 import sys
 import tempfile
@@ -20,8 +19,23 @@ MEMORY_DIM = 2048
 _PROBE = r"""
 import json, resource, sys
 import numpy as np
+
+def peak_rss():
+    # VmHWM is this process image's own peak. ru_maxrss is not: Linux carries the forking
+    # parent's peak across exec into it, so a child of a big benchmark would report the parent.
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
 what, feats = sys.argv[1], sys.argv[2]
-if what != "python":
+if what == "train":
+    from agents.cli import main
+    main(["train", "--quick", "--features", feats, "--out", sys.argv[3]])
+elif what != "python":
     from coopvln_env.core import EnvConfig, VectorCoopVLN
     from coopvln_env.worlds import load_world
     world = load_world("procedural", features=feats)
@@ -35,34 +49,16 @@ if what != "python":
             for _ in range(20):
                 c.step({"move": np.zeros((64, 2), np.int64), "send": np.zeros((64, 2), np.int64),
                         "message": np.zeros((64, 2, c.msg_dim), np.float32)})
-print(json.dumps({"peak": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024}))
+print(json.dumps({"peak": peak_rss()}))
 """
 
 
-def _probe(what: str, feats: Path) -> int:
+def _probe(what: str, feats: Path, *extra: str) -> int:
+    """Peak RSS of a fresh interpreter doing ``what`` (``python``, ``world``, ``cores``, ``train``)."""
     out = subprocess.run(
-        [sys.executable, "-c", _PROBE, what, str(feats)], check=True, capture_output=True, text=True
+        [sys.executable, "-c", _PROBE, what, str(feats), *extra], check=True, capture_output=True, text=True
     ).stdout
     return int(json.loads(out.strip().splitlines()[-1])["peak"])
-
-
-def _train_peak(feats: Path, out_dir: Path) -> int:
-    """Peak RSS of ``coopvln train --quick --features FEATS.npy`` (the only child at that moment)."""
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    cmd = [
-        sys.executable,
-        "-m",
-        "agents.cli",
-        "train",
-        "--quick",
-        "--features",
-        str(feats),
-        "--out",
-        str(out_dir),
-    ]
-    subprocess.run(cmd, check=True, capture_output=True)
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    return max(peak, before) * 1024
 
 
 def memory_rows(dirs=None, *, quick: bool = False, train: bool = True) -> list[dict]:
@@ -81,7 +77,7 @@ def memory_rows(dirs=None, *, quick: bool = False, train: bool = True) -> list[d
         python = _probe("python", feats)
         peaks = {"world": _probe("world", feats), "cores": _probe("cores", feats)}
         if train:
-            peaks["train"] = _train_peak(feats, Path(tmp) / "run")
+            peaks["train"] = _probe("train", feats, str(Path(tmp) / "run"))
     rows = [
         {
             "world": f"procedural_D{dim}_npy",
