@@ -21,6 +21,7 @@ from agents.training import (
     train,
 )
 from agents.training.rollout import episode_batch
+from coopvln_env.errors import ConfigError
 from tests.helpers import tiny_train_config
 
 POLICIES = ("none", "learned", "random", "entropy", "always", "late")
@@ -416,3 +417,16 @@ def test_checkpoints_written_before_checksums_still_load(tmp_path):
     torch.save(legacy, path)
     loaded = load_checkpoint(path, config)
     assert loaded["weights"]["w"].tolist() == [0.0, 1.0, 2.0]
+
+
+@pytest.mark.parametrize(
+    "field, value", [("num_envs", "8"), ("log_every", True), ("phase1_updates", 1.5), ("threads", 0)]
+)
+def test_train_config_integers_are_exact(field, value):
+    """A config.json with a mistyped count is named as such, not caught later by a comparison."""
+    with pytest.raises(ConfigError, match=f"TrainConfig.{field}"):
+        TrainConfig(**{field: value})
+
+
+def test_train_config_takes_numpy_integers_as_ints():
+    assert type(TrainConfig(num_envs=np.int64(8)).num_envs) is int

@@ -15,6 +15,7 @@ from typing import Any
 
 from agents.models.config import BackboneConfig
 from agents.training.errors import ConfigMismatchError
+from coopvln_env.config_fields import exact_int
 from coopvln_env.errors import ConfigError
 
 PHASE1_MODES = ("teacher", "student", "mixed")
@@ -27,6 +28,19 @@ PHASE1_MESSAGES = ("off", "always", "random")
 LABEL_RULES = ("paper", "sender")
 
 __all__ = ["GATE_KINDS", "GATE_LOSSES", "PHASE1_MODES", "ConfigMismatchError", "TrainConfig"]
+
+
+_POSITIVE_INTS = (
+    "num_agents", "max_steps", "num_envs", "threads", "gate_epochs", "gate_batch", "gate_width",
+    "checkpoint_every", "log_every",
+)  # fmt: skip
+_COUNT_INTS = (
+    "phase1_updates",
+    "phase2_episodes",
+    "phase3_updates",
+    "reinforce_updates",
+    "calibration_episodes",
+)
 
 
 @dataclass(frozen=True)
@@ -154,28 +168,11 @@ class TrainConfig:
 
         if self.budget is not None and (isinstance(self.budget, bool) or self.budget < 0):
             raise bad("budget", "must be an int >= 0 or None (unlimited)")
-        for name in (
-            "num_agents",
-            "max_steps",
-            "num_envs",
-            "threads",
-            "gate_epochs",
-            "gate_batch",
-            "gate_width",
-        ):
-            if getattr(self, name) < 1:
-                raise bad(name, "must be >= 1")
-        for name in (
-            "phase1_updates",
-            "phase2_episodes",
-            "phase3_updates",
-            "reinforce_updates",
-            "calibration_episodes",
-        ):
-            if getattr(self, name) < 0:
-                raise bad(name, "must be >= 0")
-        if self.checkpoint_every < 1 or self.log_every < 1:
-            raise bad("checkpoint_every", "checkpoint_every and log_every must be >= 1")
+        # The one integer rule of every config (numpy integers accepted and stored as int; bools,
+        # floats and strings refused), so a malformed config.json is named as such.
+        for low, names in ((1, _POSITIVE_INTS), (0, _COUNT_INTS)):
+            for name in names:
+                object.__setattr__(self, name, exact_int(getattr(self, name), f"TrainConfig.{name}", low=low))
         for name, options in (
             ("phase1_mode", PHASE1_MODES),
             ("phase3_mode", PHASE1_MODES),

@@ -287,7 +287,7 @@ class Vocab:
         _check_max_len(max_len)
         ids = np.zeros(max_len, dtype=np.int64)
         mask = np.zeros(max_len, dtype=np.int8)
-        self._encode_into(text, ids, mask)
+        self._encode_tokens_into(tokenize(text), ids, mask)
         return ids, mask
 
     def encode_batch(
@@ -297,13 +297,7 @@ class Vocab:
 
         Row k equals ``encode(texts[k], max_len)``.
         """
-        _check_max_len(max_len)
-        n = len(texts)
-        ids = np.zeros((n, max_len), dtype=np.int64)
-        mask = np.zeros((n, max_len), dtype=np.int8)
-        for k, text in enumerate(texts):
-            self._encode_into(text, ids[k], mask[k])
-        return ids, mask
+        return self.encode_tokens_batch([tokenize(text) for text in texts], max_len)
 
     def encode_tokens_batch(
         self, token_lists: Sequence[Sequence[str]], max_len: int = MAX_INSTRUCTION_LENGTH
@@ -316,9 +310,6 @@ class Vocab:
         for k, tokens in enumerate(token_lists):
             self._encode_tokens_into(tokens, ids[k], mask[k])
         return ids, mask
-
-    def _encode_into(self, text: str, ids: np.ndarray, mask: np.ndarray) -> None:
-        self._encode_tokens_into(tokenize(text), ids, mask)
 
     def _encode_tokens_into(self, tokens: Sequence[str], ids: np.ndarray, mask: np.ndarray) -> None:
         max_len = ids.shape[0]
