@@ -155,6 +155,24 @@ def test_rllib_env_ends_mixed_stop_and_truncation(corridor_world, absorbing):
     env.reset(seed=1)  # and the next episode starts cleanly
 
 
+def test_rllib_env_lists_a_finishing_agent_for_its_last_step(corridor_world):
+    """RLlib's env check needs every agent of a step's return in ``agents`` (it failed at random
+    when an agent STOPped at its first step); the finished agent leaves on the next step."""
+    pytest.importorskip("ray.rllib")
+    from coopvln_env.integrations.rllib import CoopVLNMultiAgentEnv
+
+    env = CoopVLNMultiAgentEnv({"world_obj": corridor_world, "split": "val_unseen"})
+    obs, _ = env.reset(seed=0)
+    stop = env.par_env.core.STOP
+    walk = int(np.flatnonzero(obs["agent_1"]["action_mask"][:stop])[0])
+    obs, _, term, _, _ = env.step(
+        {"agent_0": {"move": stop, "send": 0}, "agent_1": {"move": walk, "send": 0}}
+    )
+    assert term["agent_0"] and set(obs) <= set(env.agents) == {"agent_0", "agent_1"}
+    obs, _, _, _, _ = env.step({"agent_1": {"move": stop, "send": 0}})
+    assert "agent_0" not in obs and "agent_0" not in env.agents
+
+
 @pytest.fixture(scope="module")
 def local_ray():
     ray = pytest.importorskip("ray")

@@ -142,8 +142,10 @@ def _env_class():
         def step(self, action_dict):
             actions = {a: {k: int(v) for k, v in act.items()} for a, act in action_dict.items()}
             obs, rew, term, trunc, infos = self.par_env.step(actions)
-            self.agents = list(self.par_env.agents)
-            term["__all__"], trunc["__all__"] = episode_end_flags(term, trunc, self.agents)
+            # RLlib requires every agent of a step's return (a finishing agent's last observation
+            # too) to be in ``agents``; the finished ones leave it on the next step.
+            self.agents = [a for a in self.possible_agents if a in obs]
+            term["__all__"], trunc["__all__"] = episode_end_flags(term, trunc, list(self.par_env.agents))
             return self._convert(obs), rew, term, trunc, infos
 
         def render(self):
