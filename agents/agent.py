@@ -267,8 +267,11 @@ class CoopAgent:
             view = self.feature_table[t("view_row", torch.long).reshape(b)].to(torch.float32)
             cand = self.feature_table[t("candidate_rows", torch.long).reshape(b, -1)].to(torch.float32)
         k = cand.shape[1]
-        message_from = np.asarray(obs["message_from"])
-        arrived = torch.as_tensor(message_from.reshape(b, -1).any(axis=1)).to(dev)
+        message_from = obs["message_from"]
+        if isinstance(message_from, Tensor):  # a device-resident core (coopvln_env.core.torch_core)
+            arrived = message_from.reshape(b, message_from.shape[-1]).bool().any(dim=1).to(dev)
+        else:
+            arrived = torch.as_tensor(np.asarray(message_from).reshape(b, -1).any(axis=1)).to(dev)
         return StepInputs(
             view=view,
             candidates=cand,
@@ -286,9 +289,15 @@ class CoopAgent:
             return
         rows_np = (envs[:, None] * n + np.arange(n)).ravel()
         rows = torch.as_tensor(rows_np, device=self.device)
-        tok_np = np.asarray(obs["instruction"]).reshape(e * n, -1)[rows_np]
-        # The agents of one env hear the same instruction: encode each distinct one once.
-        uniq, inverse = np.unique(tok_np, axis=0, return_inverse=True)
+        instruction = obs["instruction"]
+        # The agents of one env hear the same instruction: encode each distinct one once (rows in
+        # sorted order either way, so both cores give the same batch).
+        if isinstance(instruction, Tensor):  # a device-resident core: stays on its device
+            tok = instruction.reshape(e * n, -1)[rows.to(instruction.device)]
+            uniq, inverse = torch.unique(tok, dim=0, return_inverse=True)
+        else:
+            tok_np = np.asarray(instruction).reshape(e * n, -1)[rows_np]
+            uniq, inverse = np.unique(tok_np, axis=0, return_inverse=True)
         tokens = torch.as_tensor(uniq).to(self.device, torch.long)
         tmask = tokens != 0
         mem = self.backbone.encode_instruction(tokens, tmask)
@@ -316,7 +325,9 @@ class CoopAgent:
         which stays the env's ``message_from``): the training rollout passes the senders' own
         tensors there, so that messages carry gradient (``TrainConfig.message_grad``).
         """
-        mm = np.asarray(obs["move_mask"])
+        mm = obs["move_mask"]
+        if not isinstance(mm, Tensor):  # a device-resident core hands out tensors
+            mm = np.asarray(mm)
         e, n = mm.shape[:2]
         if self._shape != (e, n):
             self._allocate(e, n)
@@ -328,17 +339,19 @@ class CoopAgent:
             inputs = dataclasses.replace(inputs, message=message)
         self.input_seconds += time.perf_counter() - t0
         out = self.backbone.step(inputs, self._state, self._memory)
-        can_move = mm[..., :-1].any(axis=-1)
-        active = torch.as_tensor((can_move & ~self._done).reshape(b), device=self.device)
+        if isinstance(mm, Tensor):
+            can_move = mm[..., :-1].bool().any(dim=-1).reshape(b).to(self.device)
+            active = can_move & ~torch.as_tensor(self._done.reshape(b), device=self.device)
+        else:
+            can_move = mm[..., :-1].any(axis=-1)
+            active = torch.as_tensor((can_move & ~self._done).reshape(b), device=self.device)
         return StepResult(
             inputs=inputs,
             output=out,
             active=active,
             step=torch.as_tensor(self._step.reshape(b), device=self.device),
-            budget_left=torch.as_tensor(
-                np.asarray(obs["budget_left"]).reshape(b), device=self.device, dtype=torch.float32
-            ),
-            send_mask=torch.as_tensor(np.asarray(obs["send_mask"]).reshape(b, 2), device=self.device).bool(),
+            budget_left=_as_tensor(obs["budget_left"], self.device, torch.float32).reshape(b),
+            send_mask=_as_tensor(obs["send_mask"], self.device, torch.bool).reshape(b, 2),
         )
 
     def choose_moves(self, result: StepResult, greedy: bool | None = None) -> Tensor:
@@ -569,19 +582,40 @@ def shared_rows(table: np.ndarray, device: torch.device) -> Tensor:
 
     The agent only gathers rows from it and casts the gathered rows to float32 per batch, so a
     float16 (or memory-mapped) table is never widened or copied whole; torch's warning about a
-    non-writable array is therefore moot.
+    non-writable array is therefore moot. A `NpyRowFile` (the rows of a ``.npy`` table,
+    ``agents.training.run.agent_feature_rows``) is read row by row on the CPU, never mapped, so
+    the process holds only the rows it gathers; another device gets the whole table copied.
     """
+    from coopvln_env.features.npy import NpyRowFile
+
+    if isinstance(table, NpyRowFile):
+        if device.type == "cpu":  # rows read from the file, never mapped
+            return _ReadRows(table)  # type: ignore[return-value]
+        table = table.array()
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
         return torch.as_tensor(np.asarray(table)).to(device)
+
+
+class _ReadRows:
+    """``table[index]`` as a tensor for a `NpyRowFile` (rows read from the file, not mapped)."""
+
+    def __init__(self, source: Any):
+        self.source = source
+
+    def __getitem__(self, index: Tensor) -> Tensor:
+        return torch.from_numpy(self.source.take(index.cpu().numpy()))
 
 
 def _as_tensor(x: Any, device: torch.device, dtype: torch.dtype) -> Tensor:
     """A tensor copy of an observation array.
 
     A copy, never a view: the core refills its observation arrays at every step, and autograd
-    keeps the inputs of a step until the backward pass of the whole rollout.
+    keeps the inputs of a step until the backward pass of the whole rollout. A tensor (from the
+    device-resident core) is copied on its way to ``device``, without passing through the host.
     """
+    if isinstance(x, Tensor):
+        return x.to(device=device, dtype=dtype, copy=True)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
         return torch.from_numpy(np.asarray(x)).to(device=device, dtype=dtype, copy=True)

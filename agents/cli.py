@@ -5,11 +5,12 @@
                          (NAME without --run: stop | random-walk; with --run: a gate, or all)
     coopvln train        [world flags] [--budget B] [--seed S] [--out RUN_DIR] [--phases 1,2,3] [--quick]
                          [--threads N] [--gate learned|reinforce] [--gate-loss balanced|plain]
+                         [--device cpu|cuda] [--env-backend auto|numpy|torch]
     coopvln benchmark    [world flags] --policies P,.. --budgets B,.. --seeds S-S --splits S,.. --out DIR
                          [--workers N | --ray [ADDRESS]] [--threads N] [--protocol closed-loop|open-loop]
     coopvln reproduce    [world flags] [--quick] [--out DIR] [--seeds S-S] [--workers N | --ray [ADDRESS]]
     coopvln score        [world flags] --submission FILE [--split S] [--agent agent_k]
-    coopvln bench env    [--json] [--quick] [--connectivity DIR --r2r DIR]
+    coopvln bench env    [--json] [--quick] [--connectivity DIR --r2r DIR] [--device D [--batch E] [--device-only]]
 
 World flags, taken by ``data stats``, ``eval``, ``train``, ``score``, ``benchmark`` and ``reproduce``
 (``data stats`` without the feature flags): ``--world procedural|r2r``, ``--world-seed N``, ``--connectivity DIR``, ``--r2r DIR``,
@@ -90,6 +91,16 @@ def _threads(value: str) -> int:
     n = int(value)
     if n < 1:
         raise argparse.ArgumentTypeError("threads must be >= 1")
+    return n
+
+
+def _positive_int(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {value!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError("must be >= 1")
     return n
 
 
@@ -305,7 +316,7 @@ def cmd_train(args) -> int:
     world = _load_world(args, splits=None)
     cfg = TrainConfig.quick() if args.quick else TrainConfig()
     changes = {"budget": args.budget, "seed": args.seed, "gate_kind": args.gate, "device": args.device}
-    for flag in ("phase1_mode", "student_action", "threads", "gate_loss"):
+    for flag in ("phase1_mode", "student_action", "threads", "gate_loss", "env_backend"):
         if getattr(args, flag) is not None:
             changes[flag] = getattr(args, flag)
     changes.update(variant_changes(args, cfg))
@@ -377,12 +388,19 @@ def cmd_bench_env(args) -> int:
 
     _check_in_dir(args.connectivity, "--connectivity")
     _check_in_dir(args.r2r, "--r2r")
+    if args.device is not None:
+        _check_device(args.device)
+    elif args.device_only or args.batch is not None:
+        raise CoopVLNError("--device-only and --batch are options of the device-core rows: add --device")
     rows = run_env_bench(
         quick=args.quick,
         connectivity_dir=args.connectivity,
         r2r_dir=args.r2r,
         real_widths=args.real_widths,
         memory=args.memory,
+        device=args.device,
+        device_batch=args.batch,
+        device_only=args.device_only,
     )
     _emit(rows, args.json, format_rows(rows))
     return 0
@@ -426,6 +444,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tr.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     tr.add_argument(
+        "--env-backend",
+        choices=("auto", "numpy", "torch"),
+        default=None,
+        help="the core the rollouts step: numpy, torch (on --device; observations stay there), "
+        "or auto (torch on cuda; the default)",
+    )
+    tr.add_argument(
         "--gate",
         choices=("learned", "reinforce"),
         default="learned",
@@ -467,21 +492,47 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-VARIANT_FLAGS = ("instruction_access", "finished_can_send", "phase1_messages", "label_rule", "message_grad")
+VARIANT_FLAGS = (
+    "instruction_access",
+    "finished_can_send",
+    "partner_heading",
+    "phase1_messages",
+    "label_rule",
+    "message_grad",
+)
 """TrainConfig fields of the communication variants (docs/variants.md) that ``train`` sets."""
 
 
 def variant_changes(args, cfg) -> dict:
     """TrainConfig changes the variant flags ask for (``train`` and ``benchmark``).
 
-    A variant other than ``all`` turns phase-1 messages on unless ``--phase1-messages`` says
-    otherwise: a guided agent must learn to read messages before phase 2.
+    A variant other than ``all`` applies the guided recipe
+    (:data:`agents.training.config.GUIDED_RECIPE`) to every setting its flag leaves unset: a
+    guided agent must learn to read messages in phase 1, and its first moves must need guidance.
     """
+    from agents.training.config import GUIDED_MESSAGE_TOKENS, GUIDED_MIN_PHASE1_UPDATES, GUIDED_RECIPE
+
     changes = {f: getattr(args, f) for f in VARIANT_FLAGS if getattr(args, f) is not None}
-    if changes.get("instruction_access", "all") != "all" and args.phase1_messages is None:
-        changes["phase1_messages"] = "always"
+    for flag in ("phase1_mode", "phase1_updates"):
+        if getattr(args, flag, None) is not None:
+            changes[flag] = getattr(args, flag)
+    guided = changes.get("instruction_access", "all") != "all"
+    if guided:
+        for name, value in GUIDED_RECIPE.items():
+            if getattr(args, name, None) is None:
+                changes[name] = value
+        if args.phase1_updates is None:
+            changes["phase1_updates"] = max(cfg.phase1_updates, GUIDED_MIN_PHASE1_UPDATES)
+    model = cfg.model
     if args.message_head:
-        changes["model"] = cfg.model.replace(message_head=True)
+        model = model.replace(message_head=True)
+    tokens = args.message_tokens
+    if tokens is None and guided and not args.message_head:
+        tokens = GUIDED_MESSAGE_TOKENS
+    if tokens:
+        model = model.replace(message_tokens=tokens, msg_dim=tokens * model.text_dim)
+    if model != cfg.model:
+        changes["model"] = model
     return changes
 
 
@@ -499,6 +550,12 @@ def _add_variant_flags(p: argparse.ArgumentParser) -> None:
         const=True,
         default=None,
         help="a stopped agent may keep transmitting within its budget",
+    )
+    g.add_argument(
+        "--partner-heading",
+        choices=("arrival", "uniform"),
+        default=None,
+        help="agents k >= 1 start facing along the path (arrival) or a fixed uniform heading",
     )
     g.add_argument(
         "--phase1-messages",
@@ -525,6 +582,21 @@ def _add_variant_flags(p: argparse.ArgumentParser) -> None:
         const=True,
         default=None,
         help="broadcast a learned message (pooled instruction and context) instead of the context",
+    )
+    g.add_argument(
+        "--message-tokens",
+        type=int,
+        default=None,
+        metavar="K",
+        help="broadcast K instruction-space tokens that receivers attend over beside their own "
+        "instruction (message width K * text_dim)",
+    )
+    g.add_argument(
+        "--phase1-updates",
+        type=int,
+        default=None,
+        metavar="N",
+        help="imitation updates of phase 1 (the variants' table in docs/variants.md uses 400 on --quick)",
     )
 
 
@@ -593,6 +665,19 @@ def _add_bench_parser(sub) -> None:
         action="store_true",
         help="add peak-RSS rows: a world, its cores, a training process (subprocesses; minutes)",
     )
+    be.add_argument(
+        "--device",
+        default=None,
+        help="add the device-resident torch core on this device (cpu, cuda), beside the numpy core",
+    )
+    be.add_argument(
+        "--batch",
+        type=_positive_int,
+        default=None,
+        metavar="E",
+        help="envs of the device-core rows (default: 65536 on cuda, 1024 on cpu)",
+    )
+    be.add_argument("--device-only", action="store_true", help="only the device-core rows")
     be.add_argument(
         "--connectivity",
         default=None,

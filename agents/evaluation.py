@@ -236,10 +236,11 @@ def evaluate_run(
     env_options = {
         "num_agents": config.num_agents,
         "max_steps": config.max_steps,
-        "msg_dim": config.model.context_dim,
+        "msg_dim": config.model.message_width,
         # The run's variant: an env other than the one it was trained in would be another task.
         "instruction_access": config.instruction_access,
         "finished_can_send": config.finished_can_send,
+        "partner_heading": config.partner_heading,
     }
     common = dict(split=split, budget=budget, num_envs=num_envs, seed=seed, max_episodes=max_episodes)
     if policy in MODEL_FREE:

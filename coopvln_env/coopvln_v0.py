@@ -42,7 +42,8 @@ every ``EnvConfig`` field: ``split``, ``num_agents``, ``budget``, ``max_steps``,
 ``msg_dim``, ``message_source``, ``obs_mode``, ``include_panorama``, ``angle_feat_size``,
 ``instruction_len``, ``rewards``, ``illegal_move``, ``absorbing``, ``episode_order``,
 ``feature_dtype``, ``instruction_access`` ("all" | "leader" | "split": who observes the
-instruction), ``finished_can_send``; ``render_mode`` ("human" | "rgb_array" | "ansi"). See docs/environment.md.
+instruction), ``finished_can_send``, ``partner_heading`` ("arrival" | "uniform": where agents
+k >= 1 face at their start); ``render_mode`` ("human" | "rgb_array" | "ansi"). See docs/environment.md.
 
 Trainers (RLlib, TorchRL, BenchMARL, SuperSuit + SB3): ``coopvln_env.integrations`` and
 docs/integrations.md.
@@ -53,6 +54,8 @@ Version History
   Any change to them bumps the version.
 - v0, options ``instruction_access`` and ``finished_can_send`` added (docs/variants.md); their
   defaults keep v0's observations, actions, rewards and termination unchanged.
+- v0, option ``partner_heading`` added (docs/variants.md); its default ``"arrival"`` keeps v0's
+  start headings unchanged.
 """
 
 from __future__ import annotations

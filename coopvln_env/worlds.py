@@ -27,8 +27,9 @@ from coopvln_env.data.episodes import (
 )
 from coopvln_env.data.tokenizer import Vocab, tokenize
 from coopvln_env.errors import ConfigError
-from coopvln_env.features import FeatureTable, load_features
-from coopvln_env.graph.navgraph import NavGraph, load_connectivity_dir
+from coopvln_env.features import GEOMETRIC_SPEC, FeatureTable, load_features
+from coopvln_env.graph.connectivity import connectivity_path, list_scans, read_connectivity_file
+from coopvln_env.graph.navgraph import NavGraph, graph_from_connectivity
 
 logger = logging.getLogger(__name__)
 
@@ -157,7 +158,16 @@ def load_world(
         default_features = "geometric"
         name = "r2r"
 
-    graphs = load_connectivity_dir(connectivity_dir)
+    spec = default_features if features is None else features
+    # Each file is parsed once: for the graphs and, when they are asked for, the geometric features.
+    keep_parsed = isinstance(spec, str) and spec.strip().lower() == GEOMETRIC_SPEC
+    parsed = {
+        s: read_connectivity_file(connectivity_path(connectivity_dir, s))
+        for s in list_scans(connectivity_dir)
+    }
+    graphs = {s: graph_from_connectivity(conn) for s, conn in parsed.items()}
+    if not keep_parsed:
+        parsed = {}
     split_files = find_splits(r2r_dir)
     wanted = list(split_files) if splits is None else list(splits)
     for s in wanted:
@@ -183,10 +193,14 @@ def load_world(
         logger.warning("%s has no R2R_train.json: no vocabulary can be built", r2r_dir)
 
     used = sorted({e.scan for eps in episodes.values() for e in eps}) or list(graphs)
-    spec = default_features if features is None else features
     table = load_features(
-        spec, _feature_keys(graphs, used), connectivity_dir=connectivity_dir, dtype=feature_dtype
+        spec,
+        _feature_keys(graphs, used),
+        connectivity_dir=connectivity_dir,
+        dtype=feature_dtype,
+        connectivity=parsed,
     )
+    del parsed
     loaded = World(
         name=name,
         graphs=graphs,

@@ -544,3 +544,39 @@ def test_geometric_real_scans(connectivity_dir: Path) -> None:
                     conn.viewpoints[j],
                 )
             np.testing.assert_allclose(feats[:, F["degree"]], nav[i].sum() / 5, rtol=1e-3)
+
+
+def test_geometric_features_are_cached_by_file_content(tmp_path: Path, monkeypatch) -> None:
+    """A second load reads the cached block (bit-identical); a changed file is a new key; 0 turns it off."""
+    from coopvln_env.features import geometric
+
+    monkeypatch.setenv("COOPVLN_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("COOPVLN_GEOMETRIC_CACHE", raising=False)
+    conn_dir = tmp_path / "conn"
+    ids = write_toy_connectivity(conn_dir)
+    keys = [(SCAN_A, ids[i]) for i in range(3)]
+    first = load_features("geometric", keys, connectivity_dir=conn_dir, dtype="float16")
+    cached = list((tmp_path / "cache" / "geometric").glob("*.npy"))
+    assert len(cached) == 1
+
+    def no_compute(*a, **k):
+        raise AssertionError("computed again")
+
+    monkeypatch.setattr(geometric, "scan_geometric_features", no_compute)
+    again = load_features("geometric", keys, connectivity_dir=conn_dir, dtype="float16")
+    assert again.data.dtype == np.float16 and np.array_equal(again.data, first.data)
+    monkeypatch.undo()
+    monkeypatch.setenv("COOPVLN_CACHE", str(tmp_path / "cache"))
+    # The same file content gives the same features whichever way they come.
+    monkeypatch.setenv("COOPVLN_GEOMETRIC_CACHE", "0")
+    fresh = load_features("geometric", keys, connectivity_dir=conn_dir, dtype="float16")
+    assert np.array_equal(fresh.data, first.data)
+    monkeypatch.delenv("COOPVLN_GEOMETRIC_CACHE")
+    # An edited file (a viewpoint moved) is recomputed, never served stale.
+    path = conn_dir / f"{SCAN_A}_connectivity.json"
+    entries = json.loads(path.read_text())
+    entries[1]["pose"][3] += 1.0
+    path.write_text(json.dumps(entries))
+    moved = load_features("geometric", keys, connectivity_dir=conn_dir, dtype="float16")
+    assert not np.array_equal(moved.data, first.data)
+    assert len(list((tmp_path / "cache" / "geometric").glob("*.npy"))) == 2

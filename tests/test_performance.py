@@ -205,3 +205,79 @@ def test_bench_table_shows_rows_without_a_naive_figure():
     }
     line = format_rows([row]).splitlines()[-1]
     assert "2,500,000" in line and "0.81x" in line and " - " in line
+
+
+# ---------------------------------------------------------------- rows read, not mapped (issue 10)
+def test_npy_row_file_reads_the_mapped_rows(npy_world) -> None:
+    import pickle
+
+    reader = npy_world.features.row_file
+    flat = flat_feature_table(npy_world, "float32")
+    assert reader is not None and reader.shape == flat.shape and reader.dtype == flat.dtype
+    rng = np.random.default_rng(0)
+    for rows in (
+        rng.integers(0, len(flat), size=(7, 15)),  # repeats
+        rng.permutation(len(flat))[:9],  # distinct, unsorted
+        np.array([len(flat) - 1, -1, 0, 0]),  # the padding row, a negative index
+        np.zeros((0, 15), dtype=np.int64),
+    ):
+        got = reader.take(rows)
+        assert got.dtype == flat.dtype and np.array_equal(got, flat[rows])
+    assert np.array_equal(pickle.loads(pickle.dumps(reader)).take(rows[:3]), flat[rows[:3]])
+    with pytest.raises(IndexError):
+        reader.take(np.array([len(flat)]))
+    # A cast copy is not the file's table: no reader then.
+    path = Path(npy_world.features.source)
+    assert load_features(path, npy_world.features.keys[:2], dtype="float16").row_file is None
+
+
+def test_trainer_agent_reads_rows_from_the_file_with_the_same_numbers(tiny_world, npy_world) -> None:
+    """The trainer's agent gathers rows of a .npy table with reads, not through the mapping
+    (mapped pages stay in the RSS), and acts exactly as on the in-memory table."""
+    import torch
+
+    from agents.agent import CoopAgent
+    from agents.training import TrainConfig
+    from agents.training.run import (
+        agent_feature_rows,
+        build_backbone,
+        feature_rows,
+        make_core,
+        resolve_model_config,
+    )
+    from coopvln_env.features.npy import NpyRowFile
+
+    assert isinstance(agent_feature_rows(npy_world), NpyRowFile)
+    assert isinstance(agent_feature_rows(tiny_world), np.ndarray)
+    cfg = TrainConfig.quick(num_envs=3)
+    outs = []
+    for world, rows in ((tiny_world, feature_rows(tiny_world)), (npy_world, agent_feature_rows(npy_world))):
+        torch.manual_seed(0)
+        backbone = build_backbone(resolve_model_config(world, cfg), world)
+        agent = CoopAgent(backbone, feature_table=rows, greedy=False, seed=1)
+        assert isinstance(agent.feature_table, torch.Tensor) == (world is tiny_world)  # else a reader
+        core = make_core(world, cfg, "train", 0)
+        obs, _ = core.reset(options={"episode_indices": np.arange(3)})
+        agent.reset(None)
+        logits = []
+        for _ in range(4):
+            torch.manual_seed(1)
+            result = agent.forward(obs)
+            logits.append(result.output.logits.detach().clone())
+            moves = agent.choose_moves(result)
+            agent.advance(result, moves, torch.zeros_like(moves))
+            msg = result.output.outgoing.detach().numpy().reshape(3, 2, -1)
+            act = {"move": moves.numpy().reshape(3, 2), "send": np.zeros((3, 2), np.int64), "message": msg}
+            obs, *_ = core.step(act)
+        outs.append(torch.stack(logits))
+    assert torch.equal(outs[0], outs[1])
+
+
+def test_memory_rows_report_anon_and_file_shares() -> None:
+    from coopvln_env.bench.memory import memory_rows
+
+    rows = memory_rows(quick=True, train=False)
+    assert [r["what"] for r in rows] == ["world", "cores"]
+    for r in rows:
+        assert r["peak_rss_bytes"] >= r["table_bytes"] * 0.9  # every page of the table touched
+        assert r["peak_rss_file_bytes"] > 0 and r["peak_rss_anon_bytes"] > 0

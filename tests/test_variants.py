@@ -203,7 +203,13 @@ def test_sender_rule_zero_keeps_steps_without_a_next_partner():
 
 # ------------------------------------------------------------------ messages in torch
 def _rollout_parts(
-    world, *, message_grad: bool, num_agents: int = 2, budget: int | None = 3, message_head: bool = False
+    world,
+    *,
+    message_grad: bool,
+    num_agents: int = 2,
+    budget: int | None = 3,
+    message_head: bool = False,
+    message_tokens: int = 0,
 ):
     import torch
 
@@ -216,7 +222,10 @@ def _rollout_parts(
     cfg = TrainConfig.quick(
         num_envs=4, num_agents=num_agents, instruction_access="leader", message_grad=message_grad
     )
-    cfg = cfg.replace(model=cfg.model.replace(message_head=message_head))
+    model = cfg.model.replace(message_head=message_head)
+    if message_tokens:
+        model = model.replace(message_tokens=message_tokens, msg_dim=message_tokens * model.text_dim)
+    cfg = cfg.replace(model=model)
     torch.manual_seed(0)
     backbone = build_backbone(resolve_model_config(world, cfg), world)
     backbone.eval()  # no dropout: the two paths see the same numbers
@@ -247,17 +256,29 @@ def test_torch_messages_are_the_env_deliveries_step_for_step(tiny_world, num_age
 
 
 @pytest.mark.parametrize(
-    "message_grad,message_head", [(True, False), (False, False), (True, True), (False, True)]
+    "message_grad,message_head,message_tokens",
+    [
+        (True, False, 0),
+        (False, False, 0),
+        (True, True, 0),
+        (False, True, 0),
+        (True, False, 2),
+        (False, False, 2),
+    ],
 )
 def test_gradient_reaches_the_sender_only_through_differentiable_messages(
-    tiny_world, message_grad, message_head
+    tiny_world, message_grad, message_head, message_tokens
 ):
     """Leader variant: agent_1 hears no instruction, so the instruction's word embeddings can
     reach agent_1's loss only through agent_0's messages."""
     import torch.nn.functional as F
 
     backbone, core, episodes = _rollout_parts(
-        tiny_world, message_grad=message_grad, budget=None, message_head=message_head
+        tiny_world,
+        message_grad=message_grad,
+        budget=None,
+        message_head=message_head,
+        message_tokens=message_tokens,
     )
     loss = 0.0
     words: set[int] = set()
@@ -275,6 +296,65 @@ def test_gradient_reaches_the_sender_only_through_differentiable_messages(
     if message_head:  # the learned head is trained only by what its messages do to the partner
         head = backbone.message_head.weight.grad
         assert (head is not None and float(head.abs().sum()) > 0) == message_grad
+    if message_tokens:  # likewise the token queries, and the receiver reads through its attention
+        queries = backbone.message_queries.grad
+        assert (queries is not None and float(queries.abs().sum()) > 0) == message_grad
+        assert float(backbone.attention.key.weight.grad.abs().sum()) > 0
+
+
+def test_message_tokens_are_attended_beside_the_instruction(tiny_world):
+    """A receiver's context changes with the tokens it hears, and only when a message arrived;
+    the attention weights reported stay over its own instruction tokens."""
+    import torch
+
+    backbone, core, episodes = _rollout_parts(tiny_world, message_grad=False, budget=None, message_tokens=2)
+    assert core.msg_dim == 2 * backbone.config.text_dim
+    seen = 0
+    for step in episodes:
+        inputs = step.result.inputs
+        arrived = inputs.message_arrived
+        if not arrived.any():
+            continue
+        memory = episodes.agent._memory
+        own = memory.mask.shape[-1]
+        assert step.result.output.attention.shape[-1] == own
+        state = episodes.agent._state
+        other = dataclasses.replace(inputs, message=torch.randn_like(inputs.message))
+        with torch.no_grad():
+            a = backbone.step(inputs, state, memory).context
+            b = backbone.step(other, state, memory).context
+        changed = (a - b).abs().sum(dim=1) > 1e-6
+        assert torch.equal(changed, arrived)
+        seen += 1
+        if seen >= 2:
+            break
+    assert seen
+
+
+def test_partner_heading_uniform_is_a_fixed_horizontal_draw(unseen_world):
+    kw = dict(split="val_unseen", num_agents=3)
+    arrival = VectorCoopVLN(unseen_world, 2, EnvConfig(**kw), seed=0).episode_tables
+    uniform = VectorCoopVLN(
+        unseen_world, 2, EnvConfig(partner_heading="uniform", **kw), seed=5
+    ).episode_tables
+    again = VectorCoopVLN(unseen_world, 2, EnvConfig(partner_heading="uniform", **kw), seed=9).episode_tables
+    np.testing.assert_array_equal(uniform.start_view, again.start_view)  # no RNG of the env involved
+    np.testing.assert_array_equal(uniform.start_node, arrival.start_node)
+    np.testing.assert_array_equal(
+        uniform.start_view[:, 0], arrival.start_view[:, 0]
+    )  # the instruction's frame
+    later = uniform.start_view[:, 1:]
+    assert ((later >= 12) & (later < 24)).all()
+    assert (later != arrival.start_view[:, 1:]).any()  # no longer facing along the path
+    from coopvln_env.core.tables import uniform_start_view
+
+    ep = unseen_world.episodes("val_unseen")[0]
+    draws = [uniform_start_view(dataclasses.replace(ep, instr_id=f"x_{i}"), 1) - 12 for i in range(1200)]
+    counts = np.bincount(draws, minlength=12)
+    assert counts.min() > 60 and counts.max() < 140  # uniform over the 12 headings (expected 100)
+    assert uniform_start_view(ep, 1) == uniform_start_view(ep, 1)
+    with pytest.raises(ConfigError, match="partner_heading"):
+        EnvConfig(partner_heading="north")
 
 
 # ------------------------------------------------------------------ configs and CLI
@@ -287,7 +367,18 @@ def test_variant_flags_reach_the_train_config():
     changes = variant_changes(args, cfg)
     assert changes["instruction_access"] == "leader"
     assert changes["phase1_messages"] == "always"  # a guided agent must learn to read messages
-    assert changes["model"].message_head
+    assert changes["partner_heading"] == "uniform"  # and its first moves must need guidance
+    assert changes["message_grad"] and changes["phase1_mode"] == "mixed"
+    assert changes["phase1_updates"] == 400
+    assert changes["model"].message_head and not changes["model"].message_tokens  # a head was asked for
+    args = build_parser().parse_args(["train", "--quick", "--instruction-access", "split"])
+    model = variant_changes(args, cfg)["model"]
+    assert model.message_tokens == 4 and model.msg_dim == 4 * model.text_dim
+    args = build_parser().parse_args(
+        ["train", "--instruction-access", "leader", "--partner-heading", "arrival", "--message-tokens", "0"]
+    )
+    changes = variant_changes(args, cfg)
+    assert changes["partner_heading"] == "arrival" and "model" not in changes  # flags win over the recipe
     args = build_parser().parse_args(["train", "--label-rule", "sender", "--phase1-messages", "random"])
     assert variant_changes(args, cfg) == {"label_rule": "sender", "phase1_messages": "random"}
     assert variant_changes(build_parser().parse_args(["train"]), cfg) == {}  # the paper: unchanged
@@ -302,8 +393,10 @@ def test_paper_defaults_are_unchanged():
     cfg = TrainConfig()
     assert (cfg.instruction_access, cfg.phase1_messages, cfg.label_rule) == ("all", "off", "paper")
     assert not cfg.message_grad and not cfg.finished_can_send and not BackboneConfig().message_head
+    assert cfg.partner_heading == "arrival" and BackboneConfig().message_tokens == 0
     env = EnvConfig()
     assert env.instruction_access == "all" and not env.finished_can_send
+    assert env.partner_heading == "arrival"
 
 
 def test_a_benchmark_made_before_the_variant_fields_still_matches():

@@ -159,6 +159,12 @@ def register(subparsers) -> None:
     b.add_argument(
         "--max-episodes", type=int, default=None, help="evaluate only the first episodes of a split"
     )
+    b.add_argument(
+        "--phase1-mode",
+        choices=("teacher", "student", "mixed"),
+        default=None,
+        help="phase-1 imitation of the runs (default: the training config's; 'mixed' with the variants)",
+    )
     _add_execution_flags(b)
     _add_variant_flags(b)
     b.set_defaults(func=cmd_benchmark)

@@ -175,7 +175,7 @@ class BenchmarkSpec:
         world: the world flags (``world``, ``world_seed``, ``connectivity``, ``r2r``,
             ``features``, ``feature_dtype``) as given to :func:`coopvln_env.worlds.load_world`.
         train: the base ``TrainConfig`` as a dict (seed, budget, gate kind and gate loss are
-            set per run); ``threads`` and ``device`` are not part of a cell's identity.
+            set per run); ``threads``, ``device`` and ``env_backend`` are not part of a cell's identity.
         policies, budgets, seeds, splits, protocols: the grid axes; they may grow between two
             runs of the same benchmark directory (only the new cells are computed).
         max_episodes: evaluate the first episodes of each split only (None = every episode).
@@ -222,7 +222,11 @@ class BenchmarkSpec:
 
     def identity(self) -> dict[str, Any]:
         """The settings two runs of one benchmark directory must share (the axes may differ)."""
-        train = {k: v for k, v in self.train.items() if k not in ("threads", "device", "seed", "budget")}
+        train = {
+            k: v
+            for k, v in self.train.items()
+            if k not in ("threads", "device", "env_backend", "seed", "budget")
+        }
         return {
             "world": self.world,
             "train": train,

@@ -199,6 +199,10 @@ class NavBackbone(nn.Module):
         self.dropout = nn.Dropout(c.dropout)
         # Built last, and only when asked: the paper's modules keep their initialisation draws.
         self.message_head = nn.Linear(c.text_dim + c.context_dim, c.context_dim) if c.message_head else None
+        self.message_queries: nn.Parameter | None = None
+        if c.message_tokens:
+            self.message_queries = nn.Parameter(torch.randn(c.message_tokens, c.text_dim) * c.text_dim**-0.5)
+            self.message_token_out = nn.Linear(c.text_dim + c.context_dim, c.text_dim)
         if not self.encoder.trainable:
             for p in self.encoder.parameters():
                 p.requires_grad_(False)
@@ -236,7 +240,11 @@ class NavBackbone(nn.Module):
         """One step for B agents: context, message, GRU update, masked candidate logits."""
         view = self.dropout(self.view_proj(inputs.view))
         query = torch.cat([view, state.hidden], dim=-1) if self.config.query == "view+hidden" else view
+        own_tokens = memory.mask.shape[-1]
+        if self.message_queries is not None:
+            memory = self._with_message_tokens(memory, inputs.message, inputs.message_arrived)
         context, weights = self.attention(query, view, memory)
+        weights = weights[..., :own_tokens]
         msg = self.msg_proj(inputs.message) * inputs.message_arrived.to(view.dtype)[:, None]
         is_move = (state.prev_kind == KIND_MOVE).to(view.dtype)[:, None]
         action = self.action_proj(state.prev_action) * is_move + self.action_kind(state.prev_kind)
@@ -249,7 +257,37 @@ class NavBackbone(nn.Module):
         out = StepOutput(logits=logits, hidden=hidden, context=context, attention=weights)
         if self.message_head is not None:
             out.message = torch.tanh(self.message_head(torch.cat([pooled_values(memory), context], dim=-1)))
+        if self.message_queries is not None:
+            out.message = self._message_tokens(memory, context, own_tokens)
         return out
+
+    def _message_tokens(self, memory: InstructionMemory, context: Tensor, own_tokens: int) -> Tensor:
+        """(B, k*T) the k message tokens: learned queries pooled over the agent's own instruction.
+
+        Only the agent's own tokens are pooled (not messages it received), so a message never
+        relays a partner's message: what it says comes from this agent's instruction and context.
+        """
+        b = context.shape[0]
+        keys = memory.keys[..., :own_tokens, :].transpose(1, 2).reshape(b, own_tokens, -1)  # (B, L, T)
+        values = memory.values[..., :own_tokens, :].transpose(1, 2).reshape(b, own_tokens, -1)
+        scores = torch.einsum("kt,blt->bkl", self.message_queries, keys) / keys.shape[-1] ** 0.5
+        scores = scores.masked_fill(~memory.mask[:, None, :own_tokens], MASKED_LOGIT)
+        pooled = torch.softmax(scores, dim=-1) @ values  # (B, k, T)
+        ctx = context[:, None, :].expand(-1, pooled.shape[1], -1)
+        return torch.tanh(self.message_token_out(torch.cat([pooled, ctx], dim=-1))).reshape(b, -1)
+
+    def _with_message_tokens(
+        self, memory: InstructionMemory, message: Tensor, arrived: Tensor
+    ) -> InstructionMemory:
+        """The instruction memory with the received message's k tokens appended (masked if none came)."""
+        b, k = message.shape[0], self.config.message_tokens
+        tokens = message.reshape(b, k, -1).to(memory.keys.dtype)
+        extra = self.attention.memory(tokens, arrived[:, None].expand(b, k))
+        return InstructionMemory(
+            torch.cat([memory.keys, extra.keys], dim=2),
+            torch.cat([memory.values, extra.values], dim=2),
+            torch.cat([memory.mask, extra.mask], dim=-1),
+        )
 
     def next_state(self, inputs: StepInputs, output: StepOutput, moves: Tensor) -> RecurrentState:
         """The recurrent state after taking ``moves`` (B,) int64.

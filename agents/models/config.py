@@ -26,8 +26,9 @@ class BackboneConfig:
         angle_dim: width A of the angle features (``candidate_angles``; 4 in this project).
         max_candidates: K, the number of candidate slots; STOP is move index K.
         vocab_size: size of the instruction vocabulary (token id 0 is ``<PAD>``).
-        msg_dim: width M of a message on the channel. The message an agent broadcasts is its
-            context c(t), so this must equal ``context_dim`` (checked).
+        msg_dim: width M of a message on the channel: what an agent broadcasts, so it must equal
+            :attr:`message_width` (checked): ``context_dim`` (the context c(t), the paper), or
+            ``message_tokens * text_dim``.
         hidden_dim: width of the GRU hidden state h(t) and of the candidate projections.
         context_dim: width of the cross-modal context c(t) (= the broadcast message).
         word_dim: width of the learned word embeddings (gru/transformer encoders).
@@ -55,6 +56,11 @@ class BackboneConfig:
             instead of the context c(t) (False: the paper). The context carries little of the
             instruction (it is what the agent needs to act now); a variant in which the
             partner's message is the only route to the instruction needs more of it.
+        message_tokens: 0 (the paper: one message vector into the GRU), or k > 0: the message is
+            k instruction-space tokens, each a learned query's attention pool over the sender's
+            instruction with its context (``tanh(W [pool_i; c(t)])``), and a receiver attends over
+            them beside its own instruction tokens, by the same cross-modal attention. A guided
+            agent then reads its partner's message the way an instructed agent reads words.
     """
 
     feature_dim: int = 512
@@ -79,9 +85,12 @@ class BackboneConfig:
     max_agents: int = 8
     minilm_mode: str = "tokens"
     message_head: bool = False
+    message_tokens: int = 0
 
     def __post_init__(self) -> None:
-        positive = [f.name for f in dataclasses.fields(self) if f.type in ("int", int)]
+        positive = [
+            f.name for f in dataclasses.fields(self) if f.type in ("int", int) and f.name != "message_tokens"
+        ]
         for name in positive:
             if getattr(self, name) <= 0:
                 raise ConfigError(f"BackboneConfig.{name} must be > 0, got {getattr(self, name)}")
@@ -89,10 +98,15 @@ class BackboneConfig:
             raise ConfigError(f"BackboneConfig.encoder must be one of {ENCODER_KINDS}, got {self.encoder!r}")
         if self.query not in QUERY_KINDS:
             raise ConfigError(f"BackboneConfig.query must be one of {QUERY_KINDS}, got {self.query!r}")
-        if self.msg_dim != self.context_dim:
+        if isinstance(self.message_tokens, bool) or not isinstance(self.message_tokens, int):
+            raise ConfigError(f"BackboneConfig.message_tokens must be an int, got {self.message_tokens!r}")
+        if not 0 <= self.message_tokens <= 16:
+            raise ConfigError(f"BackboneConfig.message_tokens must be in [0, 16], got {self.message_tokens}")
+        if self.msg_dim != self.message_width:
             raise ConfigError(
-                f"BackboneConfig.msg_dim ({self.msg_dim}) must equal context_dim ({self.context_dim}): "
-                "the message an agent broadcasts is its context c(t); set the env's msg_dim to context_dim"
+                f"BackboneConfig.msg_dim ({self.msg_dim}) must equal the broadcast width "
+                f"({self.message_width}: context_dim, or message_tokens * text_dim); set the env's "
+                "msg_dim to it"
             )
         if self.text_dim % self.attention_heads:
             raise ConfigError(
@@ -106,6 +120,11 @@ class BackboneConfig:
             raise ConfigError(
                 f"BackboneConfig.minilm_mode must be 'tokens' or 'sentence', got {self.minilm_mode!r}"
             )
+
+    @property
+    def message_width(self) -> int:
+        """Width of what an agent broadcasts: its context, or ``message_tokens`` text-space tokens."""
+        return self.message_tokens * self.text_dim if self.message_tokens else self.context_dim
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready copy (for ``config.json`` and checkpoints)."""

@@ -49,9 +49,10 @@ CHECKPOINT_FORMAT = 1
 ENVELOPE = "coopvln-checkpoint/sha256"
 """Outer dict of a checkpoint file: the ``torch.save`` bytes of the checkpoint and their SHA-256."""
 
-RESUME_NEUTRAL_FIELDS = frozenset({"device", "threads", "log_every", "checkpoint_every"})
+RESUME_NEUTRAL_FIELDS = frozenset({"device", "env_backend", "threads", "log_every", "checkpoint_every"})
 """Config fields that may change between an interrupted run and its resumption (they change
-where and how fast it runs, not what it computes; another ``threads`` or ``device`` changes
+where and how fast it runs, not what it computes (both env backends step the same dynamics,
+bit for bit); another ``threads`` or ``device`` changes
 only the rounding of sums, so the resumed run is then close to, not bit-identical with, an
 uninterrupted one)."""
 

@@ -24,8 +24,30 @@ GATE_KINDS = ("learned", "reinforce")
 FINISHED_PARTNER_RULES = ("exclude", "zero")
 GATE_LOSSES = ("balanced", "plain")
 INSTRUCTION_ACCESS = ("all", "leader", "split")
+PARTNER_HEADINGS = ("arrival", "uniform")
+
+GUIDED_RECIPE: dict[str, Any] = {
+    "phase1_messages": "always",
+    "partner_heading": "uniform",
+    "message_grad": True,
+    "phase1_mode": "mixed",
+}
+"""What ``coopvln train|benchmark --instruction-access leader|split`` sets unless a flag says
+otherwise (docs/variants.md, measured there): a guided agent learns to read messages only when
+phase 1 sends them, with gradient to the sender, off the reference path too (``mixed``); and its
+start heading must not give its first moves away. The model broadcasts
+:data:`GUIDED_MESSAGE_TOKENS` message tokens, and phase 1 runs at least
+:data:`GUIDED_MIN_PHASE1_UPDATES` updates."""
+
+GUIDED_MESSAGE_TOKENS = 4
+"""``BackboneConfig.message_tokens`` of the guided recipe."""
+
+GUIDED_MIN_PHASE1_UPDATES = 400
+"""Phase-1 updates of the guided recipe (at 150, the quick default, the leader's messages did not
+yet help: docs/variants.md)."""
 PHASE1_MESSAGES = ("off", "always", "random")
 LABEL_RULES = ("paper", "sender")
+ENV_BACKENDS = ("auto", "numpy", "torch")
 
 __all__ = ["GATE_KINDS", "GATE_LOSSES", "PHASE1_MODES", "ConfigMismatchError", "TrainConfig"]
 
@@ -55,6 +77,10 @@ class TrainConfig:
         max_steps: moves per agent before truncation (the environment's ``max_steps``).
         num_envs: episodes stepped together, i.e. the batch of one update.
         device: torch device (``"cpu"``, ``"cuda"``).
+        env_backend: the core the rollouts step: ``"numpy"`` (VectorCoopVLN), ``"torch"`` (the
+            device-resident TorchVectorCoopVLN on ``device``: observations never leave it) or
+            ``"auto"`` (torch on a CUDA device, numpy otherwise). Both give the same numbers, so
+            resuming with another value is allowed.
         threads: torch CPU threads. 1 by default: on a shared 2-core host two intra-op threads
             per process oversubscribe the cores (a quick run measured 1,220 s against 73-91 s
             with one thread), and one thread gives the same numbers on every host. Resuming
@@ -108,6 +134,8 @@ class TrainConfig:
         instruction_access: the env variant trained and evaluated (``EnvConfig.instruction_access``:
             ``"all"``, the paper; ``"leader"``; ``"split"``); ``coopvln eval --run`` reads it.
         finished_can_send: the env's ``finished_can_send`` (a stopped agent may keep sending).
+        partner_heading: the env's ``partner_heading``: agents k >= 1 start facing along the
+            path (``"arrival"``) or a fixed uniform heading per episode (``"uniform"``).
         phase1_messages: messages in phase 1: ``"off"`` (the paper: budget 0, nobody sends),
             ``"always"`` (every active agent sends at every step, unlimited budget) or
             ``"random"`` (each active agent-step sends with probability 0.5, unlimited budget).
@@ -127,6 +155,7 @@ class TrainConfig:
     max_steps: int = 20
     num_envs: int = 64
     device: str = "cpu"
+    env_backend: str = "auto"
     threads: int = 1
     obs_mode: str = "indices"
     model: BackboneConfig = field(default_factory=BackboneConfig)
@@ -158,6 +187,7 @@ class TrainConfig:
     log_every: int = 10
     instruction_access: str = "all"
     finished_can_send: bool = False
+    partner_heading: str = "arrival"
     phase1_messages: str = "off"
     label_rule: str = "paper"
     message_grad: bool = False
@@ -182,8 +212,10 @@ class TrainConfig:
             ("finished_partner", FINISHED_PARTNER_RULES),
             ("obs_mode", ("indices", "features")),
             ("instruction_access", INSTRUCTION_ACCESS),
+            ("partner_heading", PARTNER_HEADINGS),
             ("phase1_messages", PHASE1_MESSAGES),
             ("label_rule", LABEL_RULES),
+            ("env_backend", ENV_BACKENDS),
         ):
             if getattr(self, name) not in options:
                 raise bad(name, f"must be one of {options}")

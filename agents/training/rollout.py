@@ -19,6 +19,12 @@ Episodes are started explicitly with ``reset(options={"episode_indices": ...})``
 built with ``autoreset=False``: a batch is exactly E whole episodes, and the backward pass
 runs through each of them (at most ``max_steps`` steps), so the instruction encoder gets the
 gradient of every step.
+
+The core is the numpy :class:`~coopvln_env.core.VectorCoopVLN` or the device-resident
+:class:`~coopvln_env.core.torch_core.TorchVectorCoopVLN` (``TrainConfig.env_backend``). With the
+latter, observations, the teacher's moves, actions, rewards and infos stay tensors on the model's
+device; only one scalar per step (whether an agent is still acting) and the end-of-batch
+outcomes come back to the host. Both give the same numbers (tests/test_torch_core.py).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from agents.agent import CoopAgent, StepResult
 from agents.gating.base import GateInputs
 from agents.gating.reinforce import ReinforceGate
 from coopvln_env.core import VectorCoopVLN
+from coopvln_env.core.torch_core import TorchVectorCoopVLN
 
 
 class PhaseTimer:
@@ -148,7 +155,7 @@ class TalkSampler:
 
 
 # ------------------------------------------------------------------ messages in torch
-def deliver_messages(context: Tensor, transmitted: np.ndarray) -> Tensor:
+def deliver_messages(context: Tensor, transmitted: np.ndarray | Tensor) -> Tensor:
     """(B, M) inbox built in torch from the senders' (B, M) ``context`` and the env's (E, N)
     ``infos["transmitted"]``, by the env's rule: a receiver gets its partners' transmitted
     messages, averaged (one partner's message exactly, at N = 2); zeros where none arrived.
@@ -157,7 +164,10 @@ def deliver_messages(context: Tensor, transmitted: np.ndarray) -> Tensor:
     contents with their graph, so the receiver's loss reaches the sender (CommNet / DIAL).
     """
     e, n = transmitted.shape
-    sent = torch.as_tensor(np.asarray(transmitted, dtype=bool), device=context.device)
+    if isinstance(transmitted, Tensor):
+        sent = transmitted.to(device=context.device, dtype=torch.bool)
+    else:
+        sent = torch.as_tensor(np.asarray(transmitted, dtype=bool), device=context.device)
     others = ~torch.eye(n, dtype=torch.bool, device=context.device)
     w = (sent[:, None, :] & others[None]).to(context.dtype)  # (E, receiver, sender)
     w = w / w.sum(dim=2, keepdim=True).clamp(min=1.0)
@@ -210,7 +220,7 @@ class BatchRollout:
             gradient; the contents are the same.
 
     Attributes (once the iteration has ended):
-        rewards: the env's (E, N) rewards of every step taken.
+        rewards: the env's (E, N) rewards of every step taken (numpy, whichever the core).
         success: (E, N) bool, agents that stopped within the success radius.
         final_distance: (E, N) geodesic distance to the goal where each agent ended (its stop,
             or its position at the step cap; the evaluator's NE).
@@ -234,8 +244,9 @@ class BatchRollout:
         self.choose_move = choose_move
         self.choose_send = choose_send
         self.timer = timer or PhaseTimer()
-        self.rewards: list[np.ndarray] = []
+        self._rewards: list[np.ndarray | Tensor] = []
         self.infos: dict[str, Any] = {}
+        self.on_device = isinstance(core, TorchVectorCoopVLN)
 
     def __iter__(self) -> Iterator[Step]:
         core, agent, timer = self.core, self.agent, self.timer
@@ -248,7 +259,7 @@ class BatchRollout:
         for _ in range(core.config.max_steps):
             self.obs = obs
             with timer("env"):
-                teacher_np = core.oracle.teacher_moves()
+                teacher_env = core.oracle.teacher_moves()
             t0 = time.perf_counter()
             data0 = agent.input_seconds
             result = agent.forward(obs, inbox)
@@ -256,7 +267,7 @@ class BatchRollout:
             timer.add("data", data_s)
             timer.add("forward", time.perf_counter() - t0 - data_s)
             with timer("forward"):
-                teacher = torch.as_tensor(teacher_np.reshape(e * n), device=agent.device)
+                teacher = torch.as_tensor(teacher_env.reshape(e * n), device=agent.device)
                 moves = self.choose_move(agent, result, teacher)
                 moves = torch.where(result.active, moves, torch.full_like(moves, core.STOP))
                 sends = self.choose_send(agent, result, moves)
@@ -264,23 +275,37 @@ class BatchRollout:
             with timer("forward"):
                 agent.advance(result, moves, sends)
             with timer("env"):
-                actions = {
-                    "move": moves.cpu().numpy().reshape(e, n),
-                    "send": sends.cpu().numpy().reshape(e, n),
-                }
+                # The device core takes the tensors where they are; the numpy core, host arrays.
+                host = (lambda x: x) if self.on_device else (lambda x: x.cpu().numpy())
+                actions = {"move": host(moves.reshape(e, n)), "send": host(sends.reshape(e, n))}
                 if with_message:
-                    actions["message"] = result.output.outgoing.detach().cpu().numpy().reshape(e, n, -1)
+                    actions["message"] = host(result.output.outgoing.detach().reshape(e, n, -1))
                 obs, rewards, _, _, self.infos = core.step(actions)
             if self.message_grad and with_message:
                 inbox = deliver_messages(result.output.outgoing, self.infos["transmitted"])
-            self.rewards.append(np.asarray(rewards, dtype=np.float32))
-            if not self.infos["active"].any():
+            self._rewards.append(rewards if self.on_device else np.asarray(rewards, dtype=np.float32))
+            if not bool(self.infos["active"].any()):  # one scalar from the device per step
                 break
 
     @property
+    def rewards(self) -> list[np.ndarray]:
+        """The (E, N) float32 rewards of every step taken, as numpy (copied once from a device core)."""
+        if self.on_device and self._rewards:
+            stacked = torch.stack(self._rewards).to(torch.float32).cpu().numpy()
+            return list(stacked)
+        return list(self._rewards)
+
+    @property
     def success(self) -> np.ndarray:
-        return np.asarray(self.infos["success"]).copy()
+        return _host_copy(self.infos["success"])
 
     @property
     def final_distance(self) -> np.ndarray:
-        return np.asarray(self.infos["distance_to_goal"]).copy()
+        return _host_copy(self.infos["distance_to_goal"])
+
+
+def _host_copy(x: np.ndarray | Tensor) -> np.ndarray:
+    """A numpy copy of an info of either core."""
+    if isinstance(x, Tensor):
+        return x.detach().cpu().numpy().copy()
+    return np.asarray(x).copy()

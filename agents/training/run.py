@@ -70,7 +70,7 @@ def resolve_model_config(world: World, config: TrainConfig) -> BackboneConfig:
         feature_dim=int(world.features.dim),
         angle_dim=4,
         vocab_size=len(world.vocab),
-        msg_dim=config.model.context_dim,
+        msg_dim=config.model.message_width,
         max_agents=max(config.model.max_agents, config.num_agents),
     )
 
@@ -90,13 +90,27 @@ def make_core(world: World, config: TrainConfig, split: str, budget: int | None)
         num_agents=config.num_agents,
         budget=budget,
         max_steps=config.max_steps,
-        msg_dim=config.model.context_dim,
+        msg_dim=config.model.message_width,
         obs_mode=config.obs_mode,
         autoreset=False,
         instruction_access=config.instruction_access,
         finished_can_send=config.finished_can_send,
+        partner_heading=config.partner_heading,
     )
+    if env_backend(config) == "torch":
+        from coopvln_env.core.torch_core import TorchVectorCoopVLN
+
+        return TorchVectorCoopVLN(
+            world, num_envs=config.num_envs, config=env_cfg, seed=config.seed, device=config.device
+        )
     return VectorCoopVLN(world, num_envs=config.num_envs, config=env_cfg, seed=config.seed)
+
+
+def env_backend(config: TrainConfig) -> str:
+    """``config.env_backend`` resolved: ``"auto"`` is the device-resident core on CUDA, numpy elsewhere."""
+    if config.env_backend != "auto":
+        return config.env_backend
+    return "torch" if torch.device(config.device).type == "cuda" else "numpy"
 
 
 def feature_rows(world: World) -> np.ndarray:
@@ -105,6 +119,16 @@ def feature_rows(world: World) -> np.ndarray:
     if world.features is None:
         raise DataError(f"world {world.name} has no features; the backbone needs them")
     return flat_feature_table(world, world.features.dtype)
+
+
+def agent_feature_rows(world: World) -> Any:
+    """What the agent gathers its rows from: :func:`feature_rows`, or for a table mapped from a
+    ``.npy`` file its row reader (``FeatureTable.row_file``): the same rows read from the file
+    without mapping it, so that the trainer holds only the rows of its batches, not every page
+    its gathers touched (the page cache maps files in large folios)."""
+    rows = feature_rows(world)
+    reader = world.features.row_file if world.features is not None else None
+    return rows if reader is None or reader.dtype != rows.dtype else reader
 
 
 @dataclass(eq=False)
@@ -121,7 +145,7 @@ class Run:
         summary: what ``summary.json`` will hold (validation, gate report, timings).
         gate_mlp, talk_head: the trained gate of phase 2 (hindsight MLP or REINFORCE head).
         cores: cores built so far, by (split, budget); each is reused by later phases.
-        rows: :func:`feature_rows` of the world for ``obs_mode="indices"`` (None otherwise).
+        rows: :func:`agent_feature_rows` of the world for ``obs_mode="indices"`` (None otherwise).
     """
 
     world: World
@@ -136,7 +160,7 @@ class Run:
     gate_mlp: GateMLP | None = None
     talk_head: TalkHead | None = None
     cores: dict[tuple[str, int | None], VectorCoopVLN] = field(default_factory=dict)
-    rows: np.ndarray | None = None
+    rows: Any = None
 
     @classmethod
     def open(cls, world: World, config: TrainConfig, run_dir: str | Path, show_progress: bool = True) -> Run:
@@ -151,7 +175,7 @@ class Run:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             backbone = build_backbone(model_config, world, device)
-        rows = feature_rows(world) if config.obs_mode == "indices" else None
+        rows = agent_feature_rows(world) if config.obs_mode == "indices" else None
         return cls(world, config, run_dir, model_config, fingerprint, backbone, log, show_progress, rows=rows)
 
     @property

@@ -160,6 +160,7 @@ PHASE1_FIELDS = frozenset(
         "grad_clip",
         "instruction_access",
         "finished_can_send",
+        "partner_heading",
         "phase1_messages",
         "message_grad",
     }

@@ -11,7 +11,10 @@ memcpy window of the same row's bytes, so that another process on a shared host 
 of a ratio alike; rows report the best and the median over the rounds. ``--real-widths`` adds
 rows at ResNet/CLIP widths (synthetic D = 512, 768, 2048 tables on the real graph when real data
 is given), ``--memory`` the peak RSS of a world, of its cores and of a training process, each
-measured in its own subprocess as a multiple of the feature table.
+measured in its own subprocess as a multiple of the feature table. ``--device DEV`` adds the
+device-resident torch core (:mod:`coopvln_env.core.torch_core`) on DEV in indices mode, beside the
+numpy core at the same batch, both in wall-clock time (a GPU's work is not CPU time); torch is
+imported only then, so ``import coopvln_env.bench`` stays torch-free.
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ MODES = ("features", "indices")
 DTYPES = ("float32", "float16")
 ROUNDS = 5  # env / memcpy rounds per row: best and median
 REAL_WIDTHS = ((512, 1024), (768, 1024), (2048, 256))  # (D, E) of the real-width rows
+DEVICE_BATCH = {"cpu": 1024, "cuda": 65536}  # default E of the device-core rows, per device type
 
 
 def _actions(
@@ -239,6 +243,82 @@ def _row(world: str, impl: str, batch: int, mode: str, dtype: str, rates: dict, 
     }
 
 
+def wall_rounds(step, seconds: float, sync=None, rounds: int = ROUNDS) -> dict:
+    """Wall-clock rounds of ``step()`` (returns the acting agents it stepped, a number or a device
+    tensor, summed only after ``sync()`` at the end of each round): best and median rates."""
+    rates, slot_rates = [], []
+    for _ in range(rounds):
+        if sync is not None:
+            sync()
+        agents, calls, t0 = 0, 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds / rounds or calls == 0:
+            agents, calls = agents + step(), calls + 1
+        if sync is not None:
+            sync()
+        dt = time.perf_counter() - t0
+        rates.append(float(agents) / dt)
+        slot_rates.append(calls / dt)
+    return {
+        "agent_steps_per_s": max(rates),
+        "agent_steps_per_s_median": float(np.median(rates)),
+        "steps_per_s": max(slot_rates),
+    }
+
+
+def _numpy_wall_rates(world, cfg: EnvConfig, batch: int, seconds: float) -> tuple[dict, int]:
+    """The numpy core's wall-clock rates (its buffers are gone before the device core is built)."""
+    core = VectorCoopVLN(world, num_envs=batch, config=cfg, seed=0)
+    step = _core_stepper(core)
+    return wall_rounds(lambda: step()[0], seconds), obs_bytes_per_agent(core)
+
+
+def device_core_rows(world, label: str, device: str, batch: int | None, seconds: float) -> list[dict]:
+    """The torch core on ``device`` and the numpy core at the same batch, indices mode, wall clock.
+
+    Both step pre-drawn uniform actions with a zero message (the numpy core's rows' protocol);
+    the torch core's come as tensors on the device and its acting agents are summed there, so a
+    round synchronizes once at its end (``torch.cuda.synchronize`` on CUDA).
+    """
+    import torch
+
+    from coopvln_env.core.torch_core import TorchVectorCoopVLN
+
+    dev = torch.device(device)
+    batch = batch or DEVICE_BATCH.get(dev.type, 1024)
+    sync = (lambda: torch.cuda.synchronize(dev)) if dev.type == "cuda" else None
+    cfg = EnvConfig(split="val_unseen" if "val_unseen" in world.splits else "train", obs_mode="indices")
+    numpy_rates, nbytes = _numpy_wall_rates(world, cfg, batch, seconds)
+    core = TorchVectorCoopVLN(world, num_envs=batch, config=cfg, seed=0, device=dev)
+    rng = np.random.default_rng(0)
+    moves, sends = (
+        torch.as_tensor(a, device=dev)
+        for a in _actions(rng, (batch, core.num_agents), core.max_candidates, 64)
+    )
+    msg = torch.zeros((batch, core.num_agents, core.msg_dim), dtype=torch.float32, device=dev)
+    core.reset(seed=0)
+    count = [0]
+
+    def device_step():
+        i = count[0] = count[0] + 1
+        acting = core.active.sum()
+        core.step({"move": moves[i % 64], "send": sends[i % 64], "message": msg})
+        return acting
+
+    for _ in range(3):  # warm-up (allocator, kernels)
+        device_step()
+    device_rates = wall_rounds(device_step, seconds, sync)
+    rows = []
+    for impl, rates in (("vector_core", numpy_rates), ("torch_core", device_rates)):
+        row = _row(label, impl, batch, "indices", "float32", rates, nbytes)
+        row["device"] = "cpu" if impl == "vector_core" else str(dev)
+        if impl == "torch_core" and dev.type == "cuda":
+            row["device_name"] = torch.cuda.get_device_name(dev)
+        row["timing"] = "wall"
+        row["vs_numpy"] = rates["agent_steps_per_s"] / numpy_rates["agent_steps_per_s"]
+        rows.append(row)
+    return rows
+
+
 def synthetic_world(base, dim: int, dtype: str):
     """``base`` (graphs, splits, vocabulary) with a synthetic (R, 36, ``dim``) table of ``dtype``.
 
@@ -284,9 +364,13 @@ def run_env_bench(
     *,
     real_widths: bool = False,
     memory: bool = False,
+    device: str | None = None,
+    device_batch: int | None = None,
+    device_only: bool = False,
 ) -> list[dict]:
     """Rows for the real val_unseen episodes (geometric features, see :func:`real_data_dirs`) and the
-    procedural world; with ``real_widths`` / ``memory`` the heavy rows too."""
+    procedural world; with ``real_widths`` / ``memory`` the heavy rows too; with ``device`` the
+    torch core there at ``device_batch`` (:func:`device_core_rows`), alone with ``device_only``."""
     from coopvln_env.worlds import load_world
 
     seconds = 0.15 if quick else 0.8
@@ -301,14 +385,20 @@ def run_env_bench(
             features="geometric",
             splits=["train", "val_unseen"],
         )
-        rows += bench_world(real, "r2r_val_unseen_geometric", seconds)
+        if not device_only:
+            rows += bench_world(real, "r2r_val_unseen_geometric", seconds)
+        if device is not None:
+            rows += device_core_rows(real, "r2r_val_unseen_geometric", device, device_batch, seconds)
     else:
         logger.warning(
             "no real data (pass --connectivity and --r2r, or set $%s): benchmarking the procedural world only",
             DATA_ENV,
         )
     procedural = load_world("procedural")
-    rows += bench_world(procedural, "procedural", seconds)
+    if not device_only:
+        rows += bench_world(procedural, "procedural", seconds)
+    if device is not None:
+        rows += device_core_rows(procedural, "procedural", device, device_batch, seconds)
     if real_widths:
         base, label = (real, "r2r_real_graph") if real is not None else (procedural, "procedural")
         rows += real_width_rows(base, label, seconds)
@@ -320,7 +410,7 @@ def run_env_bench(
 
 
 def format_rows(rows: list[dict]) -> str:
-    head = f"{'world':<26} {'impl':<13} {'batch':>5} {'mode':<9} {'dtype':<8} {'agent-steps/s':>14} {'vs naive':>9} {'vs memcpy':>10} {'B/agent-step':>13}"
+    head = f"{'world':<26} {'impl':<18} {'batch':>5} {'mode':<9} {'dtype':<8} {'agent-steps/s':>14} {'vs naive':>9} {'vs memcpy':>10} {'B/agent-step':>13}"
     out = [head, "-" * len(head)]
     for r in rows:
         if r.get("impl") == "memory":
@@ -333,7 +423,7 @@ def format_rows(rows: list[dict]) -> str:
             _cell(r.get(k), spec)
             for k, spec in (
                 ("world", "<26"),
-                ("impl", "<13"),
+                ("impl", "<18"),
                 ("batch", ">5"),
                 ("mode", "<9"),
                 ("dtype", "<8"),
@@ -343,8 +433,15 @@ def format_rows(rows: list[dict]) -> str:
                 ("bytes_per_agent_step", ">13,"),
             )
         ]
+        if r.get("device"):  # a device-core row: its device, wall-clock timing, its ratio to numpy
+            cells[1] = f"{r['impl'] + '[' + r['device'] + ']':<18}"
         ratios = [c if c.strip() == "-" else c + "x" for c in cells[6:8]]
-        out.append(" ".join(cells[:5]) + f" {cells[5]} {ratios[0]:>9} {ratios[1]:>10} {cells[8]}")
+        line = " ".join(cells[:5]) + f" {cells[5]} {ratios[0]:>9} {ratios[1]:>10} {cells[8]}"
+        if r.get("vs_numpy") is not None:
+            line += f"  wall clock, {r['vs_numpy']:.2f}x the numpy core" + (
+                f" ({r['device_name']})" if r.get("device_name") else ""
+            )
+        out.append(line)
     return "\n".join(out)
 
 

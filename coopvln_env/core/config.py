@@ -13,6 +13,7 @@ ILLEGAL_MOVE_OPTIONS = ("stay", "raise")
 EPISODE_ORDERS = ("random", "sequential")
 FEATURE_DTYPES = ("float32", "float16")
 INSTRUCTION_ACCESS = ("all", "leader", "split")
+PARTNER_HEADINGS = ("arrival", "uniform")
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,11 @@ class EnvConfig:
             instruction's sentences; see docs/variants.md).
         finished_can_send: a stopped agent stays reachable and may keep transmitting within its
             budget while its env runs (False: the paper, a finished agent is silent).
+        partner_heading: where agent k >= 1 faces at its start: ``"arrival"`` (the way the
+            reference path arrives there, as if it had walked in: a free prior on the next move)
+            or ``"uniform"`` (one of the 12 horizontal headings, a fixed draw per episode and
+            agent, so that the first move must come from the instruction or a message). Agent 0
+            always faces the episode's heading, which its instruction is written from.
     """
 
     split: str = "train"
@@ -92,6 +98,7 @@ class EnvConfig:
     feature_dtype: str = "float32"
     instruction_access: str = "all"
     finished_can_send: bool = False
+    partner_heading: str = "arrival"
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ConfigError:
@@ -127,6 +134,7 @@ class EnvConfig:
             ("episode_order", EPISODE_ORDERS),
             ("feature_dtype", FEATURE_DTYPES),
             ("instruction_access", INSTRUCTION_ACCESS),
+            ("partner_heading", PARTNER_HEADINGS),
         ):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in options:
                 raise bad(name, f"must be one of {options}")

@@ -7,6 +7,7 @@ distances, teacher moves) are stored flat, one block per scan, and addressed as
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,10 +159,33 @@ class EpisodeTables:
     token_mask: np.ndarray  # (P, L) int8
 
 
+PARTNER_HEADING_SEED = 20261215
+"""Root of the ``partner_heading="uniform"`` draws: fixed, so a split's starts never change."""
+
+
+def uniform_start_view(episode: Episode, agent: int) -> int:
+    """A horizontal start view (``12 + k``) drawn uniformly, fixed per (instruction id, agent).
+
+    Keyed by the instruction id rather than the episode's position, so reordering or filtering a
+    split keeps every episode's starts; independent of the env's RNG, so a reset draws nothing.
+    """
+    key = zlib.crc32(episode.instr_id.encode("utf-8"))
+    rng = np.random.default_rng([PARTNER_HEADING_SEED, key, agent])
+    return NUM_HEADINGS + int(rng.integers(NUM_HEADINGS))
+
+
 def build_episode_tables(
-    world: World, tables: GraphTables, episodes: list[Episode], num_agents: int, instruction_len: int
+    world: World,
+    tables: GraphTables,
+    episodes: list[Episode],
+    num_agents: int,
+    instruction_len: int,
+    partner_heading: str = "arrival",
 ) -> EpisodeTables:
-    """Starts (asymmetric pairing), goals and encoded instructions of every episode."""
+    """Starts (asymmetric pairing), goals and encoded instructions of every episode.
+
+    ``partner_heading`` sets where agents k >= 1 face (see `EnvConfig.partner_heading`).
+    """
     if not episodes:
         raise DataError("the split holds no episodes")
     if world.vocab is None:
@@ -179,6 +203,8 @@ def build_episode_tables(
             start_node[e, a] = nodes[s]
             if s == 0:
                 start_view[e, a] = start_view_index(ep.heading)
+            elif partner_heading == "uniform":
+                start_view[e, a] = uniform_start_view(ep, a)
             else:
                 # A later agent faces the way the reference path arrives at its start, as if it had walked there.
                 prev = nodes[s - 1]

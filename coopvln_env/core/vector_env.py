@@ -153,7 +153,9 @@ class VectorCoopVLN:
         self.episodes = world.episodes(cfg.split)
         if not self.episodes:
             raise DataError(f"split {cfg.split!r} of world {world.name} holds no episodes")
-        self.episode_tables = build_episode_tables(world, t, self.episodes, n, cfg.instruction_len)
+        self.episode_tables = build_episode_tables(
+            world, t, self.episodes, n, cfg.instruction_len, cfg.partner_heading
+        )
         # instruction_access other than "all": one token row per (episode, agent), see core/instructions.py.
         self._agent_instructions = agent_instruction_rows(
             world.vocab,

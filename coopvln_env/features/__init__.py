@@ -17,6 +17,7 @@ r-th expected key, and fails with a `DataError` naming the file and the key rath
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 from coopvln_env.errors import ConfigError, DataError
@@ -77,6 +78,7 @@ def load_features(
     connectivity_dir: str | Path | None = None,
     dim: int | None = None,
     dtype: object = "float32",
+    connectivity: Mapping[str, ScanConnectivity] | None = None,
 ) -> FeatureTable:
     """Load per-view features for the expected keys from any supported source.
 
@@ -89,6 +91,7 @@ def load_features(
         dim: feature width: checked for TSV and ``.npz``, the slice width for HDF5 (768 drops
             the ImageNet logits), None or `GEOMETRIC_DIM` for geometric.
         dtype: storage dtype, ``"float32"`` or ``"float16"``.
+        connectivity: for ``"geometric"``, scans whose files are already parsed (read once).
 
     Returns:
         A `FeatureTable` whose row r is ``expected_keys[r]``.
@@ -101,7 +104,9 @@ def load_features(
     if isinstance(spec, str) and spec.strip().lower() == GEOMETRIC_SPEC:
         if connectivity_dir is None:
             raise ConfigError("geometric features need connectivity_dir (the folder of *_connectivity.json)")
-        return compute_geometric_features(connectivity_dir, expected_keys, dim=dim, dtype=dtype)
+        return compute_geometric_features(
+            connectivity_dir, expected_keys, dim=dim, dtype=dtype, connectivity=connectivity
+        )
     path = Path(spec)
     kind = FEATURE_FILE_SUFFIXES.get(path.suffix.lower())
     if kind is None:

@@ -58,14 +58,23 @@ dim   name                  meaning
 23    mean_edge             mean navigable edge length / 3 m (same in all views); 0 if isolated
 ====  ====================  =====================================================================
 
-The features depend only on the connectivity files, so they are identical on every machine and
-cost about a second for all 72 local scans; they are not cached.
+The features depend only on the connectivity files, so they are identical on every machine.
+Computing them for the 72 local scans takes 2-3 s, the largest share of a real world's start-up,
+so each scan's block is cached under ``$COOPVLN_CACHE/geometric`` (default
+``~/.cache/coopvln/geometric``), keyed by `GEOMETRIC_VERSION`, a hash of the connectivity file's
+bytes, the rows asked for and the dtype: a changed file is a new key, never a stale hit. A cache
+that cannot be read or written is skipped (the features are computed); ``COOPVLN_GEOMETRIC_CACHE=0``
+turns it off.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
+import os
+import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -313,6 +322,7 @@ def compute_geometric_features(
     *,
     dim: int | None = None,
     dtype: object = "float32",
+    connectivity: Mapping[str, ScanConnectivity] | None = None,
 ) -> FeatureTable:
     """Geometric features (module docstring) for the expected keys.
 
@@ -321,6 +331,8 @@ def compute_geometric_features(
         expected_keys, dtype: as for `coopvln_env.features.load_features`; the scans to read
             are taken from the keys.
         dim: None or `GEOMETRIC_DIM` (the width is fixed by the layout).
+        connectivity: scan -> the already parsed file of that scan (`load_world` parses each
+            file once for the graphs and the features); other scans are read from the folder.
 
     Returns:
         A table whose row r is ``expected_keys[r]``; viewpoints of the files that are not expected
@@ -342,11 +354,67 @@ def compute_geometric_features(
         by_scan.setdefault(scan, []).append(r)
     skipped = 0
     for scan, table_rows in by_scan.items():
-        conn = load_scan_connectivity(connectivity_dir, scan)
+        conn = (connectivity or {}).get(scan) or load_scan_connectivity(connectivity_dir, scan)
         scan_keys: list[Key] = [keys[r] for r in table_rows]
         file_rows = np.array([conn.index.get(vp, -1) for _, vp in scan_keys], dtype=np.int64)
         raise_if_missing(file_rows >= 0, scan_keys, conn.path)
-        data[table_rows] = scan_geometric_features(conn, file_rows)
+        data[table_rows] = _cached_scan_features(conn, file_rows, request.dtype)
         skipped += len(conn.viewpoints) - len(table_rows)
     log_skipped(f"geometric features from {connectivity_dir}", skipped, len(keys))
     return FeatureTable(keys, data, source=GEOMETRIC_SPEC, skipped_rows=skipped)
+
+
+CACHE_SWITCH_ENV = "COOPVLN_GEOMETRIC_CACHE"
+"""Set to ``0`` to compute the geometric features at every load (no cache read or written)."""
+
+
+def geometric_cache_dir() -> Path | None:
+    """``$COOPVLN_CACHE/geometric`` (default ``~/.cache/coopvln/geometric``); None when turned off."""
+    if os.environ.get(CACHE_SWITCH_ENV, "1").strip() == "0":
+        return None
+    root = os.environ.get("COOPVLN_CACHE")  # the cache root of `procedural.writer.default_cache_dir`
+    return (Path(root).expanduser() if root else Path.home() / ".cache" / "coopvln") / "geometric"
+
+
+def _cache_path(conn: ScanConnectivity, rows: np.ndarray, dtype: np.dtype) -> Path | None:
+    directory = geometric_cache_dir()
+    if directory is None or not isinstance(conn.path, Path):
+        return None
+    digest = hashlib.blake2b(digest_size=16)
+    try:
+        digest.update(conn.path.read_bytes())
+    except OSError:
+        return None
+    digest.update(np.ascontiguousarray(rows, dtype=np.int64).tobytes())
+    digest.update(f"{GEOMETRIC_VERSION}|{GEOMETRIC_DIM}|{np.dtype(dtype).str}".encode())
+    return directory / f"v{GEOMETRIC_VERSION}-{conn.scan}-{digest.hexdigest()}.npy"
+
+
+def _cached_scan_features(conn: ScanConnectivity, rows: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """`scan_geometric_features` of ``rows`` in ``dtype``, read from the cache when it holds them."""
+    path = _cache_path(conn, rows, dtype)
+    shape = (rows.size, NUM_VIEWS, GEOMETRIC_DIM)
+    if path is not None and path.is_file():
+        try:
+            cached = np.load(path, allow_pickle=False)
+            if cached.shape == shape and cached.dtype == dtype:
+                return cached
+        except (OSError, ValueError):
+            pass
+        logger.info("ignoring the unreadable geometric cache file %s", path)
+    block = scan_geometric_features(conn, rows).astype(dtype, copy=False)
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            try:
+                with os.fdopen(fd, "wb") as handle:
+                    np.save(handle, block, allow_pickle=False)
+                os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide a shared $COOPVLN_CACHE from others
+                os.replace(tmp, path)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+        except OSError as exc:
+            logger.info("cannot write the geometric cache %s: %s", path, exc)
+    return block

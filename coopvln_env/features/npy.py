@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,98 @@ def read_npy_features(
         with np.errstate(over="ignore"):
             flat = np.asarray(flat, dtype=request.dtype)
     skipped = len(names) - len(request.keys)
-    return FeatureTable.from_flat(keys, flat, source=str(path), skipped_rows=skipped)
+    table = FeatureTable.from_flat(keys, flat, source=str(path), skipped_rows=skipped)
+    if isinstance(flat, np.memmap) and flat.flags.c_contiguous:
+        table.row_file = NpyRowFile(path, int(flat.offset), flat.shape, flat.dtype)
+    return table
+
+
+class NpyRowFile:
+    """Rows of a ``.npy`` table read with ``pread`` into the caller's memory, never mapped.
+
+    Why: a page of a mapped file counts in the process's RSS once touched, and Linux maps the
+    page cache in large folios (up to megabytes), so gathering a few thousand scattered 8 KB rows
+    of a mapped 2.5 GB table made nearly all of it resident in the trainer (measured: 2,000
+    random rows mapped 1.7 GB; ``madvise(MADV_RANDOM)`` changed nothing). Read with ``pread``,
+    the file stays in the page cache (shared by every process of the machine, reclaimable) and
+    the process holds only the rows it gathered. The trainer's agent reads its rows this way
+    (``obs_mode="indices"``); the core's own gathers (features mode) read the mapping.
+
+    Attributes:
+        path: the ``.npy`` file; ``offset``: its data offset; ``shape``, ``dtype``: the array's.
+    """
+
+    def __init__(self, path: str | Path, offset: int, shape: tuple[int, ...], dtype: np.dtype):
+        self.path = Path(path)
+        self.offset = int(offset)
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.dtype = np.dtype(dtype)
+        self.row_bytes = self.shape[1] * self.dtype.itemsize
+        self._fd: int | None = None
+        self._open()  # now: the file the table was mapped from, even if it is replaced later
+
+    def _open(self) -> int:
+        if self._fd is None:
+            self._fd = os.open(self.path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+        return self._fd
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_fd"] = None  # a descriptor does not travel; the copy opens the file again
+        return state
+
+    def __del__(self) -> None:
+        fd, self._fd = getattr(self, "_fd", None), None
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def array(self) -> np.ndarray:
+        """The whole table, mapped (for a copy to another device)."""
+        return np.load(self.path, mmap_mode="r", allow_pickle=False)
+
+    def take(self, rows: np.ndarray) -> np.ndarray:
+        """``table[rows]`` as a new ``(*rows.shape, D)`` array of the file's dtype (the same bytes).
+
+        Each distinct row is read from the file once, straight into its first place in the
+        output; repeats (the padding row, agents at the same node) are copied from there.
+
+        Raises:
+            IndexError: a row outside the table (negative rows count from the end, as in numpy).
+            DataError: the file is shorter than its header says.
+        """
+        rows = np.asarray(rows)
+        flat = rows.reshape(-1).astype(np.int64, copy=True)
+        n, width = self.shape
+        flat[flat < 0] += n
+        if flat.size and (flat.min() < 0 or flat.max() >= n):
+            raise IndexError(f"row out of range for a table of {n} rows")
+        out = np.empty((flat.size, width), dtype=self.dtype)
+        if flat.size:
+            uniq, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
+            self._read_rows(uniq, first, out)
+            source = first[inverse.reshape(-1)]
+            repeat = np.flatnonzero(source != np.arange(flat.size))
+            if repeat.size:
+                out[repeat] = out[source[repeat]]
+        return out.reshape(rows.shape + (width,))
+
+    def _read_rows(self, rows: np.ndarray, at: np.ndarray, out: np.ndarray) -> None:
+        """File rows ``rows`` into ``out[at]``, one ``pread`` each."""
+        fd, rb = self._open(), self.row_bytes
+        view = memoryview(out).cast("B")
+        for row, dst in zip(rows.tolist(), at.tolist()):
+            pos, lo, hi = self.offset + row * rb, dst * rb, (dst + 1) * rb
+            while lo < hi:
+                got = os.preadv(fd, [view[lo:hi]], pos)
+                if got <= 0:
+                    raise DataError("file is shorter than its .npy header says", path=self.path)
+                lo, pos = lo + got, pos + got
 
 
 def _read_key_index(path: Path) -> list[str]:

@@ -115,9 +115,11 @@ class FeatureTable:
         skipped_rows: rows of the source that were not expected (other scans, excluded
             viewpoints) and were therefore left out; kept so that callers and tests can see
             that nothing was dropped silently.
+        row_file: for a table mapped from a ``.npy`` file, a reader of `flat_rows` rows from the
+            file that does not map it (`coopvln_env.features.npy.NpyRowFile`); else None.
     """
 
-    __slots__ = ("_flat", "data", "index", "keys", "skipped_rows", "source")
+    __slots__ = ("_flat", "data", "index", "keys", "row_file", "skipped_rows", "source")
 
     def __init__(
         self,
@@ -152,6 +154,7 @@ class FeatureTable:
         self.source: str = source
         self.skipped_rows: int = int(skipped_rows)
         self._flat: np.ndarray | None = None
+        self.row_file = None
 
     @classmethod
     def from_flat(

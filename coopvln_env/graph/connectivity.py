@@ -76,9 +76,14 @@ def connectivity_path(connectivity_dir: str | Path, scan: str) -> Path:
 def _bool_row(entry: dict, name: str, n: int, path: Path | str, vp: str) -> np.ndarray:
     row = entry[name]
     # Exactly true/false: numbers or null would be read as some edge (or none) without a word.
-    if not isinstance(row, list) or len(row) != n or not all(v is True or v is False for v in row):
+    # numpy gives a list of Python bools, and only that, the bool dtype (a 0 or None widens it).
+    try:
+        values = np.asarray(row) if isinstance(row, list) and len(row) == n else None
+    except ValueError:  # ragged nesting
+        values = None
+    if values is None or values.dtype != np.bool_ or values.shape != (n,):
         raise DataError(f"{name} must be a list of {n} booleans (true/false)", path=path, item=vp)
-    return np.asarray(row, dtype=bool)
+    return values
 
 
 def _parse_entry(entry: Any, i: int, n: int, path: Path | str) -> tuple[str, np.ndarray]:
