@@ -38,12 +38,18 @@ DATA_ENV = "COOPVLN_DATA"
 """Environment variable naming a data root with ``matterport/connectivity`` and ``r2r`` beneath it."""
 
 
-def real_data_dirs(connectivity_dir=None, r2r_dir=None) -> tuple[Path, Path] | None:
-    """The real-data directories to benchmark: the explicit ones, else those under ``$COOPVLN_DATA``.
+CHECKOUT_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
+"""Where a development checkout finds the real data when ``$COOPVLN_DATA`` is unset: a
+``shared/data`` folder beside the checkout (as the tests look for it; absent for an installed wheel)."""
 
-    None when neither names existing directories (the bench then runs the procedural world only).
+
+def real_data_dirs(connectivity_dir=None, r2r_dir=None) -> tuple[Path, Path] | None:
+    """The real-data directories to benchmark: the explicit ones, else those under ``$COOPVLN_DATA``,
+    else under :data:`CHECKOUT_DATA` when it exists.
+
+    None when none names existing directories (the bench then runs the procedural world only).
     """
-    root = os.environ.get(DATA_ENV)
+    root = os.environ.get(DATA_ENV) or (str(CHECKOUT_DATA) if CHECKOUT_DATA.is_dir() else None)
     if connectivity_dir is None and root:
         connectivity_dir = Path(root) / "matterport" / "connectivity"
     if r2r_dir is None and root:
