@@ -571,10 +571,10 @@ def _add_variant_flags(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--message-grad",
-        action="store_const",
-        const=True,
+        action=argparse.BooleanOptionalAction,
         default=None,
-        help="messages carry gradient from the receiver's loss to the sender in training",
+        help="messages carry gradient from the receiver's loss to the sender in training "
+        "(on in the guided recipe; --no-message-grad turns it off)",
     )
     g.add_argument(
         "--message-head",

@@ -379,6 +379,8 @@ def test_variant_flags_reach_the_train_config():
     )
     changes = variant_changes(args, cfg)
     assert changes["partner_heading"] == "arrival" and "model" not in changes  # flags win over the recipe
+    args = build_parser().parse_args(["train", "--instruction-access", "leader", "--no-message-grad"])
+    assert variant_changes(args, cfg)["message_grad"] is False
     args = build_parser().parse_args(["train", "--label-rule", "sender", "--phase1-messages", "random"])
     assert variant_changes(args, cfg) == {"label_rule": "sender", "phase1_messages": "random"}
     assert variant_changes(build_parser().parse_args(["train"]), cfg) == {}  # the paper: unchanged
