@@ -379,6 +379,8 @@ def test_variant_flags_reach_the_train_config():
     )
     changes = variant_changes(args, cfg)
     assert changes["partner_heading"] == "arrival" and "model" not in changes  # flags win over the recipe
+    with pytest.raises(ConfigError, match="set one"):
+        cfg.model.replace(message_head=True, message_tokens=2, msg_dim=2 * cfg.model.text_dim)
     args = build_parser().parse_args(["train", "--instruction-access", "leader", "--no-message-grad"])
     assert variant_changes(args, cfg)["message_grad"] is False
     args = build_parser().parse_args(["train", "--label-rule", "sender", "--phase1-messages", "random"])

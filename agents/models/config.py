@@ -102,6 +102,10 @@ class BackboneConfig:
             raise ConfigError(f"BackboneConfig.message_tokens must be an int, got {self.message_tokens!r}")
         if not 0 <= self.message_tokens <= 16:
             raise ConfigError(f"BackboneConfig.message_tokens must be in [0, 16], got {self.message_tokens}")
+        if self.message_tokens and self.message_head:
+            raise ConfigError(
+                "BackboneConfig.message_head and message_tokens are two kinds of learned message: set one"
+            )
         if self.msg_dim != self.message_width:
             raise ConfigError(
                 f"BackboneConfig.msg_dim ({self.msg_dim}) must equal the broadcast width "
