@@ -316,7 +316,7 @@ def cmd_train(args) -> int:
     world = _load_world(args, splits=None)
     cfg = TrainConfig.quick() if args.quick else TrainConfig()
     changes = {"budget": args.budget, "seed": args.seed, "gate_kind": args.gate, "device": args.device}
-    for flag in ("phase1_mode", "student_action", "threads", "gate_loss", "env_backend"):
+    for flag in ("student_action", "threads", "gate_loss", "env_backend"):  # phase1_mode: variant_changes
         if getattr(args, flag) is not None:
             changes[flag] = getattr(args, flag)
     changes.update(variant_changes(args, cfg))
