@@ -506,17 +506,22 @@ VARIANT_FLAGS = (
 def variant_changes(args, cfg) -> dict:
     """TrainConfig changes the variant flags ask for (``train`` and ``benchmark``).
 
-    A variant other than ``all`` applies the guided recipe
+    ``leader`` and ``split`` (:data:`agents.training.config.GUIDED_ACCESS`) apply the guided recipe
     (:data:`agents.training.config.GUIDED_RECIPE`) to every setting its flag leaves unset: a
     guided agent must learn to read messages in phase 1, and its first moves must need guidance.
     """
-    from agents.training.config import GUIDED_MESSAGE_TOKENS, GUIDED_MIN_PHASE1_UPDATES, GUIDED_RECIPE
+    from agents.training.config import (
+        GUIDED_ACCESS,
+        GUIDED_MESSAGE_TOKENS,
+        GUIDED_MIN_PHASE1_UPDATES,
+        GUIDED_RECIPE,
+    )
 
     changes = {f: getattr(args, f) for f in VARIANT_FLAGS if getattr(args, f) is not None}
     for flag in ("phase1_mode", "phase1_updates"):
         if getattr(args, flag, None) is not None:
             changes[flag] = getattr(args, flag)
-    guided = changes.get("instruction_access", "all") != "all"
+    guided = changes.get("instruction_access", "all") in GUIDED_ACCESS
     if guided:
         for name, value in GUIDED_RECIPE.items():
             if getattr(args, name, None) is None:
@@ -540,9 +545,10 @@ def _add_variant_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("variants (docs/variants.md)")
     g.add_argument(
         "--instruction-access",
-        choices=("all", "leader", "split"),
+        choices=("all", "leader", "split", "none"),
         default=None,
-        help="who observes the instruction: all (the paper), leader (agent_0 only) or split",
+        help="who observes the instruction: all (the paper), leader (agent_0 only), split, or none "
+        "(the instruction-free control)",
     )
     g.add_argument(
         "--finished-can-send",

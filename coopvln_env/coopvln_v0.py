@@ -41,7 +41,7 @@ Arguments (all keyword; unknown keys are a ConfigError): world flags ``world`` (
 every ``EnvConfig`` field: ``split``, ``num_agents``, ``budget``, ``max_steps``, ``max_candidates``,
 ``msg_dim``, ``message_source``, ``obs_mode``, ``include_panorama``, ``angle_feat_size``,
 ``instruction_len``, ``rewards``, ``illegal_move``, ``absorbing``, ``episode_order``,
-``feature_dtype``, ``instruction_access`` ("all" | "leader" | "split": who observes the
+``feature_dtype``, ``instruction_access`` ("all" | "leader" | "split" | "none": who observes the
 instruction), ``finished_can_send``, ``partner_heading`` ("arrival" | "uniform": where agents
 k >= 1 face at their start); ``render_mode`` ("human" | "rgb_array" | "ansi"). See docs/environment.md.
 
@@ -56,6 +56,8 @@ Version History
   defaults keep v0's observations, actions, rewards and termination unchanged.
 - v0, option ``partner_heading`` added (docs/variants.md); its default ``"arrival"`` keeps v0's
   start headings unchanged.
+- v0, ``instruction_access="none"`` added (no agent observes the instruction: the control that
+  measures what it is worth); the other values are unchanged.
 """
 
 from __future__ import annotations

@@ -19,6 +19,7 @@ from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
 VARIANTS = [
     {"instruction_access": "leader"},
     {"instruction_access": "split"},
+    {"instruction_access": "none"},
     {"finished_can_send": True, "absorbing": True},
     {"instruction_access": "leader", "finished_can_send": True, "budget": None},
 ]
@@ -70,26 +71,30 @@ def _rollout_obs(core: VectorCoopVLN, seed: int, steps: int = 30):
 
 
 @pytest.mark.parametrize("obs_mode", ["indices", "features"])
-def test_leader_guided_agents_observe_no_instruction_token(unseen_world, obs_mode):
-    """Guided agents get all-<PAD> and a zero mask; every other key is what "all" gives them,
-    so the variant opens no other route to the instruction (the env's other keys hold views,
-    masks and counters, and messages come only from partners' actions)."""
+@pytest.mark.parametrize("access, first_guided", [("leader", 1), ("none", 0)])
+def test_guided_agents_observe_no_instruction_token(unseen_world, obs_mode, access, first_guided):
+    """Guided agents (all but agent_0 under "leader", every agent under "none") get all-<PAD>
+    and a zero mask; every other key is what "all" gives them, so the variant opens no other
+    route to the instruction (the env's other keys hold views, masks and counters, and messages
+    come only from partners' actions)."""
     words = _instruction_words(unseen_world, "val_unseen")
     kw = dict(split="val_unseen", num_agents=3, obs_mode=obs_mode, include_panorama=True)
-    leader = VectorCoopVLN(unseen_world, 4, EnvConfig(instruction_access="leader", **kw), seed=1)
+    variant = VectorCoopVLN(unseen_world, 4, EnvConfig(instruction_access=access, **kw), seed=1)
     paper = VectorCoopVLN(unseen_world, 4, EnvConfig(**kw), seed=1)
     heard = 0
-    for obs, ref in zip(_rollout_obs(leader, 1), _rollout_obs(paper, 1)):
+    for obs, ref in zip(_rollout_obs(variant, 1), _rollout_obs(paper, 1)):
         for key, value in obs.items():
-            guided = np.asarray(value)[:, 1:]
+            guided = np.asarray(value)[:, first_guided:]
             if key in ("instruction", "instruction_mask"):
                 assert not np.any(guided), key
                 assert not np.isin(guided, list(words)).any()
             else:
-                np.testing.assert_array_equal(guided, np.asarray(ref[key])[:, 1:], err_msg=key)
-        np.testing.assert_array_equal(obs["instruction"][:, 0], ref["instruction"][:, 0])
+                np.testing.assert_array_equal(guided, np.asarray(ref[key])[:, first_guided:], err_msg=key)
+        np.testing.assert_array_equal(
+            obs["instruction"][:, :first_guided], ref["instruction"][:, :first_guided]
+        )
         heard += int(np.isin(obs["instruction"][:, 0], list(words)).any())
-    assert heard  # the leader does hear it
+    assert heard == (0 if access == "none" else 31)  # the leader hears it at every step
 
 
 def test_all_is_the_default_and_unchanged(unseen_world):

@@ -23,8 +23,12 @@ STUDENT_ACTIONS = ("sample", "argmax")
 GATE_KINDS = ("learned", "reinforce")
 FINISHED_PARTNER_RULES = ("exclude", "zero")
 GATE_LOSSES = ("balanced", "plain")
-INSTRUCTION_ACCESS = ("all", "leader", "split")
+INSTRUCTION_ACCESS = ("all", "leader", "split", "none")
 PARTNER_HEADINGS = ("arrival", "uniform")
+
+GUIDED_ACCESS = ("leader", "split")
+"""The ``instruction_access`` values in which an agent must be guided, so the CLI applies
+:data:`GUIDED_RECIPE` (``"none"`` is the instruction-free control: nobody can guide)."""
 
 GUIDED_RECIPE: dict[str, Any] = {
     "phase1_messages": "always",
@@ -132,7 +136,8 @@ class TrainConfig:
             learned gate's firing rate and calibrate the entropy gate to it.
         log_every: updates between two metrics lines.
         instruction_access: the env variant trained and evaluated (``EnvConfig.instruction_access``:
-            ``"all"``, the paper; ``"leader"``; ``"split"``); ``coopvln eval --run`` reads it.
+            ``"all"``, the paper; ``"leader"``; ``"split"``; ``"none"``, the instruction-free
+            control); ``coopvln eval --run`` reads it.
         finished_can_send: the env's ``finished_can_send`` (a stopped agent may keep sending).
         partner_heading: the env's ``partner_heading``: agents k >= 1 start facing along the
             path (``"arrival"``) or a fixed uniform heading per episode (``"uniform"``).

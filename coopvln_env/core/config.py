@@ -12,7 +12,7 @@ OBS_MODES = ("features", "indices")
 ILLEGAL_MOVE_OPTIONS = ("stay", "raise")
 EPISODE_ORDERS = ("random", "sequential")
 FEATURE_DTYPES = ("float32", "float16")
-INSTRUCTION_ACCESS = ("all", "leader", "split")
+INSTRUCTION_ACCESS = ("all", "leader", "split", "none")
 PARTNER_HEADINGS = ("arrival", "uniform")
 
 
@@ -69,7 +69,8 @@ class EnvConfig:
         instruction_access: who observes the instruction: ``"all"`` (the paper), ``"leader"``
             (only agent_0; the others observe all-``<PAD>`` tokens and a zero mask, so they must
             be guided) or ``"split"`` (agent k observes only its contiguous share of the
-            instruction's sentences; see docs/variants.md).
+            instruction's sentences; see docs/variants.md) or ``"none"`` (no agent observes it:
+            the instruction-free control that measures what the instruction is worth).
         finished_can_send: a stopped agent stays reachable and may keep transmitting within its
             budget while its env runs (False: the paper, a finished agent is silent).
         partner_heading: where agent k >= 1 faces at its start: ``"arrival"`` (the way the

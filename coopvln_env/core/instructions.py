@@ -6,7 +6,8 @@ gather whatever the variant, and nothing an agent may not know is ever stored in
 
 * ``"leader"``: agent_0's row is the instruction, every other row is all ``<PAD>`` (id 0) with
   a zero mask;
-* ``"split"``: agent k's row encodes only its share of the sentences (see :func:`split_text`).
+* ``"split"``: agent k's row encodes only its share of the sentences (see :func:`split_text`);
+* ``"none"``: every row is all ``<PAD>`` with a zero mask (the instruction-free control).
 """
 
 from __future__ import annotations
@@ -53,17 +54,18 @@ def agent_instruction_rows(
     if access == "all":
         return None
     p, length = tokens.shape
-    if access == "leader":
+    if access in ("leader", "none"):
         out_t = np.zeros((p, num_agents, length), dtype=np.int64)
         out_m = np.zeros((p, num_agents, length), dtype=np.int8)
-        out_t[:, 0], out_m[:, 0] = tokens, mask
+        if access == "leader":
+            out_t[:, 0], out_m[:, 0] = tokens, mask
     elif access == "split":
         parts = [part for text in texts for part in split_text(text, num_agents)]
         enc_t, enc_m = vocab.encode_batch(parts, max_len=length)
         out_t = np.asarray(enc_t, dtype=np.int64).reshape(p, num_agents, length)
         out_m = np.asarray(enc_m, dtype=np.int8).reshape(p, num_agents, length)
     else:
-        raise ConfigError(f"instruction_access={access!r}: must be 'all', 'leader' or 'split'")
+        raise ConfigError(f"instruction_access={access!r}: must be 'all', 'leader', 'split' or 'none'")
     rows_t = np.ascontiguousarray(out_t.reshape(p * num_agents, length))
     rows_m = np.ascontiguousarray(out_m.reshape(p * num_agents, length))
     rows_t.flags.writeable = False
