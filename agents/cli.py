@@ -171,7 +171,11 @@ def cmd_data_stats(args) -> int:
 
 # ------------------------------------------------------------------------ eval
 def _format_eval(result: dict) -> str:
-    lines = [f"split {result['split']}  episodes {result['episodes']}  budget {result['budget']}"]
+    control = result.get("message_control")
+    lines = [
+        f"split {result['split']}  episodes {result['episodes']}  budget {result['budget']}"
+        + (f"  messages {control}" if control else "")
+    ]
     keys = ("TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS")
     lines.append(f"{'agent':<9}" + "".join(f"{k:>8}" for k in keys) + f"{'msg/ep':>8}")
     for agent, m in result["metrics"].items():
@@ -190,6 +194,8 @@ def cmd_eval(args) -> int:
 
 def _eval_model_free(args) -> int:
     """``eval`` without ``--run``: a policy that needs no model, on every episode of the split."""
+    if args.message_control is not None:
+        raise CoopVLNError("--message-control needs a trained run's messages: pass --run RUN_DIR")
     if args.policy == "random":
         raise CoopVLNError(
             "--policy random is the trained run's random gate (sends at the learned gate's rate): "
@@ -260,6 +266,7 @@ def _eval_run(args) -> int:
             out_dir=out_dir,
             device=args.device,
             threads=args.threads if args.threads is not None else default_threads(),
+            message_control=args.message_control,
         )
     if args.policy != "all":
         out = results[args.policy]
@@ -634,6 +641,13 @@ def _add_eval_parser(sub) -> None:
         "--out", default=None, metavar="DIR", help="write per-agent trajectories in the R2R submission format"
     )
     ev.add_argument("--device", default="cpu", help="torch device for --run models, e.g. cpu or cuda")
+    ev.add_argument(
+        "--message-control",
+        choices=("shuffled", "noise"),
+        default=None,
+        help="with --run: replace every sent message by one from an unrelated episode (shuffled) or by "
+        "noise of the messages' scale, the control beside an effect of messages (docs/benchmarking.md)",
+    )
     ev.add_argument(
         "--threads",
         type=_threads,

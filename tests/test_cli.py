@@ -204,3 +204,27 @@ def test_train_quick_then_eval_beats_the_model_free_baselines(tmp_path):
     for baseline in ("random-walk", "stop"):
         base = json.loads(run_cli("eval", "--policy", baseline, "--split", "val_unseen", "--json").stdout)
         assert sr >= base["metrics"]["agent_0"]["SR"] + 0.05, (baseline, sr, base["metrics"]["agent_0"]["SR"])
+
+
+def test_eval_message_control_flag_runs_the_control(tiny_world, tiny_run, monkeypatch, capsys):
+    """``coopvln eval --run R --message-control shuffled`` is the API's ``message_control``: same
+    sends, other contents; without a run the flag is refused (a model-free policy sends nothing)."""
+    from agents import cli
+    from agents.evaluation import evaluate_run
+
+    monkeypatch.setattr(cli, "_load_world", lambda args, splits=None: tiny_world)
+    argv = ["eval", "--run", str(tiny_run), "--policy", "always", "--budget", "none"]
+    argv += ["--split", "val_unseen", "--num-envs", "4", "--threads", "1", "--json"]
+    assert cli.main(argv + ["--message-control", "shuffled"]) == 0
+    shuffled = json.loads(capsys.readouterr().out)
+    api = evaluate_run(
+        tiny_world, tiny_run, "always", None, "val_unseen", num_envs=4, threads=1, message_control="shuffled"
+    )
+    assert shuffled["message_control"] == "shuffled"
+    assert shuffled["metrics"] == json.loads(json.dumps(api["metrics"]))
+    assert cli.main(argv) == 0
+    real = json.loads(capsys.readouterr().out)
+    assert real["message_control"] is None and real["messages"] == shuffled["messages"]
+    assert real["steps"]["cosine"] != shuffled["steps"]["cosine"]  # the contents did change
+    assert cli.main(["eval", "--policy", "stop", "--message-control", "noise"]) == 2
+    assert "--message-control needs a trained run" in capsys.readouterr().err
