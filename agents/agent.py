@@ -623,7 +623,7 @@ def _as_tensor(x: Any, device: torch.device, dtype: torch.dtype) -> Tensor:
 
 def detach_state(state: RecurrentState) -> RecurrentState:
     """The same state cut from the autograd graph (truncated backpropagation)."""
-    return RecurrentState(state.hidden.detach(), state.prev_action.detach(), state.prev_kind.detach())
+    return state.map(lambda name, t: t.detach())
 
 
 def _scatter_state(old: RecurrentState, new: RecurrentState, rows: Tensor) -> RecurrentState:
@@ -632,11 +632,8 @@ def _scatter_state(old: RecurrentState, new: RecurrentState, rows: Tensor) -> Re
     def put(o: Tensor, nv: Tensor) -> Tensor:
         return o.index_copy(0, rows, nv.to(o.dtype))
 
-    return RecurrentState(
-        hidden=put(old.hidden, new.hidden),
-        prev_action=put(old.prev_action, new.prev_action),
-        prev_kind=put(old.prev_kind, new.prev_kind),
-    )
+    news = new.fields()
+    return old.map(lambda name, o: put(o, news[name]))
 
 
 def _scatter_memory(

@@ -543,6 +543,8 @@ def variant_changes(args, cfg) -> dict:
         tokens = GUIDED_MESSAGE_TOKENS
     if tokens:
         model = model.replace(message_tokens=tokens, msg_dim=tokens * model.text_dim)
+    if getattr(args, "message_memory", None):
+        model = model.replace(message_memory=True)  # BackboneConfig says when tokens are missing
     if model != cfg.model:
         changes["model"] = model
     return changes
@@ -603,6 +605,13 @@ def _add_variant_flags(p: argparse.ArgumentParser) -> None:
         metavar="K",
         help="broadcast K instruction-space tokens that receivers attend over beside their own "
         "instruction (message width K * text_dim)",
+    )
+    g.add_argument(
+        "--message-memory",
+        action="store_const",
+        const=True,
+        default=None,
+        help="with message tokens: a receiver keeps the last tokens it heard until newer ones arrive",
     )
     g.add_argument(
         "--phase1-updates",

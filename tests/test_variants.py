@@ -215,6 +215,7 @@ def _rollout_parts(
     budget: int | None = 3,
     message_head: bool = False,
     message_tokens: int = 0,
+    message_memory: bool = False,
 ):
     import torch
 
@@ -230,7 +231,7 @@ def _rollout_parts(
     model = cfg.model.replace(message_head=message_head)
     if message_tokens:
         model = model.replace(message_tokens=message_tokens, msg_dim=message_tokens * model.text_dim)
-    cfg = cfg.replace(model=model)
+    cfg = cfg.replace(model=model.replace(message_memory=message_memory))
     torch.manual_seed(0)
     backbone = build_backbone(resolve_model_config(world, cfg), world)
     backbone.eval()  # no dropout: the two paths see the same numbers
@@ -334,6 +335,44 @@ def test_message_tokens_are_attended_beside_the_instruction(tiny_world):
         if seen >= 2:
             break
     assert seen
+
+
+def test_message_memory_keeps_the_last_tokens_heard(tiny_world):
+    """With ``message_memory`` one transmission is read at every later step: at budget 1 the
+    leader's tokens arrive once, stay in the receiver's state unchanged, and still move its
+    context steps later, when nothing arrives; an agent that heard nothing reads nothing."""
+    import torch
+
+    backbone, core, episodes = _rollout_parts(
+        tiny_world, message_grad=False, budget=1, message_tokens=2, message_memory=True
+    )
+    first: dict[int, torch.Tensor] = {}
+    later = 0
+    for step in episodes:
+        inputs, state, memory = step.result.inputs, episodes.agent._state, episodes.agent._memory
+        silent = ~inputs.message_arrived & step.result.active
+        # The state a step runs on holds what arrived at earlier steps.
+        assert torch.equal(state.heard_any, torch.tensor([r in first for r in range(len(silent))]))
+        for row, tokens in first.items():
+            assert torch.equal(state.heard[row], tokens)
+        for row in torch.nonzero(inputs.message_arrived).flatten().tolist():
+            assert row not in first  # budget 1: one delivery per receiver and episode
+            first[row] = inputs.message[row].clone()
+        other = dataclasses.replace(state, heard=torch.randn_like(state.heard))
+        with torch.no_grad():
+            a = backbone.step(inputs, state, memory).context
+            b = backbone.step(inputs, other, memory).context
+        changed = (a - b).abs().sum(dim=1) > 1e-6
+        assert torch.equal(changed & silent, state.heard_any & silent)
+        later += int((state.heard_any & silent).sum())
+    assert first and later  # the tokens were read on steps where nothing arrived
+
+
+def test_message_memory_needs_message_tokens():
+    from agents.models import BackboneConfig
+
+    with pytest.raises(ConfigError, match="message_memory"):
+        BackboneConfig(message_memory=True)
 
 
 def test_partner_heading_uniform_is_a_fixed_horizontal_draw(unseen_world):

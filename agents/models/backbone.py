@@ -79,11 +79,27 @@ class RecurrentState:
         prev_action: (B, D+A) feature and angle of the candidate chosen at t-1 (zeros at the
             episode start and after STOP).
         prev_kind: (B,) int64 kind of a(t-1): 0 start, 1 move, 2 STOP.
+        heard: (B, M) the last message tokens received, zeros before the first (only with
+            ``BackboneConfig.message_memory``; else None).
+        heard_any: (B,) bool, whether any message has arrived this episode (with ``heard``).
     """
 
     hidden: Tensor
     prev_action: Tensor
     prev_kind: Tensor
+    heard: Tensor | None = None
+    heard_any: Tensor | None = None
+
+    def fields(self) -> dict[str, Tensor]:
+        """The state's tensors by name (the optional message memory only when it is kept)."""
+        out = {"hidden": self.hidden, "prev_action": self.prev_action, "prev_kind": self.prev_kind}
+        if self.heard is not None:
+            out["heard"], out["heard_any"] = self.heard, self.heard_any
+        return out
+
+    def map(self, fn) -> RecurrentState:
+        """A state of ``fn(name, tensor)`` for each tensor (detach, scatter, select)."""
+        return RecurrentState(**{name: fn(name, t) for name, t in self.fields().items()})
 
 
 @dataclass
@@ -96,6 +112,7 @@ class StepOutput:
         context: (B, C) context c(t) (the message to broadcast, unless ``message`` is set).
         attention: (B, heads, L') attention weights over the instruction tokens.
         message: (B, C) the learned message of ``BackboneConfig.message_head`` (else None).
+        heard, heard_any: the message memory after this step (``message_memory``; else None).
     """
 
     logits: Tensor
@@ -103,6 +120,8 @@ class StepOutput:
     context: Tensor
     attention: Tensor
     message: Tensor | None = None
+    heard: Tensor | None = None
+    heard_any: Tensor | None = None
 
     @property
     def outgoing(self) -> Tensor:
@@ -230,10 +249,16 @@ class NavBackbone(nn.Module):
             hidden = self.role(agent_index.to(dev).clamp(max=c.max_agents - 1))
         else:
             hidden = torch.zeros(batch, c.hidden_dim, device=dev)
+        heard = heard_any = None
+        if c.message_memory:
+            heard = torch.zeros(batch, c.message_width, device=dev)
+            heard_any = torch.zeros(batch, dtype=torch.bool, device=dev)
         return RecurrentState(
             hidden=hidden,
             prev_action=torch.zeros(batch, c.feature_dim + c.angle_dim, device=dev),
             prev_kind=torch.full((batch,), KIND_START, dtype=torch.long, device=dev),
+            heard=heard,
+            heard_any=heard_any,
         )
 
     def step(self, inputs: StepInputs, state: RecurrentState, memory: InstructionMemory) -> StepOutput:
@@ -242,7 +267,8 @@ class NavBackbone(nn.Module):
         query = torch.cat([view, state.hidden], dim=-1) if self.config.query == "view+hidden" else view
         own_tokens = memory.mask.shape[-1]
         if self.message_queries is not None:
-            memory = self._with_message_tokens(memory, inputs.message, inputs.message_arrived)
+            tokens, heard = self.heard_tokens(inputs, state)
+            memory = self._with_message_tokens(memory, tokens, heard)
         context, weights = self.attention(query, view, memory)
         weights = weights[..., :own_tokens]
         msg = self.msg_proj(inputs.message) * inputs.message_arrived.to(view.dtype)[:, None]
@@ -259,7 +285,18 @@ class NavBackbone(nn.Module):
             out.message = torch.tanh(self.message_head(torch.cat([pooled_values(memory), context], dim=-1)))
         if self.message_queries is not None:
             out.message = self._message_tokens(memory, context, own_tokens)
+            if state.heard is not None:
+                out.heard, out.heard_any = tokens, heard
         return out
+
+    def heard_tokens(self, inputs: StepInputs, state: RecurrentState) -> tuple[Tensor, Tensor]:
+        """(B, M) message tokens a receiver attends to this step, and (B,) whether it has any:
+        the ones that arrived now, or with ``message_memory`` the last ones heard before."""
+        if state.heard is None:
+            return inputs.message, inputs.message_arrived
+        arrived = inputs.message_arrived
+        tokens = torch.where(arrived[:, None], inputs.message.to(state.heard.dtype), state.heard)
+        return tokens, arrived | state.heard_any
 
     def _message_tokens(self, memory: InstructionMemory, context: Tensor, own_tokens: int) -> Tensor:
         """(B, k*T) the k message tokens: learned queries pooled over the agent's own instruction.
@@ -304,7 +341,13 @@ class NavBackbone(nn.Module):
         feat = torch.cat([inputs.candidates[rows, idx], inputs.candidate_angles[rows, idx]], dim=-1)
         feat = feat * (~is_stop).to(feat.dtype)[:, None]
         kind = torch.where(is_stop, KIND_STOP, KIND_MOVE)
-        return RecurrentState(hidden=output.hidden, prev_action=feat, prev_kind=kind)
+        return RecurrentState(
+            hidden=output.hidden,
+            prev_action=feat,
+            prev_kind=kind,
+            heard=output.heard,
+            heard_any=output.heard_any,
+        )
 
 
 def pooled_values(memory: InstructionMemory) -> Tensor:
@@ -316,12 +359,8 @@ def pooled_values(memory: InstructionMemory) -> Tensor:
 
 def merge_state(keep: Tensor, new: RecurrentState, old: RecurrentState) -> RecurrentState:
     """Row-wise select: ``new`` where ``keep`` (B,) is True, else ``old`` (differentiable)."""
-    k = keep[:, None]
-    return RecurrentState(
-        hidden=torch.where(k, new.hidden, old.hidden),
-        prev_action=torch.where(k, new.prev_action, old.prev_action),
-        prev_kind=torch.where(keep, new.prev_kind, old.prev_kind),
-    )
+    olds = old.fields()
+    return new.map(lambda name, t: torch.where(keep.reshape((-1,) + (1,) * (t.dim() - 1)), t, olds[name]))
 
 
 def masked_entropy(logits: Tensor) -> Tensor:

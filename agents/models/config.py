@@ -61,6 +61,10 @@ class BackboneConfig:
             instruction with its context (``tanh(W [pool_i; c(t)])``), and a receiver attends over
             them beside its own instruction tokens, by the same cross-modal attention. A guided
             agent then reads its partner's message the way an instructed agent reads words.
+        message_memory: with ``message_tokens``, a receiver keeps the last tokens it heard in its
+            attention memory until newer ones arrive (False: only during the step they arrive).
+            A message is then heard once and read at every later step, as a radio operator
+            writes it down, so one transmission can inform the rest of the episode.
     """
 
     feature_dim: int = 512
@@ -86,6 +90,7 @@ class BackboneConfig:
     minilm_mode: str = "tokens"
     message_head: bool = False
     message_tokens: int = 0
+    message_memory: bool = False
 
     def __post_init__(self) -> None:
         positive = [
@@ -105,6 +110,12 @@ class BackboneConfig:
         if self.message_tokens and self.message_head:
             raise ConfigError(
                 "BackboneConfig.message_head and message_tokens are two kinds of learned message: set one"
+            )
+        if not isinstance(self.message_memory, bool):
+            raise ConfigError(f"BackboneConfig.message_memory must be a bool, got {self.message_memory!r}")
+        if self.message_memory and not self.message_tokens:
+            raise ConfigError(
+                "BackboneConfig.message_memory keeps received message tokens: set message_tokens"
             )
         if self.msg_dim != self.message_width:
             raise ConfigError(
