@@ -543,8 +543,8 @@ def variant_changes(args, cfg) -> dict:
         tokens = GUIDED_MESSAGE_TOKENS
     if tokens:
         model = model.replace(message_tokens=tokens, msg_dim=tokens * model.text_dim)
-    if getattr(args, "message_memory", None):
-        model = model.replace(message_memory=True)  # BackboneConfig says when tokens are missing
+    if getattr(args, "message_memory", None) is not None:
+        model = model.replace(message_memory=args.message_memory)  # BackboneConfig: needs tokens
     if model != cfg.model:
         changes["model"] = model
     return changes
@@ -608,8 +608,7 @@ def _add_variant_flags(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--message-memory",
-        action="store_const",
-        const=True,
+        action=argparse.BooleanOptionalAction,
         default=None,
         help="with message tokens: a receiver keeps the last tokens it heard until newer ones arrive",
     )

@@ -430,6 +430,12 @@ def test_variant_flags_reach_the_train_config():
     args = build_parser().parse_args(["train", "--label-rule", "sender", "--phase1-messages", "random"])
     assert variant_changes(args, cfg) == {"label_rule": "sender", "phase1_messages": "random"}
     assert variant_changes(build_parser().parse_args(["train"]), cfg) == {}  # the paper: unchanged
+    args = build_parser().parse_args(["train", "--instruction-access", "split", "--message-memory"])
+    assert variant_changes(args, cfg)["model"].message_memory
+    args = build_parser().parse_args(["train", "--instruction-access", "none"])
+    assert variant_changes(args, cfg) == {"instruction_access": "none"}  # the control: no recipe
+    with pytest.raises(ConfigError, match="message_memory"):
+        variant_changes(build_parser().parse_args(["train", "--message-memory"]), cfg)
     with pytest.raises(ConfigError, match="label_rule"):
         TrainConfig(label_rule="receiver")
 
