@@ -519,6 +519,7 @@ def variant_changes(args, cfg) -> dict:
     """
     from agents.training.config import (
         GUIDED_ACCESS,
+        GUIDED_MESSAGE_MEMORY,
         GUIDED_MESSAGE_TOKENS,
         GUIDED_MIN_PHASE1_UPDATES,
         GUIDED_RECIPE,
@@ -543,8 +544,11 @@ def variant_changes(args, cfg) -> dict:
         tokens = GUIDED_MESSAGE_TOKENS
     if tokens:
         model = model.replace(message_tokens=tokens, msg_dim=tokens * model.text_dim)
-    if getattr(args, "message_memory", None) is not None:
-        model = model.replace(message_memory=args.message_memory)  # BackboneConfig: needs tokens
+    memory = getattr(args, "message_memory", None)
+    if memory is None and guided and model.message_tokens:
+        memory = GUIDED_MESSAGE_MEMORY[changes["instruction_access"]]
+    if memory is not None:
+        model = model.replace(message_memory=memory)  # BackboneConfig refuses it without tokens
     if model != cfg.model:
         changes["model"] = model
     return changes
@@ -610,7 +614,8 @@ def _add_variant_flags(p: argparse.ArgumentParser) -> None:
         "--message-memory",
         action=argparse.BooleanOptionalAction,
         default=None,
-        help="with message tokens: a receiver keeps the last tokens it heard until newer ones arrive",
+        help="with message tokens: a receiver keeps the last tokens it heard until newer ones arrive "
+        "(on in the split recipe; --no-message-memory turns it off)",
     )
     g.add_argument(
         "--phase1-updates",

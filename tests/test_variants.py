@@ -415,9 +415,15 @@ def test_variant_flags_reach_the_train_config():
     assert changes["message_grad"] and changes["phase1_mode"] == "mixed"
     assert changes["phase1_updates"] == 400
     assert changes["model"].message_head and not changes["model"].message_tokens  # a head was asked for
+    assert not changes["model"].message_memory  # no tokens to keep
     args = build_parser().parse_args(["train", "--quick", "--instruction-access", "split"])
     model = variant_changes(args, cfg)["model"]
     assert model.message_tokens == 4 and model.msg_dim == 4 * model.text_dim
+    assert model.message_memory  # the split recipe keeps what it heard
+    args = build_parser().parse_args(["train", "--quick", "--instruction-access", "leader"])
+    assert not variant_changes(args, cfg)["model"].message_memory  # measured no better there
+    args = build_parser().parse_args(["train", "--instruction-access", "split", "--no-message-memory"])
+    assert not variant_changes(args, cfg)["model"].message_memory
     args = build_parser().parse_args(
         ["train", "--instruction-access", "leader", "--partner-heading", "arrival", "--message-tokens", "0"]
     )
@@ -430,7 +436,7 @@ def test_variant_flags_reach_the_train_config():
     args = build_parser().parse_args(["train", "--label-rule", "sender", "--phase1-messages", "random"])
     assert variant_changes(args, cfg) == {"label_rule": "sender", "phase1_messages": "random"}
     assert variant_changes(build_parser().parse_args(["train"]), cfg) == {}  # the paper: unchanged
-    args = build_parser().parse_args(["train", "--instruction-access", "split", "--message-memory"])
+    args = build_parser().parse_args(["train", "--instruction-access", "leader", "--message-memory"])
     assert variant_changes(args, cfg)["model"].message_memory
     args = build_parser().parse_args(["train", "--instruction-access", "none"])
     assert variant_changes(args, cfg) == {"instruction_access": "none"}  # the control: no recipe

@@ -40,8 +40,8 @@ GUIDED_RECIPE: dict[str, Any] = {
 otherwise (docs/variants.md, measured there): a guided agent learns to read messages only when
 phase 1 sends them, with gradient to the sender, off the reference path too (``mixed``); and its
 start heading must not give its first moves away. The model broadcasts
-:data:`GUIDED_MESSAGE_TOKENS` message tokens, and phase 1 runs at least
-:data:`GUIDED_MIN_PHASE1_UPDATES` updates."""
+:data:`GUIDED_MESSAGE_TOKENS` message tokens (kept by receivers under ``split``:
+:data:`GUIDED_MESSAGE_MEMORY`), and phase 1 runs at least :data:`GUIDED_MIN_PHASE1_UPDATES` updates."""
 
 GUIDED_MESSAGE_TOKENS = 4
 """``BackboneConfig.message_tokens`` of the guided recipe."""
@@ -49,6 +49,11 @@ GUIDED_MESSAGE_TOKENS = 4
 GUIDED_MIN_PHASE1_UPDATES = 400
 """Phase-1 updates of the guided recipe (at 150, the quick default, the leader's messages did not
 yet help: docs/variants.md)."""
+
+GUIDED_MESSAGE_MEMORY = {"leader": False, "split": True}
+"""``BackboneConfig.message_memory`` of the guided recipe, per variant (docs/variants.md: under
+``split`` it makes one message worth +0.041 SR instead of +0.019 and the gates separate at B = 1;
+under ``leader`` it measured no better than without)."""
 PHASE1_MESSAGES = ("off", "always", "random")
 LABEL_RULES = ("paper", "sender")
 ENV_BACKENDS = ("auto", "numpy", "torch")
