@@ -54,6 +54,7 @@ GUIDED_MESSAGE_MEMORY = {"leader": False, "split": True}
 """``BackboneConfig.message_memory`` of the guided recipe, per variant (docs/variants.md: under
 ``split`` it makes one message worth +0.041 SR instead of +0.019 and the gates separate at B = 1;
 under ``leader`` it measured no better than without)."""
+
 PHASE1_MESSAGES = ("off", "always", "random")
 LABEL_RULES = ("paper", "sender")
 ENV_BACKENDS = ("auto", "numpy", "torch")

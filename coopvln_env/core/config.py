@@ -68,7 +68,7 @@ class EnvConfig:
         feature_dtype: storage dtype of the features, and of feature observations.
         instruction_access: who observes the instruction: ``"all"`` (the paper), ``"leader"``
             (only agent_0; the others observe all-``<PAD>`` tokens and a zero mask, so they must
-            be guided) or ``"split"`` (agent k observes only its contiguous share of the
+            be guided), ``"split"`` (agent k observes only its contiguous share of the
             instruction's sentences; see docs/variants.md) or ``"none"`` (no agent observes it:
             the instruction-free control that measures what the instruction is worth).
         finished_can_send: a stopped agent stays reachable and may keep transmitting within its
