@@ -16,6 +16,7 @@ from typing import Any
 from agents.models.config import BackboneConfig
 from agents.training.errors import ConfigMismatchError
 from coopvln_env.config_fields import exact_int
+from coopvln_env.core.config import INSTRUCTION_ACCESS, PARTNER_HEADINGS  # the env options a run sets
 from coopvln_env.errors import ConfigError
 
 PHASE1_MODES = ("teacher", "student", "mixed")
@@ -23,8 +24,6 @@ STUDENT_ACTIONS = ("sample", "argmax")
 GATE_KINDS = ("learned", "reinforce")
 FINISHED_PARTNER_RULES = ("exclude", "zero")
 GATE_LOSSES = ("balanced", "plain")
-INSTRUCTION_ACCESS = ("all", "leader", "split", "none")
-PARTNER_HEADINGS = ("arrival", "uniform")
 
 GUIDED_ACCESS = ("leader", "split")
 """The ``instruction_access`` values in which an agent must be guided, so the CLI applies
