@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -44,9 +46,46 @@ def test_the_design_card_examples_exist():
         assert name in SCRIPTS, f"examples/{name} is missing"
 
 
+# Examples of optional trainers, and the packages their extras install (README, "Optional extras").
+# Without them the example is skipped with the reason; CI installs every extra and sets
+# COOPVLN_REQUIRE_EXTRAS=1, which turns such a skip into a failure, so CI still proves each trains.
+NEEDS = {
+    "benchmarl_mappo.py": ("benchmarl", "[benchmarl] + benchmarl"),
+    "rllib_ppo.py": ("ray.rllib", "[rllib]"),
+    "sb3_supersuit.py": ("stable_baselines3", "[sb3]"),
+}
+
+
+def require_extra(name: str) -> None:
+    """Skip (or fail under COOPVLN_REQUIRE_EXTRAS=1) an example whose trainer is not installed."""
+    if name not in NEEDS:
+        return
+    module, extra = NEEDS[name]
+    try:
+        found = importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:  # the parent package (ray) is absent
+        found = False
+    if found:
+        return
+    reason = f"examples/{name} needs {module}: pip install -e '.{extra}'"
+    if os.environ.get("COOPVLN_REQUIRE_EXTRAS") == "1":
+        pytest.fail(f"COOPVLN_REQUIRE_EXTRAS=1 but {reason}")
+    pytest.skip(reason)
+
+
+def test_every_optional_example_names_its_package():
+    """An example importing a trainer outside the test extra must be listed in NEEDS."""
+    optional = ("benchmarl", "ray", "stable_baselines3", "sb3_contrib")
+    for name in SCRIPTS:
+        text = (EXAMPLES / name).read_text()
+        imported = [m for m in optional if f"import {m}" in text or f"from {m}" in text]
+        assert not imported or name in NEEDS, f"examples/{name} imports {imported} but is not in NEEDS"
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(set(SCRIPTS) - CHECKED_BELOW))
 def test_example_runs_with_smoke(name, tmp_path):
+    require_extra(name)
     out = run_example(name, cwd=tmp_path)
     assert out, f"{name} printed an empty JSON object"
 
