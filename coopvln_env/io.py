@@ -150,6 +150,20 @@ def remove_stale_temps(directory: str | os.PathLike[str]) -> list[Path]:
     return stale
 
 
+def json_default(o: Any) -> Any:
+    """``json.dumps(default=...)`` for what our records hold besides JSON types: numpy scalars and
+    arrays become plain numbers and lists, paths strings; anything else is a TypeError."""
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, os.PathLike):
+        return os.fspath(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     return atomic_write(path, lambda f: f.write(text.encode("utf-8")))

@@ -112,8 +112,9 @@ def test_cli_eval_of_a_run_prints_what_evaluate_run_returns(
     tiny_run, tiny_world, monkeypatch, capsys
 ) -> None:
     import agents.cli as cli
+    from agents.commands import evaluate
 
-    monkeypatch.setattr(cli, "_load_world", lambda args, splits=None: tiny_world)
+    monkeypatch.setattr(evaluate, "load_world_from_flags", lambda args, splits=None: tiny_world)
     argv = ["eval", "--run", str(tiny_run), "--policy", "learned", "--budget", "1", "--split", "val_unseen"]
     assert cli.main([*argv, "--num-envs", "4", "--json"]) == 0
     printed = json.loads(capsys.readouterr().out)
@@ -375,7 +376,9 @@ def test_cli_train_flags_reach_the_config(monkeypatch, tmp_path) -> None:
     from coopvln_env.errors import CoopVLNError
 
     seen = {}
-    monkeypatch.setattr(cli, "_load_world", lambda args, splits=None: "world")
+    from agents.commands import train as train_command
+
+    monkeypatch.setattr(train_command, "load_world_from_flags", lambda args, splits=None: "world")
     monkeypatch.setattr(
         training, "train", lambda tiny_world, cfg, out, phases: seen.update(cfg=cfg, phases=phases) or out
     )
@@ -397,7 +400,7 @@ def test_cli_train_flags_reach_the_config(monkeypatch, tmp_path) -> None:
     assert seen["cfg"].threads == 1 and seen["cfg"].gate_loss == "balanced"
     args = cli.build_parser().parse_args(["train", "--phases", "1,x"])
     with pytest.raises(CoopVLNError, match="--phases"):
-        cli.cmd_train(args)
+        train_command.cmd_train(args)
 
 
 def test_checkpoints_written_before_checksums_still_load(tmp_path):

@@ -84,6 +84,7 @@ def test_policy_random_without_a_run_is_an_error_not_a_random_walk(corridor_worl
 def test_only_package_errors_are_one_line_messages(monkeypatch, capsys):
     """CoopVLNError -> one line and exit 2; any other exception is a bug and propagates (exit 1)."""
     from agents import cli
+    from agents.commands import bench
     from coopvln_env.errors import ConfigError
 
     def bad_input(args):
@@ -92,10 +93,10 @@ def test_only_package_errors_are_one_line_messages(monkeypatch, capsys):
     def bug(args):
         raise ValueError("a bug")
 
-    monkeypatch.setattr(cli, "cmd_bench_env", bad_input)
+    monkeypatch.setattr(bench, "cmd_bench_env", bad_input)
     assert cli.main(["bench", "env"]) == 2
     assert capsys.readouterr().err.strip() == "coopvln: error: the input is bad"
-    monkeypatch.setattr(cli, "cmd_bench_env", bug)
+    monkeypatch.setattr(bench, "cmd_bench_env", bug)
     with pytest.raises(ValueError, match="a bug"):
         cli.main(["bench", "env"])
 
@@ -210,9 +211,10 @@ def test_eval_message_control_flag_runs_the_control(tiny_world, tiny_run, monkey
     """``coopvln eval --run R --message-control shuffled`` is the API's ``message_control``: same
     sends, other contents; without a run the flag is refused (a model-free policy sends nothing)."""
     from agents import cli
+    from agents.commands import evaluate
     from agents.evaluation import evaluate_run
 
-    monkeypatch.setattr(cli, "_load_world", lambda args, splits=None: tiny_world)
+    monkeypatch.setattr(evaluate, "load_world_from_flags", lambda args, splits=None: tiny_world)
     argv = ["eval", "--run", str(tiny_run), "--policy", "always", "--budget", "none"]
     argv += ["--split", "val_unseen", "--num-envs", "4", "--threads", "1", "--json"]
     assert cli.main(argv + ["--message-control", "shuffled"]) == 0

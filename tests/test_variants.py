@@ -402,48 +402,103 @@ def test_partner_heading_uniform_is_a_fixed_horizontal_draw(unseen_world):
 
 
 # ------------------------------------------------------------------ configs and CLI
-def test_variant_flags_reach_the_train_config():
-    from agents.cli import build_parser, variant_changes
+def _cli_config(*argv: str):
+    from agents.cli import build_parser
+    from agents.commands.train import train_config_from_flags
     from agents.training import TrainConfig
 
-    cfg = TrainConfig.quick()
-    args = build_parser().parse_args(["train", "--quick", "--instruction-access", "leader", "--message-head"])
-    changes = variant_changes(args, cfg)
-    assert changes["instruction_access"] == "leader"
-    assert changes["phase1_messages"] == "always"  # a guided agent must learn to read messages
-    assert changes["partner_heading"] == "uniform"  # and its first moves must need guidance
-    assert changes["message_grad"] and changes["phase1_mode"] == "mixed"
-    assert changes["phase1_updates"] == 400
-    assert changes["model"].message_head and not changes["model"].message_tokens  # a head was asked for
-    assert not changes["model"].message_memory  # no tokens to keep
-    args = build_parser().parse_args(["train", "--quick", "--instruction-access", "split"])
-    model = variant_changes(args, cfg)["model"]
-    assert model.message_tokens == 4 and model.msg_dim == 4 * model.text_dim
-    assert model.message_memory  # the split recipe keeps what it heard
-    args = build_parser().parse_args(["train", "--quick", "--instruction-access", "leader"])
-    assert not variant_changes(args, cfg)["model"].message_memory  # measured no better there
-    args = build_parser().parse_args(["train", "--instruction-access", "split", "--no-message-memory"])
-    assert not variant_changes(args, cfg)["model"].message_memory
-    args = build_parser().parse_args(
-        ["train", "--instruction-access", "leader", "--partner-heading", "arrival", "--message-tokens", "0"]
+    args = build_parser().parse_args(["train", *argv])
+    return train_config_from_flags(args, TrainConfig.quick() if args.quick else TrainConfig())
+
+
+def test_variant_flags_reach_the_train_config():
+    from agents.training import TrainConfig
+    from agents.training.recipes import RECIPES, configure
+
+    quick = TrainConfig.quick()
+    cfg = _cli_config("--quick", "--instruction-access", "leader", "--message-head")
+    assert cfg.instruction_access == "leader" and cfg.recipe == RECIPES["leader"].tag
+    assert (cfg.phase1_messages, cfg.partner_heading, cfg.phase1_mode) == ("always", "uniform", "mixed")
+    assert cfg.message_grad and cfg.phase1_updates == RECIPES["leader"].min_phase1_updates
+    assert cfg.model.message_head and not cfg.model.message_tokens  # a head was asked for: no tokens
+    assert not cfg.model.message_memory  # no tokens to keep
+    split = _cli_config("--quick", "--instruction-access", "split")
+    assert split.model.message_tokens == RECIPES["split"].message_tokens > 0
+    assert split.model.msg_dim == split.model.message_tokens * split.model.text_dim
+    assert split.model.message_memory == RECIPES["split"].message_memory
+    assert not _cli_config("--instruction-access", "split", "--no-message-memory").model.message_memory
+    # Flags win over the recipe.
+    cfg = _cli_config("--instruction-access", "leader", "--partner-heading", "arrival", "--message-tokens", "0")
+    assert cfg.partner_heading == "arrival" and cfg.model == TrainConfig().model
+    assert _cli_config("--instruction-access", "leader", "--no-message-grad").message_grad is False
+    assert _cli_config("--instruction-access", "leader", "--message-memory").model.message_memory
+    assert _cli_config("--instruction-access", "leader", "--recipe", "none") == TrainConfig(instruction_access="leader")
+    # Without a guided access: the flags only, no recipe.
+    assert _cli_config("--label-rule", "sender", "--phase1-messages", "random") == TrainConfig(
+        label_rule="sender", phase1_messages="random"
     )
-    changes = variant_changes(args, cfg)
-    assert changes["partner_heading"] == "arrival" and "model" not in changes  # flags win over the recipe
-    with pytest.raises(ConfigError, match="set one"):
-        cfg.model.replace(message_head=True, message_tokens=2, msg_dim=2 * cfg.model.text_dim)
-    args = build_parser().parse_args(["train", "--instruction-access", "leader", "--no-message-grad"])
-    assert variant_changes(args, cfg)["message_grad"] is False
-    args = build_parser().parse_args(["train", "--label-rule", "sender", "--phase1-messages", "random"])
-    assert variant_changes(args, cfg) == {"label_rule": "sender", "phase1_messages": "random"}
-    assert variant_changes(build_parser().parse_args(["train"]), cfg) == {}  # the paper: unchanged
-    args = build_parser().parse_args(["train", "--instruction-access", "leader", "--message-memory"])
-    assert variant_changes(args, cfg)["model"].message_memory
-    args = build_parser().parse_args(["train", "--instruction-access", "none"])
-    assert variant_changes(args, cfg) == {"instruction_access": "none"}  # the control: no recipe
+    assert _cli_config() == TrainConfig() and _cli_config("--quick") == quick  # the paper: unchanged
+    assert _cli_config("--instruction-access", "none") == TrainConfig(instruction_access="none")
+    assert _cli_config("--recipe", "instruction-free").instruction_access == "none"
     with pytest.raises(ConfigError, match="message_memory"):
-        variant_changes(build_parser().parse_args(["train", "--message-memory"]), cfg)
+        _cli_config("--message-memory")
+    with pytest.raises(ConfigError, match="recipe 'split' is for"):
+        _cli_config("--instruction-access", "leader", "--recipe", "split")
     with pytest.raises(ConfigError, match="label_rule"):
         TrainConfig(label_rule="receiver")
+    # The CLI's config is the Python API's: configure(base, recipe, **the flags' choices).
+    for argv, recipe, choices in (
+        (("--quick", "--instruction-access", "leader"), "leader", {}),
+        (("--quick", "--instruction-access", "split", "--label-rule", "sender"), "split", {"label_rule": "sender"}),
+        (("--quick", "--recipe", "leader", "--message-tokens", "2"), "leader", {"message_tokens": 2}),
+    ):
+        assert _cli_config(*argv) == configure(quick, recipe, **choices), argv
+
+
+RECIPE_CONTENT = {
+    "paper@1": "d4594d501cf8",
+    "leader@1": "1adf3848a3cc",
+    "split@1": "f31966e63cfb",
+    "instruction-free@1": "8105ea3dddc6",
+}
+"""A short hash of each recipe version's choices: changing a choice without bumping the version fails."""
+
+
+def _recipe_hash(r) -> str:
+    import hashlib
+    import json
+
+    content = {f.name: getattr(r, f.name) for f in dataclasses.fields(r)} | {"train": dict(r.train)}
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def test_a_recipe_choice_cannot_change_without_a_new_version():
+    from agents.training.recipes import RECIPES
+
+    got = {r.tag: _recipe_hash(r) for r in RECIPES.values()}
+    assert got == RECIPE_CONTENT, (
+        "a recipe's choices changed: give it a new version (and a new line here); results made with "
+        f"the old version must stay told apart. Now: {got}"
+    )
+
+
+def test_cli_and_python_api_train_the_same_recipe(tmp_path):
+    """``coopvln train --instruction-access leader`` and ``train(world, configure(..., "leader"))``."""
+    import json
+
+    from agents.cli import main
+    from agents.training import TrainConfig, train
+    from agents.training.recipes import configure
+    from coopvln_env.worlds import load_world
+
+    argv = ["train", "--quick", "--instruction-access", "leader", "--phase1-updates", "4", "--phases", "1"]
+    assert main([*argv, "--out", str(tmp_path / "cli")]) == 0
+    cfg = configure(TrainConfig.quick(), "leader", phase1_updates=4)
+    train(load_world(), cfg, tmp_path / "api", phases=(1,))
+    read = lambda d, f: (tmp_path / d / f).read_text()  # noqa: E731
+    assert json.loads(read("cli", "config.json")) == json.loads(read("api", "config.json"))
+    strip = lambda text: [{k: v for k, v in json.loads(x).items() if "time" not in k and k != "elapsed"} for x in text.splitlines()]  # noqa: E731
+    assert strip(read("cli", "metrics.jsonl")) == strip(read("api", "metrics.jsonl"))
 
 
 def test_paper_defaults_are_unchanged():

@@ -8,7 +8,6 @@ finished, so a benchmark killed at any moment leaves only whole cells; a re-run 
 
 from __future__ import annotations
 
-import inspect
 import io
 import json
 import logging
@@ -21,6 +20,7 @@ import numpy as np
 
 from agents.benchmark.spec import BenchmarkSpec, CellKey, parse_policy
 from coopvln_env.errors import RunDirectoryError
+from coopvln_env.io import json_default
 
 logger = logging.getLogger(__name__)
 
@@ -79,10 +79,6 @@ def load_cell(path: Path) -> CellResult:
     return CellResult(key, meta, arrays)
 
 
-def _supported(func, name: str) -> bool:
-    return name in inspect.signature(func).parameters
-
-
 def evaluate_cell(world, spec: BenchmarkSpec, root: Path, key: CellKey) -> CellResult:
     """Evaluate one cell with :func:`agents.evaluation.evaluate_run` and keep what the analyses read."""
     from agents.benchmark.runs import run_for_cell
@@ -90,14 +86,7 @@ def evaluate_cell(world, spec: BenchmarkSpec, root: Path, key: CellKey) -> CellR
 
     pol = parse_policy(key.policy)
     kwargs: dict[str, Any] = {"include_steps": True, "max_episodes": spec.max_episodes}
-    if pol.message_control is not None:
-        if not _supported(evaluate_run, "message_control"):
-            raise RunDirectoryError(f"{key.policy}: this evaluate_run has no message_control")
-        kwargs["message_control"] = pol.message_control
-    if key.protocol != "closed-loop":
-        if not _supported(evaluate_run, "protocol"):
-            raise RunDirectoryError(f"protocol {key.protocol}: this evaluate_run has no protocol option")
-        kwargs["protocol"] = key.protocol
+    kwargs.update(message_control=pol.message_control, protocol=key.protocol)
     t0 = time.perf_counter()
     res = evaluate_run(
         world,
@@ -133,7 +122,7 @@ def _to_cell(key: CellKey, res: dict[str, Any], seconds: float) -> CellResult:
         "per_episode": res.get("per_episode") or [],
         "seconds": seconds,
     }
-    return CellResult(key, json.loads(json.dumps(meta, default=_json_default)), arrays)
+    return CellResult(key, json.loads(json.dumps(meta, default=json_default)), arrays)
 
 
 def _episode_arrays(per_episode: list[dict[str, Any]], agents: list[str]) -> dict[str, np.ndarray]:
@@ -154,11 +143,3 @@ def _episode_arrays(per_episode: list[dict[str, Any]], agents: list[str]) -> dic
             continue  # open loop has other per-episode fields
         out[f"ep_{name}"] = np.asarray(vals, dtype=np.float64)
     return out
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -8,12 +8,21 @@ coopvln reproduce [--quick] [--out DIR] [--seeds 0-2] [world flags] [--workers N
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
 
-from agents.benchmark.spec import DEFAULT_POLICIES, PROTOCOLS
+from agents.benchmark.spec import DEFAULT_POLICIES
+from agents.flags import (
+    add_execution_flags,
+    add_protocol_flag,
+    add_variant_flags,
+    add_world_flags,
+    positive_int_arg,
+    recipe_of,
+    variant_choices,
+)
+from coopvln_env.errors import ConfigError
 
 
 def _progress_reporter():
@@ -45,8 +54,6 @@ def _progress_reporter():
 
 def _world_spec(args) -> dict:
     if args.world == "procedural" and (args.connectivity or args.r2r):
-        from coopvln_env.errors import ConfigError
-
         raise ConfigError("--world procedural cannot be combined with --connectivity/--r2r")
     return {
         "world": args.world,
@@ -59,40 +66,39 @@ def _world_spec(args) -> dict:
 
 
 def _execution(args):
+    """``--workers`` (default: the cores) or ``--ray``, and ``--threads`` (default 1 per job)."""
     from agents.benchmark.execute import Execution
 
-    return Execution(workers=args.workers, ray=args.ray)
+    workers = args.workers or (os.cpu_count() or 1)
+    return Execution(workers=workers, ray=args.ray), args.threads or 1
 
 
 def _train_config(args):
-    """The benchmark's training config with the variant flags applied (docs/variants.md)."""
-    import dataclasses
-
+    """The benchmark's training config with the variant flags and recipe applied (docs/variants.md)."""
     from agents.benchmark.presets import benchmark_train_config
-    from agents.cli import variant_changes
+    from agents.training.recipes import configure
 
-    cfg = benchmark_train_config(args.quick)
-    return dataclasses.replace(cfg, **variant_changes(args, cfg))
+    return configure(benchmark_train_config(args.quick), recipe_of(args), **variant_choices(args))
 
 
 def cmd_benchmark(args) -> int:
     from agents.benchmark.benchmark import run_benchmark
     from agents.benchmark.spec import BenchmarkSpec, parse_budgets, parse_list, parse_seeds
 
-    threads = args.threads or max(1, (os.cpu_count() or 1) // args.workers)
+    execution, threads = _execution(args)
     spec = BenchmarkSpec(
         world=_world_spec(args),
         train=_train_config(args).to_dict(),
-        policies=parse_list(args.policies),
+        policies=parse_list(args.policies, "--policies", "policy"),
         budgets=parse_budgets(args.budgets),
         seeds=parse_seeds(args.seeds),
-        splits=parse_list(args.splits),
+        splits=parse_list(args.splits, "--splits", "split"),
         protocols=(args.protocol,),
         max_episodes=args.max_episodes,
         threads=threads,
     )
     t0 = time.perf_counter()
-    out = run_benchmark(spec, args.out, _execution(args), progress=_progress_reporter())
+    out = run_benchmark(spec, args.out, execution, progress=_progress_reporter())
     c = out["counts"]
     print(
         f"benchmark {args.out}: {len(out['rows'])} rows; trained {c['runs_trained']} runs, "
@@ -106,7 +112,7 @@ def cmd_reproduce(args) -> int:
     from agents.benchmark.report import reproduce
     from agents.benchmark.spec import parse_seeds
 
-    threads = args.threads or max(1, (os.cpu_count() or 1) // args.workers)
+    execution, threads = _execution(args)
     seeds = parse_seeds(args.seeds) if args.seeds else None
     t0 = time.perf_counter()
     path = reproduce(
@@ -114,7 +120,7 @@ def cmd_reproduce(args) -> int:
         args.out,
         quick=args.quick,
         seeds=seeds,
-        execution=_execution(args),
+        execution=execution,
         threads=threads,
         progress=_progress_reporter(),
     )
@@ -122,61 +128,37 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
-def _add_execution_flags(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("execution")
-    g.add_argument("--workers", type=int, default=1, help="local worker processes (default 1)")
-    g.add_argument(
-        "--ray",
-        nargs="?",
-        const="local",
-        default=None,
-        metavar="ADDRESS",
-        help="run cells as Ray tasks: no ADDRESS starts a local Ray instance, 'auto' joins this machine's cluster",
-    )
-    g.add_argument(
-        "--threads",
-        type=int,
-        default=None,
-        help="torch threads per worker (default: cores // workers; workers x threads may not exceed the cores)",
-    )
-
-
 def register(subparsers) -> None:
     """Add ``benchmark`` and ``reproduce`` to the ``coopvln`` command's subparsers."""
-    from agents.cli import _add_variant_flags, _add_world_flags
-
     b = subparsers.add_parser(
         "benchmark", help="a seeded grid of gating policies x budgets x seeds x splits, with statistics"
     )
-    _add_world_flags(b)
+    add_world_flags(b)
     b.add_argument("--policies", default=",".join(DEFAULT_POLICIES), help="comma list; e.g. always+noise")
     b.add_argument("--budgets", default="0,1,3,5,none", help="comma list of budgets; 'none' = unlimited")
     b.add_argument("--seeds", default="0-2", help="training seeds: a range '0-4' or a list '0,1,2'")
     b.add_argument("--splits", default="val_seen,val_unseen")
     b.add_argument("--out", required=True, metavar="BENCH_DIR")
     b.add_argument("--quick", action="store_true", help="the tiny training config of 'reproduce --quick'")
-    b.add_argument("--protocol", choices=PROTOCOLS, default="closed-loop")
+    add_protocol_flag(b)
     b.add_argument(
-        "--max-episodes", type=int, default=None, help="evaluate only the first episodes of a split"
-    )
-    b.add_argument(
-        "--phase1-mode",
-        choices=("teacher", "student", "mixed"),
+        "--max-episodes",
+        type=positive_int_arg,
         default=None,
-        help="phase-1 imitation of the runs (default: the training config's; 'mixed' with the variants)",
+        help="evaluate only the first episodes of a split",
     )
-    _add_execution_flags(b)
-    _add_variant_flags(b)
+    add_execution_flags(b)
+    add_variant_flags(b)
     b.set_defaults(func=cmd_benchmark)
 
     r = subparsers.add_parser(
         "reproduce", help="the paper's Tables 1-4 side by side with ours, and a verdict per claim"
     )
-    _add_world_flags(r)
+    add_world_flags(r)
     r.add_argument(
         "--quick", action="store_true", help="a smaller grid (2 seeds, tiny training; about 3 minutes)"
     )
     r.add_argument("--out", default="reproduce", metavar="DIR")
     r.add_argument("--seeds", default=None, help="training seeds (default 0-2, --quick 0-1)")
-    _add_execution_flags(r)
+    add_execution_flags(r)
     r.set_defaults(func=cmd_reproduce)

@@ -23,11 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from agents.gating import gate_names
+from agents.flags import parse_budget
+from agents.options import MESSAGE_CONTROLS, PROTOCOLS  # noqa: F401  (re-exported)
 from coopvln_env.errors import ConfigError, RunDirectoryError
 
-PROTOCOLS = ("closed-loop", "open-loop")
-MESSAGE_CONTROLS = ("shuffled", "noise")
 GATE_LOSS_MODIFIERS = ("plain",)
 BASELINE = "baseline"
 DEFAULT_POLICIES = ("learned", "random", "entropy", "always", "none", "late", "reinforce")
@@ -79,6 +78,8 @@ def parse_policy(name: str) -> PolicySpec:
             )
         return PolicySpec(name, "none", baseline_of=kind)
     gate, _, mod = name.partition("+")
+    from agents.gating import gate_names  # torch: only when a policy is parsed
+
     if gate not in gate_names():  # read now: gates registered after import count too
         raise ConfigError(f"unknown policy {name!r}: {gate!r} is not a gate ({', '.join(gate_names())})")
     if not mod:
@@ -94,45 +95,55 @@ def parse_policy(name: str) -> PolicySpec:
     )
 
 
-def parse_budgets(text: str) -> tuple[int | None, ...]:
+MAX_SEED = 2**32 - 1
+"""Largest training seed: numpy's and torch's generators both take it, and seeds are saved as JSON ints."""
+MAX_SEEDS = 10_000
+"""More training seeds than any grid needs; a longer range is a typo, refused before it is built."""
+
+
+def _items(text: str, flag: str, what: str) -> list[str]:
+    """The comma-separated items of ``text``; an empty item or an empty list is an error naming ``flag``."""
+    parts = [p.strip() for p in text.split(",")]
+    if not any(parts):
+        raise ConfigError(f"{flag} {text!r}: no {what} given")
+    if not all(parts):
+        raise ConfigError(f"{flag} {text!r}: an empty item between commas")
+    return parts
+
+
+def parse_budgets(text: str, flag: str = "--budgets") -> tuple[int | None, ...]:
     """``"0,1,3,5,none"`` -> (0, 1, 3, 5, None); ``none``/``inf``/``unlimited`` is unlimited."""
-    out: list[int | None] = []
-    for part in (p.strip() for p in text.split(",")):
-        if not part:
-            continue
-        if part.lower() in ("none", "inf", "unlimited"):
-            out.append(None)
-            continue
-        try:
-            b = int(part)
-        except ValueError:
-            raise ConfigError(f"budget {part!r} is neither an int >= 0 nor 'none'") from None
-        if b < 0:
-            raise ConfigError(f"budget {b} < 0")
-        out.append(b)
-    if not out:
-        raise ConfigError(f"no budget in {text!r}")
-    return tuple(dict.fromkeys(out))
+    return tuple(dict.fromkeys(parse_budget(part, flag) for part in _items(text, flag, "budget")))
 
 
-def parse_seeds(text: str) -> tuple[int, ...]:
-    """``"0-4"`` -> (0, 1, 2, 3, 4); ``"0,2,7"`` and mixes such as ``"0-2,5"`` work too."""
+def parse_seeds(text: str, flag: str = "--seeds") -> tuple[int, ...]:
+    """``"0-4"`` -> (0, 1, 2, 3, 4); ``"0,2,7"`` and mixes such as ``"0-2,5"`` work too.
+
+    Seeds are ints in [0, :data:`MAX_SEED`]; a range must not be empty (``3-1``), and the whole
+    list holds at most :data:`MAX_SEEDS` seeds.
+    """
     out: list[int] = []
-    try:
-        for part in (p.strip() for p in text.split(",")):
-            if not part:
-                continue
-            lo, dash, hi = part.partition("-")
-            out.extend(range(int(lo), int(hi) + 1) if dash else [int(lo)])
-    except ValueError:
-        raise ConfigError(f"seeds {text!r}: use a range '0-4' or a comma list '0,1,2'") from None
-    if not out:
-        raise ConfigError(f"no seed in {text!r}")
+    for part in _items(text, flag, "seed"):
+        lo, dash, hi = part.partition("-")
+        try:
+            a, b = int(lo), int(hi if dash else lo)
+        except ValueError:
+            raise ConfigError(
+                f"{flag} {text!r}: {part!r} is not a seed; use a range '0-4' or a list '0,1,2'"
+            ) from None
+        if not (0 <= a <= MAX_SEED and 0 <= b <= MAX_SEED):
+            raise ConfigError(f"{flag} {text!r}: seeds must lie in [0, {MAX_SEED}]")
+        if b < a:
+            raise ConfigError(f"{flag} {text!r}: the range {part!r} is empty")
+        if len(out) + (b - a + 1) > MAX_SEEDS:
+            raise ConfigError(f"{flag} {text!r}: more than {MAX_SEEDS} seeds")
+        out.extend(range(a, b + 1))
     return tuple(dict.fromkeys(out))
 
 
-def parse_list(text: str) -> tuple[str, ...]:
-    return tuple(dict.fromkeys(p.strip() for p in text.split(",") if p.strip()))
+def parse_list(text: str, flag: str = "--policies", what: str = "name") -> tuple[str, ...]:
+    """``"a,b,a"`` -> ("a", "b"); an empty list or an empty item is an error naming ``flag``."""
+    return tuple(dict.fromkeys(_items(text, flag, what)))
 
 
 def budget_label(budget: int | None) -> str:
@@ -258,12 +269,12 @@ def check_settings(out_dir: Path, spec: BenchmarkSpec) -> None:
     Raises:
         RunDirectoryError: the directory holds a benchmark made with other settings.
     """
-    from coopvln_env.io import atomic_write_text
+    from coopvln_env.io import atomic_write_text, read_json
 
     path = out_dir / SETTINGS_FILE
     ident = json.loads(json.dumps(spec.identity()))
     if path.exists():
-        saved = json.loads(path.read_text(encoding="utf-8")).get("identity", {})
+        saved = read_json(path, "benchmark settings file", expect=dict).get("identity", {})
         if isinstance(saved.get("train"), dict):
             saved["train"] = _with_new_defaults(saved["train"], ident["train"])
         diff = sorted(k for k in set(saved) | set(ident) if saved.get(k) != ident.get(k))

@@ -32,7 +32,7 @@ from agents.training.errors import (
     WorldMismatchError,
 )
 from coopvln_env.errors import ConfigError, DataError
-from coopvln_env.io import atomic_write, atomic_write_text, read_json
+from coopvln_env.io import atomic_write, atomic_write_text, json_default, read_json
 
 try:
     import fcntl
@@ -59,17 +59,7 @@ uninterrupted one)."""
 
 def atomic_write_json(path: Path, data: Any) -> Path:
     """``data`` as sorted, indented JSON, written atomically (numpy values become plain ones)."""
-    return atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    return atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True, default=json_default) + "\n")
 
 
 def package_versions() -> dict[str, str]:
@@ -214,7 +204,7 @@ class MetricsLog:
         if key in self._seen:
             return
         self._seen.add(key)
-        self._file.write(json.dumps(record, sort_keys=True, default=_json_default) + "\n")
+        self._file.write(json.dumps(record, sort_keys=True, default=json_default) + "\n")
         self._file.flush()
 
     def close(self) -> None:

@@ -14,49 +14,25 @@ from pathlib import Path
 from typing import Any
 
 from agents.models.config import BackboneConfig
+from agents.options import (  # noqa: F401  (re-exported; their home is agents.options)
+    ENV_BACKENDS,
+    FINISHED_PARTNER_RULES,
+    GATE_KINDS,
+    GATE_LOSSES,
+    LABEL_RULES,
+    OBS_MODES,
+    PHASE1_MESSAGES,
+    PHASE1_MODES,
+    STUDENT_ACTIONS,
+)
 from agents.training.errors import ConfigMismatchError
 from coopvln_env.config_fields import exact_int
-from coopvln_env.core.config import INSTRUCTION_ACCESS, PARTNER_HEADINGS  # the env options a run sets
 from coopvln_env.errors import ConfigError
+from coopvln_env.options import INSTRUCTION_ACCESS, PARTNER_HEADINGS
 
-PHASE1_MODES = ("teacher", "student", "mixed")
-STUDENT_ACTIONS = ("sample", "argmax")
-GATE_KINDS = ("learned", "reinforce")
-FINISHED_PARTNER_RULES = ("exclude", "zero")
-GATE_LOSSES = ("balanced", "plain")
-
-GUIDED_ACCESS = ("leader", "split")
-"""The ``instruction_access`` values in which an agent must be guided, so the CLI applies
-:data:`GUIDED_RECIPE` (``"none"`` is the instruction-free control: nobody can guide)."""
-
-GUIDED_RECIPE: dict[str, Any] = {
-    "phase1_messages": "always",
-    "partner_heading": "uniform",
-    "message_grad": True,
-    "phase1_mode": "mixed",
-}
-"""What ``coopvln train|benchmark --instruction-access leader|split`` sets unless a flag says
-otherwise (docs/variants.md, measured there): a guided agent learns to read messages only when
-phase 1 sends them, with gradient to the sender, off the reference path too (``mixed``); and its
-start heading must not give its first moves away. The model broadcasts
-:data:`GUIDED_MESSAGE_TOKENS` message tokens (kept by receivers under ``split``:
-:data:`GUIDED_MESSAGE_MEMORY`), and phase 1 runs at least :data:`GUIDED_MIN_PHASE1_UPDATES` updates."""
-
-GUIDED_MESSAGE_TOKENS = 4
-"""``BackboneConfig.message_tokens`` of the guided recipe."""
-
-GUIDED_MIN_PHASE1_UPDATES = 400
-"""Phase-1 updates of the guided recipe (at 150, the quick default, the leader's messages did not
-yet help: docs/variants.md)."""
-
-GUIDED_MESSAGE_MEMORY = {"leader": False, "split": True}
-"""``BackboneConfig.message_memory`` of the guided recipe, per variant (docs/variants.md: under
-``split`` it makes one message worth +0.041 SR instead of +0.019 and the gates separate at B = 1;
-under ``leader`` it measured no better than without)."""
-
-PHASE1_MESSAGES = ("off", "always", "random")
-LABEL_RULES = ("paper", "sender")
-ENV_BACKENDS = ("auto", "numpy", "torch")
+RUN_ENV_FIELDS = ("num_agents", "max_steps", "instruction_access", "finished_can_send", "partner_heading")
+"""TrainConfig fields that are env options of the run: training and every evaluation of it set
+them (:meth:`TrainConfig.env_options`), since another value would be another task."""
 
 __all__ = ["GATE_KINDS", "GATE_LOSSES", "PHASE1_MODES", "ConfigMismatchError", "TrainConfig"]
 
@@ -157,6 +133,9 @@ class TrainConfig:
         message_grad: messages carry gradient in training: the rollout delivers the senders'
             message tensors in torch, where the env's infos say a message was transmitted, so
             the receiver's loss reaches the sender's parameters (CommNet / DIAL).
+        recipe: the training recipe this config was made with, ``name@version``
+            (:mod:`agents.training.recipes`; set by :func:`~agents.training.recipes.configure`),
+            or None: the fields as given.
     """
 
     seed: int = 0
@@ -201,6 +180,7 @@ class TrainConfig:
     phase1_messages: str = "off"
     label_rule: str = "paper"
     message_grad: bool = False
+    recipe: str | None = None
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ConfigError:
@@ -220,7 +200,7 @@ class TrainConfig:
             ("gate_kind", GATE_KINDS),
             ("gate_loss", GATE_LOSSES),
             ("finished_partner", FINISHED_PARTNER_RULES),
-            ("obs_mode", ("indices", "features")),
+            ("obs_mode", OBS_MODES),
             ("instruction_access", INSTRUCTION_ACCESS),
             ("partner_heading", PARTNER_HEADINGS),
             ("phase1_messages", PHASE1_MESSAGES),
@@ -235,11 +215,28 @@ class TrainConfig:
             raise bad("tau", "must be in (0, 1)")
         if not isinstance(self.model, BackboneConfig):
             raise bad("model", "must be a BackboneConfig")
+        if self.recipe is not None and not isinstance(self.recipe, str):
+            raise bad("recipe", "must be a recipe tag 'name@version' or None")
+
+    # ------------------------------------------------------------ the run's env
+    def env_options(self) -> dict[str, Any]:
+        """The env options every core of this run is built with (training and evaluation)."""
+        out = {name: getattr(self, name) for name in RUN_ENV_FIELDS}
+        out["msg_dim"] = self.model.message_width
+        return out
+
+    def env_config(self, split: str, budget: int | None, **overrides: Any):
+        """The :class:`~coopvln_env.core.EnvConfig` of this run on ``split`` at ``budget``."""
+        from coopvln_env.core.config import EnvConfig
+
+        return EnvConfig(
+            split=split, budget=budget, obs_mode=self.obs_mode, **self.env_options(), **overrides
+        )
 
     # ------------------------------------------------------------ presets
     @classmethod
     def quick(cls, **overrides: Any) -> TrainConfig:
-        """A run that finishes in well under a minute on 2 CPU cores (smoke tests, CI, demos).
+        """A small, fast run (smoke tests, CI, demos; its time: docs/performance.md#command-times).
 
         Smaller model (hidden 128), fewer updates; still well above the random and stop
         baselines on the default world (measured: agent_0 SR 16% on val_unseen vs 1% and 0%).
@@ -272,15 +269,6 @@ class TrainConfig:
         )
         base.update(overrides)
         return cls(**base)
-
-    @classmethod
-    def preset(cls, name: str, **overrides: Any) -> TrainConfig:
-        """``"default"`` or ``"quick"``."""
-        if name == "quick":
-            return cls.quick(**overrides)
-        if name == "default":
-            return cls(**overrides)
-        raise ConfigError(f"unknown TrainConfig preset {name!r}; choose 'default' or 'quick'")
 
     # ------------------------------------------------------------ (de)serialise
     def to_dict(self) -> dict[str, Any]:

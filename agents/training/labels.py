@@ -26,9 +26,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.options import LABEL_RULES
 from coopvln_env.errors import ConfigError, DataError
-
-LABEL_RULES = ("paper", "sender")
 
 
 def hindsight_labels(

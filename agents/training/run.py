@@ -30,7 +30,7 @@ from agents.training.checkpoint import (
 from agents.training.config import TrainConfig
 from agents.training.errors import WorldMismatchError
 from agents.training.progress import Progress
-from coopvln_env.core import EnvConfig, VectorCoopVLN
+from coopvln_env.core import VectorCoopVLN
 from coopvln_env.core.vector_env import flat_feature_table
 from coopvln_env.errors import DataError
 from coopvln_env.worlds import World
@@ -85,18 +85,7 @@ def build_backbone(
 
 def make_core(world: World, config: TrainConfig, split: str, budget: int | None) -> VectorCoopVLN:
     """A core for training or validation: whole-episode batches (no autoreset)."""
-    env_cfg = EnvConfig(
-        split=split,
-        num_agents=config.num_agents,
-        budget=budget,
-        max_steps=config.max_steps,
-        msg_dim=config.model.message_width,
-        obs_mode=config.obs_mode,
-        autoreset=False,
-        instruction_access=config.instruction_access,
-        finished_can_send=config.finished_can_send,
-        partner_heading=config.partner_heading,
-    )
+    env_cfg = config.env_config(split, budget, autoreset=False)
     if env_backend(config) == "torch":
         from coopvln_env.core.torch_core import TorchVectorCoopVLN
 

@@ -37,7 +37,7 @@ from agents.training.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from agents.training.config import TrainConfig
+from agents.training.config import RUN_ENV_FIELDS, TrainConfig
 from agents.training.errors import ConfigMismatchError, CorruptCheckpointError, MissingCheckpointError
 from agents.training.gate_phase import phase2
 from agents.training.imitation import phase1, phase3
@@ -148,9 +148,8 @@ def load_previous_phase(run: Run, first: int) -> None:
 
 PHASE1_FIELDS = frozenset(
     {
+        *RUN_ENV_FIELDS,
         "seed",
-        "num_agents",
-        "max_steps",
         "num_envs",
         "obs_mode",
         "phase1_mode",
@@ -158,9 +157,6 @@ PHASE1_FIELDS = frozenset(
         "phase1_updates",
         "phase1_lr",
         "grad_clip",
-        "instruction_access",
-        "finished_can_send",
-        "partner_heading",
         "phase1_messages",
         "message_grad",
     }

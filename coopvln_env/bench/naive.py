@@ -1,10 +1,11 @@
 """The naive reference: the cooperative env as a research script would write it.
 
-Same semantics as :class:`coopvln_env.parallel_env.CoopVLNParallelEnv` (same observations,
+Same semantics as :class:`coopvln_env.pettingzoo_env.CoopVLNParallelEnv` (same observations,
 rewards, budget and message latency), but built the usual way: a ``networkx`` graph queried for
-neighbours at every step, candidate geometry recomputed per step with ``math``, features in a
-dict keyed by ``(scan, viewpoint)``, and observations assembled per agent as fresh dicts of
-arrays. ``coopvln bench env`` times it beside our implementation; tests check that both agree.
+neighbours at every step, each edge's geometry computed once with ``math`` and memoised per
+(scan, viewpoint, neighbour) as EnvDrop caches candidates, the candidate order recomputed at
+every step, features in a dict keyed by ``(scan, viewpoint)``, and observations assembled per
+agent as fresh dicts of arrays. ``coopvln bench env`` times it beside our implementation; tests check that both agree.
 """
 
 from __future__ import annotations

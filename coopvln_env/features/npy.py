@@ -25,7 +25,7 @@ from coopvln_env.errors import DataError
 from coopvln_env.features._checks import FeatureRequest, check_path, check_width, raise_if_missing
 from coopvln_env.features.table import ExpectedKeys, FeatureTable, Key, key_string, storage_dtype
 from coopvln_env.graph.geometry import NUM_VIEWS
-from coopvln_env.io import atomic_write_text
+from coopvln_env.io import atomic_write_text, read_text
 
 logger = logging.getLogger(__name__)
 
@@ -176,7 +176,7 @@ def _read_key_index(path: Path) -> list[str]:
     kpath = keys_path(path)
     if not kpath.is_file():
         raise DataError(f"key index {kpath.name} not found beside the .npy", path=path)
-    names = kpath.read_text(encoding="utf-8").splitlines()
+    names = read_text(kpath, "feature key index").splitlines()
     if len(set(names)) != len(names):
         raise DataError("key index lists a key twice", path=kpath)
     return names
