@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from agents.benchmark import aggregate, report
@@ -68,18 +69,284 @@ def test_pooled_mcnemar_hand_computed():
 
     # two-sided binomial: P(X <= 1) + P(X >= 5) for X ~ Bin(6, 1/2) = 14/64
     assert mcnemar_exact(5, 1) == pytest.approx(14 / 64)
-    assert mcnemar_exact(0, 0) == 1.0
+    assert math.isnan(mcnemar_exact(0, 0))  # no discordant pair: the test does not exist ("n/a")
 
 
-def test_verdict_rules():
-    assert report.greater({"lo": 0.01, "hi": 0.2}) == report.REPRODUCED
-    assert report.greater({"lo": -0.3, "hi": -0.01}) == report.NOT_REPRODUCED
-    assert report.greater({"lo": -0.01, "hi": 0.2}) == report.INCONCLUSIVE  # CI covers 0: no result
-    assert report.greater({"lo": float("nan"), "hi": float("nan")}) == report.INCONCLUSIVE
-    assert report.equivalent({"lo": -0.01, "hi": 0.02}, 0.05) == report.REPRODUCED
-    assert report.equivalent({"lo": 0.06, "hi": 0.09}, 0.05) == report.NOT_REPRODUCED
-    assert report.equivalent({"lo": -0.01, "hi": 0.09}, 0.05) == report.INCONCLUSIVE
-    assert report.both(report.REPRODUCED, report.INCONCLUSIVE) == report.INCONCLUSIVE
+# --------------------------------------------------------------------------- the field's statistics
+
+
+def test_holm_is_statsmodels_and_keeps_missing_tests_out_of_the_family():
+    from statsmodels.stats.multitest import multipletests
+
+    from agents.benchmark.statistics import holm
+
+    p = [0.01, 0.04, 0.03, 0.2]
+    assert holm(p) == pytest.approx(list(multipletests(p, method="holm")[1]))
+    # by hand: sorted 0.01, 0.03, 0.04, 0.2 -> 4*0.01, 3*0.03, max(0.09, 2*0.04), 0.2
+    assert holm(p) == pytest.approx([0.04, 0.09, 0.09, 0.2])
+    out = holm([0.01, float("nan"), 0.04])  # family of two
+    assert out[0] == pytest.approx(0.02) and math.isnan(out[1]) and out[2] == pytest.approx(0.04)
+
+
+def test_iqm_and_bootstrap_match_rliable_on_a_known_array_and_are_deterministic():
+    from rliable import library as rly
+    from rliable import metrics
+
+    from agents.benchmark import statistics as st
+
+    x = np.array([0.1, 0.2, 0.3, 0.4, 10.0, 0.25, 0.35, 0.15])
+    r = st.iqm(x)
+    # IQM of 8 values: the mean of the middle 4 (0.2, 0.25, 0.3, 0.35), whatever the outlier
+    assert r["point"] == pytest.approx(0.275)
+    assert r == st.iqm(x)  # seeded: identical on a second call
+    np.random.seed(123)
+    before = np.random.random()
+    np.random.seed(123)
+    st.iqm(x)
+    assert np.random.random() == before  # the caller's global RNG state is given back
+    np.random.seed(st.BOOTSTRAP_SEED)
+    point, ci = rly.get_interval_estimates(
+        {"x": x.reshape(-1, 1)},
+        metrics.aggregate_iqm,
+        reps=st.BOOTSTRAP_REPS,
+        random_state=np.random.RandomState(st.BOOTSTRAP_SEED),
+    )
+    assert (r["lo"], r["hi"]) == pytest.approx(tuple(np.ravel(ci["x"])))
+    assert r["lo"] <= r["point"] <= r["hi"]
+    one = st.iqm([0.3])
+    assert one["point"] == 0.3 and math.isnan(one["lo"])  # one run: no interval
+
+
+def test_seeds_by_episodes_bootstrap_gives_one_seed_an_interval():
+    from agents.benchmark import statistics as st
+
+    rng = np.random.default_rng(0)
+    eps = (rng.random((3, 400)) < 0.3).astype(float)
+    both = st.seeds_episodes_mean(eps)
+    assert both["point"] == pytest.approx(eps.mean())
+    assert both["lo"] < both["point"] < both["hi"] and both["resampled"].endswith("and seeds")
+    single = st.seeds_episodes_mean(eps[:1])
+    assert single["point"] == pytest.approx(eps[0].mean()) and single["resampled"] == "episodes within seeds"
+    # a binomial proportion over 400 episodes: half-width about 1.96 * sqrt(p (1 - p) / 400)
+    half = 1.96 * math.sqrt(single["point"] * (1 - single["point"]) / 400)
+    assert single["hi"] - single["lo"] == pytest.approx(2 * half, rel=0.15)
+
+
+def test_probability_of_improvement_matches_rliable():
+    from rliable import metrics
+
+    from agents.benchmark import statistics as st
+
+    x, y = np.array([0.3, 0.4, 0.5]), np.array([0.1, 0.2, 0.45])
+    r = st.probability_of_improvement(x, y)
+    assert r["point"] == pytest.approx(metrics.probability_of_improvement(x[:, None], y[:, None]))
+    assert r["point"] == pytest.approx(7 / 9)  # pairs with x > y: 7 of 9
+    assert 0 <= r["lo"] <= r["point"] <= r["hi"] <= 1
+
+
+def test_minimum_detectable_effect_is_the_power_solution_times_sd():
+    from scipy import stats as sps
+
+    from agents.benchmark.statistics import minimum_detectable_effect
+
+    sd, n = 0.02, 5
+    mde = minimum_detectable_effect(sd, n)
+    # at the MDE the two-sided paired t-test has power 0.8: check with the noncentral t
+    nc = mde / sd * math.sqrt(n)
+    crit = sps.t.ppf(0.975, n - 1)
+    power = 1 - sps.nct.cdf(crit, n - 1, nc) + sps.nct.cdf(-crit, n - 1, nc)
+    assert power == pytest.approx(0.8, abs=1e-4)
+    assert minimum_detectable_effect(2 * sd, n) == pytest.approx(2 * mde)
+    assert math.isnan(minimum_detectable_effect(sd, 1)) and math.isnan(minimum_detectable_effect(0.0, 5))
+
+
+def test_marl_eval_export_layout():
+    from agents.benchmark.export import marl_eval_layout
+
+    rows = []
+    for pol in ("learned", "none"):
+        for b in ("0", "3", "none"):
+            if b == "0" and pol == "none":
+                continue  # budget 0 has the learned weights only: left out of the export
+            for seed in (0, 1):
+                for agent in ("agent_0", "team"):
+                    rows.append(
+                        {
+                            **_row(pol, seed, 0.2 + seed / 10, b, agent),
+                            "episodes": 50,
+                            "SPL": 0.1,
+                            "sum_delta": 0.01,
+                        }
+                    )
+    out = marl_eval_layout(rows)
+    assert list(out) == ["coopvln_closed-loop"]
+    env = out["coopvln_closed-loop"]
+    assert sorted(env) == ["val_unseen_b3", "val_unseen_bnone"]
+    for task in env.values():
+        assert sorted(task) == ["learned", "none"]
+        for algo in task.values():
+            assert sorted(algo) == ["run_0", "run_1"]
+            for run in algo.values():
+                assert sorted(run) == ["absolute_metrics", "step_0"]
+                assert run["step_0"]["step_count"] == 50
+                for name in ("success_rate", "spl", "sum_delta"):
+                    assert isinstance(run["step_0"][name], list)
+                    assert run["absolute_metrics"][name] == run["step_0"][name]
+    assert env["val_unseen_b3"]["learned"]["run_1"]["step_0"]["success_rate"] == [pytest.approx(0.3)]
+
+
+# --------------------------------------------------------------------------- verdicts
+
+
+SEEDS = (0, 1, 2, 3, 4)
+
+
+def _grid_rows(values: dict[tuple, tuple]) -> list[dict]:
+    """Rows of a hand-built grid: {(policy, budget, agent, metric): per-seed values}."""
+    rows: dict[tuple, dict] = {}
+    for (pol, b, agent, metric), vals in values.items():
+        for s, v in zip(SEEDS, vals):
+            r = rows.setdefault((pol, b, agent, s), _row(pol, s, None, b, agent))
+            r[metric] = v
+    return list(rows.values())
+
+
+def _claim(rows, index):
+    return report.claims(report.Grid(rows, "val_unseen"))[index]
+
+
+def _sd(pol_a, pol_b, a, b, budget="3"):
+    return {(pol_a, budget, "team", "sum_delta"): a, (pol_b, budget, "team", "sum_delta"): b}
+
+
+def test_claims_reproduced_when_the_difference_is_clearly_positive():
+    # claim 3: learned > random > entropy on ΣΔ, with seed noise and a clear gap
+    rows = _grid_rows(
+        {
+            ("learned", "3", "team", "sum_delta"): (0.08, 0.07, 0.075, 0.085, 0.072),
+            ("random", "3", "team", "sum_delta"): (0.03, 0.02, 0.026, 0.034, 0.021),
+            ("entropy", "3", "team", "sum_delta"): (0.00, -0.01, 0.004, 0.002, -0.006),
+        }
+    )
+    c = _claim(rows, 2)
+    assert c["verdict"] == report.REPRODUCED, c["statistic"]
+    assert "MDE" not in c["mde"] and "(n = 5)" in c["mde"]
+
+
+def test_claims_not_reproduced_when_the_sign_is_opposite():
+    rows = _grid_rows(
+        {
+            ("learned", "3", "team", "sum_delta"): (0.00, -0.01, 0.004, 0.002, -0.006),
+            ("random", "3", "team", "sum_delta"): (0.08, 0.07, 0.075, 0.085, 0.072),
+            ("entropy", "3", "team", "sum_delta"): (0.03, 0.02, 0.026, 0.034, 0.021),
+        }
+    )
+    assert _claim(rows, 2)["verdict"] == report.NOT_REPRODUCED
+
+
+def test_claims_paper_effect_excluded_when_the_interval_is_tight_around_zero():
+    # ΣΔ learned − random ≈ 0 ± 0.002, the paper's +0.052 far outside; random − entropy likewise
+    rows = _grid_rows(
+        {
+            ("learned", "3", "team", "sum_delta"): (0.001, -0.001, 0.0005, 0.0, -0.0004),
+            ("random", "3", "team", "sum_delta"): (0.0, 0.0002, -0.0003, 0.0001, 0.0),
+            ("entropy", "3", "team", "sum_delta"): (0.0001, -0.0001, 0.0, 0.0002, -0.0002),
+        }
+    )
+    c = _claim(rows, 2)
+    assert c["verdict"] == report.PAPER_EXCLUDED, c["statistic"]
+    first = c["parts"][0]
+    assert first["verdict"] == report.PAPER_EXCLUDED and first["p_holm"]["paper"] < 0.05
+
+
+def test_claims_inconclusive_when_noise_covers_both_zero_and_the_paper():
+    rows = _grid_rows(
+        {
+            ("learned", "3", "team", "sum_delta"): (0.10, -0.08, 0.05, -0.04, 0.02),
+            ("random", "3", "team", "sum_delta"): (0.0, 0.0, 0.0, 0.0, 0.0),
+            ("entropy", "3", "team", "sum_delta"): (0.07, -0.09, 0.03, -0.02, 0.01),
+        }
+    )
+    assert _claim(rows, 2)["verdict"] == report.INCONCLUSIVE
+
+
+def test_claims_degenerate_intervals_never_decide():
+    # identical seeds: hindsight − REINFORCE = 0.000 ± 0.000 (the --quick failure of issue 21)
+    same = (0.31, 0.27, 0.31, 0.27, 0.31)
+    rows = _grid_rows({("learned", "3", "agent_0", "SR"): same, ("reinforce", "3", "agent_0", "SR"): same})
+    c = _claim(rows, 7)
+    assert c["verdict"].startswith(report.INCONCLUSIVE + " (degenerate"), c["verdict"]
+    # one seed: no interval, no verdict
+    rows1 = _grid_rows(
+        {("learned", "3", "agent_0", "SR"): (0.3,), ("reinforce", "3", "agent_0", "SR"): (0.1,)}
+    )
+    assert _claim(rows1, 7)["verdict"].endswith("(degenerate: agent_0 SR hindsight − REINFORCE: n = 1 seed)")
+
+
+def test_claim_4_builds_no_saturation_band_from_a_falling_rise():
+    rows = _grid_rows(
+        {
+            ("learned", "1", "team", "sum_delta"): (0.02, 0.021, 0.019, 0.022, 0.02),
+            ("learned", "3", "team", "sum_delta"): (0.01, 0.012, 0.009, 0.011, 0.01),
+            ("learned", "5", "team", "sum_delta"): (0.01, 0.012, 0.009, 0.011, 0.01),
+        }
+    )
+    c = _claim(rows, 3)
+    assert c["verdict"] == report.NOT_REPRODUCED
+    assert c["parts"][1]["skip"] and c["parts"][1]["verdict"] == "n/a"
+
+
+def test_claim_5_margin_comes_from_the_papers_always_and_can_be_met():
+    rows = _grid_rows(
+        _sd("learned", "always", (0.01, 0.012, 0.011, 0.009, 0.01), (0.01, 0.011, 0.012, 0.01, 0.009))
+    )
+    c = _claim(rows, 4)
+    assert c["parts"][0]["margin"] == pytest.approx(0.2 * 0.078)
+    assert c["verdict"] == report.REPRODUCED and not c["trivial"]  # no shuffled / noise controls here
+
+
+def test_claim_7_is_marked_trivial_when_the_controls_show_messages_carry_nothing():
+    sr = (0.16, 0.15, 0.17, 0.16, 0.155)
+    noise = (0.0001, -0.0001, 0.0, 0.0002, -0.0002)
+    vals = {}
+    for pol in ("learned", "none", "always", "always+shuffled", "always+noise"):
+        for b in ("3", "none"):
+            vals[(pol, b, "agent_0", "SR")] = sr
+            vals[(pol, b, "team", "sum_delta")] = noise
+    c = _claim(_grid_rows(vals), 6)
+    assert c["verdict"].startswith(report.INCONCLUSIVE + " (degenerate")  # identical SRs: no test
+    vals[("learned", "3", "agent_0", "SR")] = tuple(
+        v + d for v, d in zip(sr, (0.001, -0.001, 0.0, 0.002, -0.002))
+    )
+    vals[("always", "none", "agent_0", "SR")] = vals[("learned", "3", "agent_0", "SR")]
+    c = _claim(_grid_rows(vals), 6)
+    assert c["verdict"] == report.REPRODUCED and c["trivial"] and "shuffled" in c["control"]
+
+
+def test_claim_1_checks_the_papers_gate_profile_not_only_the_early_share():
+    """A fast-spending gate (fires at every eligible step) passes 'share 0-2 > 0.5' but not Gate@3."""
+    from agents.benchmark.cells import CellResult
+    from agents.benchmark.spec import CellKey
+
+    rng = np.random.default_rng(0)
+    cells, vals = {}, {}
+    for s in SEEDS:
+        P, T = 40, 8
+        active = np.ones((P, T, 2), dtype=bool)
+        send = np.zeros((P, T, 2), dtype=bool)
+        send[:, :3] = rng.random((P, 3, 2)) < 0.9  # fires in steps 0, 1 and 2 alike
+        key = CellKey("closed-loop", "val_unseen", "learned", 3, s)
+        cells[key] = CellResult(
+            key, {"agents": ["agent_0", "agent_1"]}, {"step_active": active, "step_send": send}
+        )
+    for b, share in (("1", 0.95), ("3", 0.9), ("5", 0.85)):
+        vals[("learned", b, "team", "share_steps_0_2")] = tuple(share + 0.01 * i for i in range(5))
+    vals[("random", "3", "team", "share_steps_0_2")] = (0.4, 0.42, 0.41, 0.39, 0.43)
+    vals[("learned", "3", "team", "share_steps_3_6")] = (0.01, 0.02, 0.0, 0.01, 0.015)
+    c = report.claims(report.Grid(_grid_rows(vals), "val_unseen", cells=cells))[0]
+    gate3 = next(p for p in c["parts"] if p["label"].startswith("Gate@3"))
+    assert gate3["verdict"] == report.NOT_REPRODUCED and gate3["ci"]["mean"] > 0.8
+    assert c["verdict"] == report.NOT_REPRODUCED
 
 
 def test_parsers():
@@ -244,8 +511,14 @@ def test_reproduce_quick_cli(tmp_path):
     pngs = list((out / "plots").glob("*.png"))
     assert len(pngs) >= 4 and all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     text = (out / "report.md").read_text()
-    verdicts = [ln for ln in text.splitlines() if ln.startswith("| ") and "**" in ln]
+    table = text.split("## Verdicts", 1)[1].split("###", 1)[0]
+    verdicts = [ln for ln in table.splitlines() if ln.startswith("| ") and "**" in ln]
     assert len(verdicts) == 8
-    assert all(
-        any(v in ln for v in ("**reproduced**", "**not reproduced**", "**inconclusive**")) for ln in verdicts
-    )
+    cols = [ln.split(" | ")[1] for ln in verdicts]
+    allowed = ("**reproduced**", "**not reproduced**", "**paper's effect excluded**", "**inconclusive")
+    assert all(c.startswith(allowed) for c in cols), cols
+    # the quick grid's REINFORCE and hindsight seeds are few: a decided claim-8 verdict needs a real interval
+    if not cols[7].startswith("**inconclusive"):
+        assert "degenerate" not in verdicts[7]
+    assert "Holm" in text and "MDE" in text and "P(learned > policy)" in text
+    assert (out / "results_marl_eval.json").is_file()

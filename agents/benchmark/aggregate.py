@@ -18,9 +18,10 @@ from scipy import stats as sps
 
 from agents.analysis import quiet_test
 from agents.benchmark.cells import CellResult
-from agents.benchmark.spec import AGENT_TEAM, CellKey, budget_label, budget_sort_key, parse_policy
+from agents.benchmark.spec import AGENT_TEAM, BASELINE, CellKey, budget_label, budget_sort_key, parse_policy
+from coopvln_env.metrics import METRIC_KEYS
 
-NAV_METRICS = ("TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS")
+NAV_METRICS = METRIC_KEYS
 OPEN_LOOP_METRICS = ("action_accuracy", "SR_proxy")
 FIRING_METRICS = (
     "firing_rate",
@@ -141,7 +142,7 @@ def cell_rows(
 
 
 def _discordant_cols(cell: CellResult, none: CellResult | None, agent: str) -> dict[str, Any]:
-    """Episodes this agent succeeds in only with the policy / only with ``none`` (same weights)."""
+    """Episodes this agent succeeds in only with the policy / only with its silent run (same weights)."""
     from agents.analysis import discordant_pairs
 
     if none is None or "per_episode" not in cell.meta or "per_episode" not in none.meta:
@@ -164,7 +165,10 @@ def build_rows(world: str, cells: Mapping[CellKey, CellResult]) -> list[dict[str
     for key in sorted(cells, key=_cell_order):
         base_name = parse_policy(key.policy).baseline
         base = cells.get(CellKey(key.protocol, key.split, base_name, key.budget, key.seed))
-        none = cells.get(CellKey(key.protocol, key.split, "none", key.budget, key.seed))
+        # Discordant episodes against the policy's own silent run: `none` on the learned weights,
+        # its `baseline:*` on other weights (reinforce, learned+plain).
+        silent = "none" if base_name == BASELINE else base_name
+        none = cells.get(CellKey(key.protocol, key.split, silent, key.budget, key.seed))
         rows.extend(cell_rows(world, cells[key], base, none))
     return rows
 

@@ -1,4 +1,5 @@
-"""The benchmark's files, always rebuilt from ``cells/``: results.csv, results.json, summary.md.
+"""The benchmark's files, always rebuilt from ``cells/``: results.csv, results.json, summary.md,
+results_marl_eval.json.
 
 Because they are a function of the cell files alone, an interrupted and resumed benchmark
 writes byte-for-byte the same results.csv as an uninterrupted one.
@@ -14,12 +15,10 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from agents.benchmark.aggregate import COLUMNS, paired_over_seeds, summarise
 from agents.benchmark.cells import CellResult, load_cell
 from agents.benchmark.spec import BenchmarkSpec, CellKey, budget_label, budget_sort_key
-from coopvln_env.io import atomic_write_text
+from coopvln_env.io import atomic_write_text, json_default
 
 COMPARISONS = (
     ("learned", "random"),
@@ -88,8 +87,34 @@ def comparisons(rows: list[dict[str, Any]], cells: Mapping[CellKey, CellResult])
                 {**base, "policy": c, "agent": "team"},
             )
             entry["episodes_agent_0"] = _pooled_mcnemar(cells, pr, sp, b, a, c)
+            entry["SR_agent_0"]["probability_of_improvement"] = _poi(rows, base, a, c)
             out.append(entry)
+    _holm_family(out)
     return out
+
+
+def _poi(rows, base: dict[str, Any], a: str, b: str) -> float:
+    """rliable's P(a > b) of agent_0 SR over seeds (point estimate)."""
+    from agents.benchmark.statistics import probability_of_improvement
+
+    def sr(pol: str) -> list[float]:
+        return [
+            float(r["SR"])
+            for r in rows
+            if all(r.get(k) == v for k, v in {**base, "policy": pol, "agent": "agent_0"}.items())
+            and isinstance(r.get("SR"), (int, float))
+        ]
+
+    return probability_of_improvement(sr(a), sr(b), interval=False)["point"]
+
+
+def _holm_family(comps: list[dict[str, Any]]) -> None:
+    """Holm-adjust every p-value of the comparison table together (one family per summary.md)."""
+    from agents.benchmark.statistics import holm
+
+    tests = [c[k] for c in comps for k in ("SR_agent_0", "sum_delta", "episodes_agent_0")]
+    for d, q in zip(tests, holm([d["p"] for d in tests])):
+        d["p_holm"] = q
 
 
 def _pooled_mcnemar(cells, protocol, split, budget_lab, a, b) -> dict[str, Any]:
@@ -97,6 +122,7 @@ def _pooled_mcnemar(cells, protocol, split, budget_lab, a, b) -> dict[str, Any]:
     from agents.analysis import discordant_pairs
 
     better = worse = 0
+    paired = False
     for k, cell in cells.items():
         if (k.protocol, k.split, budget_label(k.budget), k.policy) != (protocol, split, budget_lab, a):
             continue
@@ -107,23 +133,30 @@ def _pooled_mcnemar(cells, protocol, split, budget_lab, a, b) -> dict[str, Any]:
             d = discordant_pairs(cell.meta, other.meta, agent="agent_0")
         except KeyError:
             continue
-        better, worse = better + d["gained"], worse + d["lost"]
+        better, worse, paired = better + d["gained"], worse + d["lost"], True
+    if not paired:  # e.g. the open loop: no per-episode success, no McNemar
+        return {"better": None, "worse": None, "p": math.nan, "test": "exact McNemar"}
     return {"better": better, "worse": worse, "p": mcnemar_exact(better, worse), "test": "exact McNemar"}
 
 
 def mcnemar_exact(better: int, worse: int) -> float:
-    """Two-sided exact McNemar p of discordant counts pooled over seeds (binomial test at 1/2)."""
+    """Two-sided exact McNemar p of discordant counts pooled over seeds (binomial test at 1/2).
+
+    NaN without discordant pairs: the test does not exist (printed "n/a").
+    """
     from scipy import stats as sps
 
     n = better + worse
-    return 1.0 if n == 0 else float(sps.binomtest(better, n, 0.5).pvalue)
+    return math.nan if n == 0 else float(sps.binomtest(better, n, 0.5).pvalue)
 
 
-def _pm(ci: Mapping[str, float] | None, digits: int = 3) -> str:
+def _pm(ci: Mapping[str, float] | None, digits: int = 3, seeds: int | None = None) -> str:
+    """mean ± half-width, with ``(n=k)`` where fewer than the row's ``seeds`` contribute."""
     if not ci or not math.isfinite(ci.get("mean", float("nan"))):
         return "-"
     h = ci.get("half_width", float("nan"))
-    return f"{ci['mean']:.{digits}f} ± {h:.{digits}f}" if math.isfinite(h) else f"{ci['mean']:.{digits}f}"
+    s = f"{ci['mean']:.{digits}f} ± {h:.{digits}f}" if math.isfinite(h) else f"{ci['mean']:.{digits}f}"
+    return s + (f" (n={ci['n']})" if seeds and ci.get("n", seeds) < seeds else "")
 
 
 def summary_markdown(summary: list[dict[str, Any]], comps: list[dict[str, Any]]) -> str:
@@ -145,10 +178,12 @@ def summary_markdown(summary: list[dict[str, Any]], comps: list[dict[str, Any]])
         by = {(s["policy"], s["budget"], s["agent"]): s for s in sel}
         for pol, b in sorted({(s["policy"], s["budget"]) for s in sel}, key=_pol_order):
             a0, team = by.get((pol, b, "agent_0"), {}), by.get((pol, b, "team"), {})
+            n = len(a0.get("seeds", []))
             lines.append(
-                f"| {pol} | {b} | {_pm(a0.get('SR'))} | {_pm(a0.get('SPL'))} | {_pm(a0.get('nDTW'))} | "
-                f"{_pm(a0.get('messages_per_episode'), 2)} | {_pm(team.get('firing_rate'))} | "
-                f"{_pm(team.get('share_steps_0_2'))} | {_pm(team.get('sum_delta'))} | {len(a0.get('seeds', []))} |"
+                f"| {pol} | {b} | {_pm(a0.get('SR'), seeds=n)} | {_pm(a0.get('SPL'), seeds=n)} | "
+                f"{_pm(a0.get('nDTW'), seeds=n)} | {_pm(a0.get('messages_per_episode'), 2, n)} | "
+                f"{_pm(team.get('firing_rate'), seeds=n)} | {_pm(team.get('share_steps_0_2'), seeds=n)} | "
+                f"{_pm(team.get('sum_delta'), seeds=n)} | {n} |"
             )
         lines.append("")
     lines += ["## Paired comparisons", ""]
@@ -158,20 +193,31 @@ def summary_markdown(summary: list[dict[str, Any]], comps: list[dict[str, Any]])
     )
     lines += [
         "",
-        "| split | protocol | B | a − b | ΔSR a0 | p | ΔΣΔ | p | a-only / b-only successes | McNemar p |",
+        "Holm: p adjusted over every p-value of this table (`statsmodels` `multipletests`, method holm). "
+        "P(a > b): rliable's probability of improvement of agent_0 SR over seeds. n/a: the statistic does "
+        "not exist (no per-episode outcomes, or no discordant pair).",
+        "",
+        "| split | protocol | B | a − b | ΔSR a0 | p | Holm p | P(a > b) | ΔΣΔ | p | Holm p "
+        "| a-only / b-only successes | McNemar p | Holm p |",
     ]
-    lines.append("|---|---|---|---|---|---|---|---|---|---|")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for c in comps:
         sr, sd, ep = c["SR_agent_0"], c["sum_delta"], c["episodes_agent_0"]
         lines.append(
             f"| {c['split']} | {c['protocol']} | {c['budget']} | {c['a']} − {c['b']} | {_pm(sr['diff'])} | "
-            f"{_p(sr['p'])} | {_pm(sd['diff'])} | {_p(sd['p'])} | {ep['better']} / {ep['worse']} | {_p(ep['p'])} |"
+            f"{_p(sr['p'])} | {_p(sr.get('p_holm'))} | {_p(sr.get('probability_of_improvement'), 2)} | "
+            f"{_pm(sd['diff'])} | {_p(sd['p'])} | {_p(sd.get('p_holm'))} | {_counts(ep)} | "
+            f"{_p(ep['p'], na='n/a')} | {_p(ep.get('p_holm'), na='n/a')} |"
         )
     return "\n".join(lines) + "\n"
 
 
-def _p(p: float) -> str:
-    return "-" if p is None or not math.isfinite(p) else f"{p:.3g}"
+def _p(p: float | None, digits: int = 3, na: str = "-") -> str:
+    return na if p is None or not math.isfinite(p) else f"{p:.{digits}g}"
+
+
+def _counts(ep: Mapping[str, Any]) -> str:
+    return "n/a" if ep.get("better") is None else f"{ep['better']} / {ep['worse']}"
 
 
 def _pol_order(pb: tuple[str, str]) -> tuple:
@@ -194,9 +240,15 @@ def write_outputs(root: Path, spec: BenchmarkSpec, world_name: str) -> dict[str,
     atomic_write_text(root / "results.csv", rows_to_csv(rows))
     payload = {"world": world_name, "rows": rows, "summary": summary, "comparisons": comps}
     atomic_write_text(
-        root / "results.json", json.dumps(_clean(payload), indent=1, default=_default, allow_nan=False)
+        root / "results.json", json.dumps(_clean(payload), indent=1, default=json_default, allow_nan=False)
     )
     atomic_write_text(root / "summary.md", summary_markdown(summary, comps))
+    from agents.benchmark.export import marl_eval_layout
+
+    atomic_write_text(
+        root / "results_marl_eval.json",
+        json.dumps(_clean(marl_eval_layout(rows, cells)), indent=1, default=json_default, allow_nan=False),
+    )
     return {"cells": cells, "rows": rows, "summary": summary, "comparisons": comps}
 
 
@@ -209,9 +261,3 @@ def _clean(o: Any) -> Any:
     if isinstance(o, (list, tuple)):
         return [_clean(v) for v in o]
     return o
-
-
-def _default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(type(o).__name__)
