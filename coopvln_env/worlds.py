@@ -21,7 +21,6 @@ from coopvln_env.config_fields import exact_int
 from coopvln_env.data.episodes import (
     Episode,
     episodes_from_items,
-    find_splits,
     read_r2r_items,
     validate_item_on_graphs,
 )
@@ -30,6 +29,8 @@ from coopvln_env.errors import ConfigError
 from coopvln_env.features import GEOMETRIC_SPEC, FeatureTable, load_features
 from coopvln_env.graph.connectivity import connectivity_path, list_scans, read_connectivity_file
 from coopvln_env.graph.navgraph import NavGraph, graph_from_connectivity
+from coopvln_env.io import read_json
+from coopvln_env.stats import UNRELEASED_SPLIT, held_out_split, reference_splits
 
 logger = logging.getLogger(__name__)
 
@@ -46,9 +47,11 @@ class World:
 
     Attributes:
         name: a short description (``procedural(seed=0)`` or ``r2r``).
-        graphs: scan -> NavGraph, in sorted scan order; global node id = ``node_offset[scan] + node``.
+        graphs: scan -> NavGraph, in sorted scan order (the procedural world's test houses after the
+            others); global node id = ``node_offset[scan] + node``.
         splits: split name -> episodes.
-        features: per-view features of every graph node of ``feature_scans`` (None: graphs only).
+        features: per-view features of every graph node of the scans the splits use (every loaded
+            scan when no split names one; a ``.npy`` table keeps all its file's rows); None: graphs only.
         vocab: instruction vocabulary built from the train split.
         source: where the files came from (directories), for provenance in run records.
     """
@@ -81,6 +84,11 @@ class World:
     def viewpoint_of(self, global_node: int) -> tuple[str, str]:
         """(scan, viewpoint) of a global node id."""
         return self.scans[int(self.scan_of_node[global_node])], self.viewpoint_names[global_node]
+
+    @property
+    def held_out_split(self) -> str | None:
+        """The loaded split a benchmark reports: ``test``, else ``val_unseen`` (None when neither is loaded)."""
+        return held_out_split(self.splits)
 
 
 def procedural_world_name(seed: int) -> str:
@@ -140,12 +148,16 @@ def load_world(
         procedural_config: a full ``ProceduralConfig`` (overrides ``world_seed``).
         connectivity_dir: directory of ``{scan}_connectivity.json`` (real data).
         r2r_dir: directory of ``R2R_{split}.json`` (real data).
-        features: ``"geometric"``, a feature file (.tsv, .h5/.hdf5, .npz), or None for the
+        features: ``"geometric"``, a feature file (.tsv, .h5/.hdf5, .npz, or a converted .npy), or None for the
             world's default (the procedural world's own features; geometric for real data).
         feature_dtype: storage dtype of the feature table, ``"float32"`` or ``"float16"``.
-        splits: split names to load (default: every split found).
+        splits: split names to load (default: every split with reference paths, in
+            :data:`coopvln_env.stats.SPLIT_ORDER`; the procedural world has ``train``, ``val_seen``,
+            ``val_unseen`` and the held-out ``test``). A real ``R2R_test.json`` without
+            reference paths is skipped with a warning, and asking for it is a ConfigError.
     """
     world = world_kind(world, connectivity_dir, r2r_dir)
+    scans_last: frozenset[str] = frozenset()
     if world == "procedural":
         from coopvln_env.procedural import ProceduralConfig, ensure_procedural_world
 
@@ -154,6 +166,7 @@ def load_world(
         connectivity_dir, r2r_dir = root / "connectivity", root / "r2r"
         default_features: str | Path = root / "features" / "procedural_features.npz"
         name = procedural_world_name(cfg.seed)
+        scans_last = _procedural_test_scans(root)
     else:
         default_features = "geometric"
         name = "r2r"
@@ -161,16 +174,27 @@ def load_world(
     spec = default_features if features is None else features
     # Each file is parsed once: for the graphs and, when they are asked for, the geometric features.
     keep_parsed = isinstance(spec, str) and spec.strip().lower() == GEOMETRIC_SPEC
-    parsed = {
-        s: read_connectivity_file(connectivity_path(connectivity_dir, s))
-        for s in list_scans(connectivity_dir)
-    }
+    # Stable sort: sorted scans, the test houses (generator version 3) after the others, so that
+    # every other node keeps its global id (and feature row) of the worlds without them.
+    scans = sorted(list_scans(connectivity_dir), key=lambda s: s in scans_last)
+    parsed = {s: read_connectivity_file(connectivity_path(connectivity_dir, s)) for s in scans}
     graphs = {s: graph_from_connectivity(conn) for s, conn in parsed.items()}
     if not keep_parsed:
         parsed = {}
-    split_files = find_splits(r2r_dir)
+    split_files, unreleased = reference_splits(r2r_dir)
+    if unreleased and splits is None:
+        logger.warning(
+            "%s has no reference paths (the unreleased R2R test split): not loaded; "
+            "val_unseen is the held-out split of this world",
+            unreleased[UNRELEASED_SPLIT],
+        )
     wanted = list(split_files) if splits is None else list(splits)
     for s in wanted:
+        if s in unreleased:
+            raise ConfigError(
+                f"split {s!r} ({unreleased[s]}) has no reference paths (the unreleased R2R test split): "
+                "it can be neither navigated nor scored; val_unseen is the held-out split of real data"
+            )
         if s not in split_files:
             raise ConfigError(f"unknown split {s!r}; {r2r_dir} holds {sorted(split_files)}")
     episodes: dict[str, list[Episode]] = {}
@@ -192,7 +216,8 @@ def load_world(
     else:
         logger.warning("%s has no R2R_train.json: no vocabulary can be built", r2r_dir)
 
-    used = sorted({e.scan for eps in episodes.values() for e in eps}) or list(graphs)
+    loaded_scans = {e.scan for eps in episodes.values() for e in eps}
+    used = [s for s in graphs if s in loaded_scans] or list(graphs)
     table = load_features(
         spec,
         _feature_keys(graphs, used),
@@ -215,6 +240,12 @@ def load_world(
     )
     derived_table(loaded, "instruction_tokens", lambda: tokens)
     return loaded
+
+
+def _procedural_test_scans(root: Path) -> frozenset[str]:
+    """The test houses of a generated procedural world, from its ``world.json``."""
+    record = read_json(root / "world.json", "procedural world record", expect=dict)
+    return frozenset(record.get("splits", {}).get("test", {}).get("scans", []))
 
 
 def _tokenized(cache: dict[str, list[str]], texts: list[str]) -> list[list[str]]:

@@ -1,11 +1,12 @@
-"""The procedural-houses world: determinism, file formats, graph and path statistics,
-groundable instructions, and the atomic cache."""
+"""The procedural-houses world: determinism, file formats, graph and path statistics, the
+held-out test split, groundable instructions, and the atomic cache."""
 
 from __future__ import annotations
 
 import hashlib
 import itertools
 import json
+import logging
 import math
 import os
 import subprocess
@@ -19,6 +20,7 @@ import pytest
 from coopvln_env.data.tokenizer import tokenize
 from coopvln_env.errors import ConfigError, DataError
 from coopvln_env.procedural import (
+    FEATURES_FILE,
     GENERATOR_VERSION,
     INFORMATIVE_DIMS,
     OBJECT_TYPES,
@@ -34,7 +36,16 @@ from coopvln_env.procedural import (
 )
 from coopvln_env.procedural import writer as writer_module
 from coopvln_env.procedural.catalog import DIM, VISIBLE_THRESHOLD
+from coopvln_env.stats import format_stats, world_stats
+from coopvln_env.worlds import load_world
 
+#: SHA-256 of the split files of the default world of seed 0 as generator version 2 wrote them
+#: (before the test split existed): the committed reproduction report was made on these bytes.
+SEED0_SPLIT_SHA256 = {
+    "train": "a2af4432bb0d366935d68eb66956e6d6413753ac6893f34ad2d53d479e507a77",
+    "val_seen": "f8b7aeee1f63ad439c839959bb49e763e3ca6cbeeaaffce61e7b3a020e1f709c",
+    "val_unseen": "24fbff998c1a94937397f15a710a3b77a87e20f6e48e91ce070aeac937b47624",
+}
 SMALL = {
     "train_houses": 3,
     "unseen_houses": 2,
@@ -126,6 +137,16 @@ def test_config_validation_and_hash():
         ProceduralConfig(max_degree=14)
     with pytest.raises(ConfigError):
         ProceduralConfig.from_dict({"seed": 1, "trian_houses": 3})
+    for bad in (-1, True, 2.0):
+        with pytest.raises(ConfigError, match="test_houses"):
+            ProceduralConfig(test_houses=bad)
+    with pytest.raises(ConfigError, match="test_paths_per_house"):
+        ProceduralConfig(test_paths_per_house=-1)
+    # The test split is sized like val_unseen unless told otherwise.
+    like_unseen = ProceduralConfig(unseen_houses=4, unseen_paths_per_house=9)
+    assert (like_unseen.test_house_count, like_unseen.test_path_count) == (4, 9)
+    own = ProceduralConfig(test_houses=2, test_paths_per_house=5)
+    assert (own.test_house_count, own.test_path_count) == (2, 5)
     assert ProceduralConfig.from_dict({"seed": 1}) == ProceduralConfig(seed=1)
     assert ProceduralConfig(floor_height=3).config_hash() == ProceduralConfig(floor_height=3.0).config_hash()
     assert ProceduralConfig(seed=1).config_hash() != ProceduralConfig(seed=2).config_hash()
@@ -268,6 +289,137 @@ def test_splits_seen_and_unseen(splits, world_path):
     for scan in meta["splits"]["train"]["scans"]:
         data = json.loads((world_path / "connectivity" / f"{scan}_connectivity.json").read_text())
         assert unseen_vps.isdisjoint(d["image_id"] for d in data)
+
+
+# --- the held-out test split ---------------------------------------------------------------------
+
+
+def test_test_split_houses_are_held_out(splits, world_path):
+    """test: non-empty, on houses of no other split, numbered after val_unseen, recorded in world.json."""
+    test_scans = {it["scan"] for it in splits["test"]}
+    assert splits["test"] and len(test_scans) == small_config().test_house_count == SMALL["unseen_houses"]
+    assert len(splits["test"]) == len(test_scans) * SMALL["unseen_paths_per_house"]
+    for other in ("train", "val_seen", "val_unseen"):
+        assert test_scans.isdisjoint(it["scan"] for it in splits[other]), other
+    assert min(it["path_id"] for it in splits["test"]) > max(it["path_id"] for it in splits["val_unseen"])
+    meta = json.loads((world_path / "world.json").read_text())
+    assert set(meta["splits"]["test"]["scans"]) == test_scans
+    assert meta["stats"]["splits"]["test"]["paths"] == len(splits["test"])
+    other_scans = set(meta["splits"]["train"]["scans"]) | set(meta["splits"]["val_unseen"]["scans"])
+    assert test_scans.isdisjoint(other_scans)
+    conn = {
+        scan: json.loads((world_path / "connectivity" / f"{scan}_connectivity.json").read_text())
+        for scan in test_scans | other_scans
+    }
+    vps = {scan: {d["image_id"] for d in data} for scan, data in conn.items()}
+    assert set().union(*(vps[s] for s in test_scans)).isdisjoint(set().union(*(vps[s] for s in other_scans)))
+    # New houses, not renamed copies: their own streams give other layouts.
+    layout = {scan: [d["pose"] for d in data] for scan, data in conn.items()}
+    assert all(layout[t] != layout[o] for t in test_scans for o in other_scans)
+    # Test houses come last: appended to scans.txt and to the feature rows.
+    scans = (world_path / "connectivity" / "scans.txt").read_text().split()
+    assert set(scans[-len(test_scans) :]) == test_scans
+
+
+def test_test_split_leaves_every_other_file_unchanged(tmp_path):
+    """Adding test houses appends to scans.txt and the feature file and changes no other byte."""
+    sizes = {"train_houses": 2, "unseen_houses": 1, "paths_per_house": 6, "unseen_paths_per_house": 4}
+    without = generate_world(small_config(**sizes, test_houses=0), tmp_path / "without")
+    with_test = generate_world(small_config(**sizes), tmp_path / "with")
+    a, b = file_digests(without), file_digests(with_test)
+    changed = {"connectivity/scans.txt", FEATURES_FILE, "world.json", "r2r/R2R_test.json"}
+    assert {k: v for k, v in a.items() if k not in changed} == {
+        k: v for k, v in b.items() if k in a and k not in changed
+    }
+    test_scans = {it["scan"] for it in json.loads((with_test / "r2r" / "R2R_test.json").read_text())}
+    assert json.loads((without / "r2r" / "R2R_test.json").read_text()) == [] and len(test_scans) == 1
+    assert set(b) - set(a) == {f"connectivity/{s}_connectivity.json" for s in test_scans}
+    scans_a = (without / "connectivity" / "scans.txt").read_text()
+    assert (with_test / "connectivity" / "scans.txt").read_text().startswith(scans_a)
+    with (
+        np.load(without / FEATURES_FILE, allow_pickle=False) as za,
+        np.load(with_test / FEATURES_FILE, allow_pickle=False) as zb,
+    ):
+        n = len(za["keys"])
+        assert len(zb["keys"]) > n and np.array_equal(za["keys"], zb["keys"][:n])
+        assert za["features"].tobytes() == zb["features"][:n].tobytes()
+        assert all(str(k).split("_")[0] in test_scans for k in zb["keys"][n:])
+
+
+def test_load_world_and_stats_know_the_test_split(world_path):
+    dirs = {
+        "connectivity_dir": world_path / "connectivity",
+        "r2r_dir": world_path / "r2r",
+        "features": world_path / FEATURES_FILE,
+    }
+    world = load_world("r2r", **dirs)
+    assert list(world.splits) == list(SPLITS) and world.held_out_split == "test"
+    test_scans = {e.scan for e in world.episodes("test")}
+    assert test_scans and test_scans.isdisjoint(
+        e.scan for s in ("train", "val_seen", "val_unseen") for e in world.episodes(s)
+    )
+    assert all((e.scan, e.path[0]) in world.features.index for e in world.episodes("test"))
+    # The vocabulary is built from train alone, whichever splits are loaded.
+    train_only = load_world("r2r", **dirs, splits=["train"])
+    assert list(train_only.splits) == ["train"] and train_only.held_out_split is None
+    assert train_only.vocab.tokens == world.vocab.tokens
+    test_only = load_world("r2r", **dirs, splits=["test"])
+    assert len(test_only.episodes("test")) == len(world.episodes("test"))
+    assert test_only.vocab.tokens == world.vocab.tokens
+    stats = world_stats(world_path / "connectivity", world_path / "r2r", name="procedural")
+    assert list(stats["splits"]) == list(SPLITS) and stats["held_out_split"] == "test"
+    assert stats["splits"]["test"]["scans"] == len(test_scans)
+    text = format_stats(stats)
+    assert any(line.split()[:1] == ["test"] for line in text.splitlines())
+    assert "held-out split: test" in text
+
+
+def test_unreleased_real_test_split_is_skipped_not_loaded(world_path, tmp_path, caplog):
+    """Real R2R's test split has no reference paths: it is skipped and val_unseen stays held out."""
+    r2r = tmp_path / "r2r"
+    r2r.mkdir()
+    for name in ("train", "val_seen", "val_unseen"):
+        (r2r / f"R2R_{name}.json").write_bytes((world_path / "r2r" / f"R2R_{name}.json").read_bytes())
+    items = json.loads((world_path / "r2r" / "R2R_test.json").read_text())
+    unreleased = [{k: v for k, v in it.items() if k not in ("path", "distance")} for it in items]
+    (r2r / "R2R_test.json").write_text(json.dumps(unreleased))
+    dirs = {
+        "connectivity_dir": world_path / "connectivity",
+        "r2r_dir": r2r,
+        "features": world_path / FEATURES_FILE,
+    }
+    with caplog.at_level(logging.WARNING, logger="coopvln_env.worlds"):
+        world = load_world("r2r", **dirs)
+    assert list(world.splits) == ["train", "val_seen", "val_unseen"] and world.held_out_split == "val_unseen"
+    assert "no reference paths" in caplog.text
+    with pytest.raises(ConfigError, match="no reference paths"):
+        load_world("r2r", **dirs, splits=["test"])
+    stats = world_stats(world_path / "connectivity", r2r)
+    assert list(stats["splits"]) == ["train", "val_seen", "val_unseen"]
+    assert (stats["held_out_split"], stats["unreleased_splits"]) == ("val_unseen", ["test"])
+    assert "held-out split: val_unseen" in format_stats(stats)
+
+
+@pytest.mark.slow
+def test_default_world_keeps_the_version_2_splits_and_adds_test():
+    """Seed 0: train / val_seen / val_unseen are the bytes of generator version 2; test is held out."""
+    root = ensure_procedural_world(ProceduralConfig(seed=0))
+    digests = {s: hashlib.sha256((root / "r2r" / f"R2R_{s}.json").read_bytes()).hexdigest() for s in SPLITS}
+    assert {s: digests[s] for s in SEED0_SPLIT_SHA256} == SEED0_SPLIT_SHA256
+    stats = world_stats(root / "connectivity", root / "r2r", name="procedural(seed=0)")
+    test, unseen = stats["splits"]["test"], stats["splits"]["val_unseen"]
+    assert test["scans"] == unseen["scans"] == 6 and test["paths"] == unseen["paths"] == 300
+    meta = json.loads((root / "world.json").read_text())
+    held_out = set(meta["splits"]["test"]["scans"])
+    assert held_out.isdisjoint(meta["splits"]["train"]["scans"] + meta["splits"]["val_unseen"]["scans"])
+    assert "held-out split: test" in format_stats(stats)
+    # The test houses come after the others in global node ids and feature rows, so every other
+    # node keeps the id and row it had in version 2 (obs_mode="indices" observations unchanged).
+    world = load_world("procedural", world_seed=0)
+    others = sorted(set(meta["splits"]["train"]["scans"] + meta["splits"]["val_unseen"]["scans"]))
+    assert world.scans == others + sorted(held_out) and world.held_out_split == "test"
+    first = world.scans[len(others)]
+    assert world.features.index[(first, world.graphs[first].viewpoints[0])] == world.node_offset[first]
 
 
 def test_graph_statistics(graphs):

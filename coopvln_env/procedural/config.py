@@ -19,7 +19,10 @@ from coopvln_env.procedural.catalog import INFORMATIVE_DIMS
 
 #: Bump on any change that alters the generated files for an unchanged config, so that stale
 #: cached worlds are never reused (the cache key is this string plus the config hash).
-GENERATOR_VERSION = "2"
+#: Version 3 added the held-out `test` split; the files of version 2 are unchanged byte for byte
+#: except `connectivity/scans.txt` and the feature file (the test houses appended) and
+#: `world.json`.
+GENERATOR_VERSION = "3"
 
 
 _INT_FIELDS = (
@@ -37,6 +40,8 @@ _INT_FIELDS = (
     "max_path_viewpoints",
     "feature_dim",
 )
+#: Int fields where None means "the same as the val_unseen field".
+_OPTIONAL_INT_FIELDS = ("test_houses", "test_paths_per_house")
 
 
 @dataclass(frozen=True)
@@ -44,7 +49,7 @@ class ProceduralConfig:
     """Size and difficulty of a procedural world.
 
     The defaults give a world shaped like R2R on Matterport (about 22 train houses with
-    ~4k instructions, 6 unseen houses) that generates in a few seconds.
+    ~4k instructions, 6 unseen houses, 6 held-out test houses) that generates in a few seconds.
 
     Attributes:
         seed: Root of every random draw. Each house, its paths and its features draw from their
@@ -52,10 +57,15 @@ class ProceduralConfig:
             change the existing ones.
         train_houses: Houses of the `train` and `val_seen` splits.
         unseen_houses: Houses of `val_unseen` only (never seen in training).
+        test_houses: Houses of the held-out `test` split only, disjoint from the train and
+            unseen houses; None (the default) takes `unseen_houses`. They are generated after
+            every other house from their own streams, so the other splits do not depend on them.
         paths_per_house: Reference paths per train house in `train`.
         val_seen_paths_per_house: Further paths per train house in `val_seen`, disjoint from
             the train paths (no shared start/goal pair).
         unseen_paths_per_house: Paths per unseen house in `val_unseen`.
+        test_paths_per_house: Paths per test house in `test`; None (the default) takes
+            `unseen_paths_per_house`.
         instructions_per_path: Instructions written for each path (R2R has 3).
         min_floors: Fewest floors of a house.
         max_floors: Most floors of a house (drawn uniformly between the two).
@@ -91,6 +101,8 @@ class ProceduralConfig:
     paths_per_house: int = 60
     val_seen_paths_per_house: int = 8
     unseen_paths_per_house: int = 50
+    test_houses: int | None = None
+    test_paths_per_house: int | None = None
     instructions_per_path: int = 3
     min_floors: int = 1
     max_floors: int = 3
@@ -123,6 +135,10 @@ class ProceduralConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int):
                 self._fail(name, "must be an int")
+        for name in _OPTIONAL_INT_FIELDS:
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+                self._fail(name, "must be an int or None (the same as val_unseen)")
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(f.default, float):
@@ -142,6 +158,10 @@ class ProceduralConfig:
             fail("train_houses", "must be >= 1")
         if self.unseen_houses < 0:
             fail("unseen_houses", "must be >= 0")
+        for name in ("test_houses", "test_paths_per_house"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                fail(name, "must be >= 0 (or None: the same as val_unseen)")
         for name in ("paths_per_house", "val_seen_paths_per_house", "unseen_paths_per_house"):
             if getattr(self, name) < 0:
                 fail(name, "must be >= 0")
@@ -177,6 +197,16 @@ class ProceduralConfig:
             fail("feature_noise", "must be >= 0")
         if not 0.0 <= self.distractor_objects <= 5.0:
             fail("distractor_objects", "must be in [0, 5] per room")
+
+    @property
+    def test_house_count(self) -> int:
+        """Houses of the `test` split: `test_houses`, or `unseen_houses` when that is None."""
+        return self.unseen_houses if self.test_houses is None else self.test_houses
+
+    @property
+    def test_path_count(self) -> int:
+        """Paths per test house: `test_paths_per_house`, or `unseen_paths_per_house` when None."""
+        return self.unseen_paths_per_house if self.test_paths_per_house is None else self.test_paths_per_house
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict of every field, as saved in `world.json`."""

@@ -23,8 +23,9 @@ from coopvln_env.procedural.raster import FloorRaster
 from coopvln_env.procedural.viewpoints import KIND_DOOR, Flight, place_viewpoints
 
 _BASE62 = "0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz"
-#: Stream of each house group (the second SeedSequence word).
-GROUP_CODES = {"train": 0, "unseen": 1}
+#: Stream of each house group (the second SeedSequence word). A new group takes a new code, so
+#: its houses never share a stream with (or consume a draw of) an existing group's houses.
+GROUP_CODES = {"train": 0, "unseen": 1, "test": 2}
 #: Purposes of a house's random streams (the fourth SeedSequence word).
 STREAM_LAYOUT, STREAM_FEATURES, STREAM_PATHS, STREAM_INSTRUCTIONS, STREAM_NOISE = 0, 1, 2, 3, 4
 
@@ -129,8 +130,8 @@ def generate_house(cfg: ProceduralConfig, group: str, index: int) -> House:
 
     Args:
         cfg: World config.
-        group: "train" or "unseen": houses of the two groups come from different streams, so
-            unseen houses never repeat a train house.
+        group: "train", "unseen" or "test" (`GROUP_CODES`): houses of the groups come from
+            different streams, so unseen and test houses never repeat a train house.
         index: House number within its group.
 
     Returns:

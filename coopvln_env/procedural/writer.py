@@ -4,13 +4,18 @@ Layout of a world directory::
 
     world.json                              generator version, full config, splits, stats
     connectivity/{scan}_connectivity.json   Matterport connectivity format (VLN-CONVENTIONS 1)
-    connectivity/scans.txt                  scan ids, train houses first
-    r2r/R2R_{train,val_seen,val_unseen}.json  R2R format (VLN-CONVENTIONS 5)
+    connectivity/scans.txt                  scan ids: train houses, then unseen, then test
+    r2r/R2R_{train,val_seen,val_unseen,test}.json  R2R format (VLN-CONVENTIONS 5)
     features/procedural_features.npz        keys (R,) "{scan}_{viewpoint}", features (R, 36, D) float32
 
 Every random draw comes from a stream seeded by (seed, house group, house index, purpose), and
 every file is written in a fixed order with fixed zip timestamps, so one config always yields
 byte-identical files.
+
+The held-out `test` split (generator version 3) has its own house group, generated after all
+the others and written last everywhere (its paths numbered after val_unseen's, its scans and
+feature rows appended), so the train / val_seen / val_unseen files and every other house's
+connectivity file are the bytes that version 2 wrote.
 """
 
 from __future__ import annotations
@@ -48,7 +53,10 @@ from coopvln_env.procedural.route import HouseSight
 
 logger = logging.getLogger(__name__)
 
-SPLITS = ("train", "val_seen", "val_unseen")
+#: The house group of each split: val_seen shares the train houses; val_unseen and test have their own.
+SPLIT_GROUPS = {"train": "train", "val_seen": "train", "val_unseen": "unseen", "test": "test"}
+#: The splits, in the order their paths are numbered and written (test last: added in version 3).
+SPLITS = tuple(SPLIT_GROUPS)
 FEATURES_FILE = "features/procedural_features.npz"
 #: A temp dir older than this is an abandoned run (killed before cleanup) and may be removed.
 STALE_TEMP_S = 24 * 3600
@@ -60,8 +68,8 @@ class ProceduralWorld:
 
     Attributes:
         config: Its config.
-        houses: Train houses then unseen houses, in scan order.
-        groups: "train" or "unseen" per house.
+        houses: Train houses, then unseen houses, then test houses, in scan order.
+        groups: "train", "unseen" or "test" per house.
         clean_features: Per scan, (n, 36, D) noise-free features of every viewpoint (file order).
         features: Per scan, (n_included, 36, D) float32 features as written (with noise).
         splits: Per split, the R2R items as written.
@@ -101,7 +109,12 @@ def build_world(config: ProceduralConfig | None = None) -> ProceduralWorld:
     cfg = config or ProceduralConfig()
     world = ProceduralWorld(cfg, [], [], {}, {}, {s: [] for s in SPLITS}, {})
     pending: dict[str, list[_PlannedPath]] = {s: [] for s in SPLITS}
-    plan = [("train", i) for i in range(cfg.train_houses)] + [("unseen", i) for i in range(cfg.unseen_houses)]
+    # Test houses come last, from their own group's streams: they change no earlier draw.
+    plan = (
+        [("train", i) for i in range(cfg.train_houses)]
+        + [("unseen", i) for i in range(cfg.unseen_houses)]
+        + [("test", i) for i in range(cfg.test_house_count)]
+    )
     for group, index in plan:
         house = generate_house(cfg, group, index)
         if house.scan in world.clean_features:
@@ -141,8 +154,10 @@ def _plan_paths(
     graph = house_graph(house.positions, house.edges, house.included)
     if group == "train":
         names, counts = ["train", "val_seen"], [cfg.paths_per_house, cfg.val_seen_paths_per_house]
-    else:
+    elif group == "unseen":
         names, counts = ["val_unseen"], [cfg.unseen_paths_per_house]
+    else:
+        names, counts = ["test"], [cfg.test_path_count]
     path_rng = house_stream(cfg, group, index, STREAM_PATHS)
     text_rng = house_stream(cfg, group, index, STREAM_INSTRUCTIONS)
     sampled = sample_paths(
@@ -313,9 +328,8 @@ def write_world(world: ProceduralWorld, out_dir: str | os.PathLike[str]) -> Path
         "config_hash": cfg.config_hash(),
         "config": cfg.to_dict(),
         "splits": {
-            "train": {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == "train"]},
-            "val_seen": {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == "train"]},
-            "val_unseen": {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == "unseen"]},
+            name: {"scans": [h.scan for h, g in zip(world.houses, world.groups) if g == group]}
+            for name, group in SPLIT_GROUPS.items()
         },
         "features": {
             "file": FEATURES_FILE,
