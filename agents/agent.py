@@ -14,8 +14,9 @@ decide whether to send, and broadcast the context c(t). Agents that have finishe
 legal, or they chose STOP) keep their state frozen, so a finished agent's hidden state is its
 last real one.
 
-Training uses the same object through :meth:`CoopAgent.forward` (gradients enabled, moves
-chosen by the caller: the teacher's, a sample, or the argmax) and :meth:`CoopAgent.advance`.
+Every caller takes one policy step through :meth:`CoopAgent.decide` (forward, moves, sends) and
+then :meth:`CoopAgent.advance`: :meth:`CoopAgent.act`, the training rollout (gradients enabled,
+moves chosen by the caller: the teacher's, a sample, or the argmax) and the open-loop protocol.
 
 Records are labelled at the source: a caller hands the env's infos to :meth:`CoopAgent.observe`
 after every reset and step (``coopvln_env.closed_loop.evaluate_policy`` does), and each
@@ -32,7 +33,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -53,11 +54,9 @@ from agents.models.backbone import (
     masked_entropy,
     merge_state,
 )
+from agents.options import MESSAGE_CONTROLS  # noqa: F401  (re-exported; its home is agents.options)
 from coopvln_env.agent_ids import agent_ids, agent_index
 from coopvln_env.errors import ConfigError
-
-MESSAGE_CONTROLS = ("shuffled", "noise")
-"""Message contents that carry no information about the sender's episode (None = real)."""
 
 POOL_SIZE = 4096
 """Real messages kept for the controls (the most recent ones, over all episodes)."""
@@ -73,6 +72,27 @@ class StepResult:
     step: Tensor  # (B,) int64: step index t of each agent
     budget_left: Tensor  # (B,) float
     send_mask: Tensor  # (B, 2) bool
+
+
+@dataclass
+class Decision:
+    """One policy step up to the agent's advance: the forward pass, the moves and the sends.
+
+    Attributes:
+        result: the forward pass (logits and hidden state with their graph, when enabled).
+        moves: (B,) the moves chosen (STOP for agents that no longer act).
+        sends: (B,) the sends chosen, within budget and send mask.
+    """
+
+    result: StepResult
+    moves: Tensor
+    sends: Tensor
+
+
+MoveRule = Callable[[StepResult], Tensor]
+"""``result -> moves`` (B,) of one step (default: :meth:`CoopAgent.choose_moves`)."""
+SendRule = Callable[[StepResult, Tensor], Tensor]
+"""``(result, moves) -> sends`` (B,) in {0, 1} (default: :meth:`CoopAgent.decide_send`)."""
 
 
 @dataclass
@@ -220,18 +240,6 @@ class CoopAgent:
         """Recorded steps (empty unless ``record`` was set)."""
         return [] if self._book is None else self._book.records
 
-    def detach(self) -> None:
-        """Cut the carried state and instruction memory from the autograd graph."""
-        if self._state is not None:
-            self._state = detach_state(self._state)
-        if self._memory is not None:
-            m = self._memory
-            self._memory = InstructionMemory(m.keys.detach(), m.values.detach(), m.mask)
-
-    def clear_records(self) -> None:
-        if self._book is not None:
-            self._book.records.clear()
-
     def _allocate(self, e: int, n: int) -> None:
         self._shape = (e, n)
         self._needs_start = np.ones(e, dtype=bool)
@@ -361,6 +369,35 @@ class CoopAgent:
             return logits.argmax(dim=-1)
         return torch.multinomial(torch.softmax(logits, dim=-1), 1, generator=self.generator).squeeze(-1)
 
+    def decide(
+        self,
+        obs: Mapping[str, Any],
+        *,
+        message: Tensor | None = None,
+        choose_move: MoveRule | None = None,
+        choose_send: SendRule | None = None,
+    ) -> Decision:
+        """The one policy step every caller assembles: forward, moves, sends (then :meth:`advance`).
+
+        :meth:`act`, the training rollout (``agents.training.rollout.BatchRollout``) and the
+        open-loop protocol (``agents.evaluation.open_loop``) all decide through here and differ
+        only in how moves and sends are chosen; agents that no longer act take STOP. The caller
+        advances the agent itself (the rollout builds its losses in between, and the open loop
+        executes the gold move instead of the chosen one).
+
+        Args:
+            obs: the batched observation (E, N, ...).
+            message: replaces the observation's message contents (see :meth:`forward`).
+            choose_move: ``result -> moves`` (default: :meth:`choose_moves`).
+            choose_send: ``(result, moves) -> sends`` (default: :meth:`decide_send`).
+        """
+        result = self.forward(obs, message)
+        moves = self.choose_moves(result) if choose_move is None else choose_move(result)
+        stop = result.inputs.move_mask.shape[1] - 1
+        moves = torch.where(result.active, moves, torch.full_like(moves, stop))
+        sends = self.decide_send(result, moves) if choose_send is None else choose_send(result, moves)
+        return Decision(result, moves, sends)
+
     def decide_send(self, result: StepResult, moves: Tensor) -> Tensor:
         """(B,) sends from the gate, within budget and send mask."""
         return self.gate(self._gate_inputs(result, moves))
@@ -432,17 +469,15 @@ class CoopAgent:
         if observations and all(str(k).startswith("agent_") for k in observations):
             return self._act_parallel(observations)
         with torch.no_grad():
-            result = self.forward(observations)
-            moves = self.choose_moves(result)
-            sends = self.decide_send(result, moves)
-            self.advance(result, moves, sends)
+            step = self.decide(observations)
+            self.advance(step.result, step.moves, step.sends)
         e, n = self._shape
         actions: dict[str, Any] = {
-            "move": moves.cpu().numpy().reshape(e, n).astype(np.int64),
-            "send": sends.cpu().numpy().reshape(e, n).astype(np.int64),
+            "move": step.moves.cpu().numpy().reshape(e, n).astype(np.int64),
+            "send": step.sends.cpu().numpy().reshape(e, n).astype(np.int64),
         }
         if self.message_field:
-            actions["message"] = self.messages(result, actions["send"])
+            actions["message"] = self.messages(step.result, actions["send"])
         return actions
 
     def messages(self, result: StepResult, sends: np.ndarray) -> np.ndarray:
@@ -502,7 +537,7 @@ def gate_probability(gate: Gate, inputs: GateInputs) -> Tensor | None:
             logp, _ = gate.head(flat.hidden, flat.may_send())
         return logp[:, 1].exp()
     if isinstance(gate, RandomGate):
-        return torch.full(flat.budget_left.shape, gate.rate)
+        return gate.probability(flat)
     return None
 
 
@@ -619,11 +654,6 @@ def _as_tensor(x: Any, device: torch.device, dtype: torch.dtype) -> Tensor:
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
         return torch.from_numpy(np.asarray(x)).to(device=device, dtype=dtype, copy=True)
-
-
-def detach_state(state: RecurrentState) -> RecurrentState:
-    """The same state cut from the autograd graph (truncated backpropagation)."""
-    return state.map(lambda name, t: t.detach())
 
 
 def _scatter_state(old: RecurrentState, new: RecurrentState, rows: Tensor) -> RecurrentState:

@@ -116,16 +116,45 @@ def _mean(x: np.ndarray) -> float | None:
 
 
 # ------------------------------------------------------------------ firing patterns
+def firing_rate_by_step(send: Any, active: Any, among: Any | None = None) -> np.ndarray:
+    """The firing rate at each step index t (0-based): sends by active agents at t / agent-steps at t.
+
+    The one home of the per-step firing rate (Table 2's rates, the Gate@t of Table 4, the
+    benchmark report's Gate@t): every other place calls this.
+
+    Args:
+        send: (P, T, ...) send decisions (bool or 0/1) per episode, step and (optionally) agent.
+        active: the same shape: whether the agent was still acting at that step (a send by an
+            inactive agent is not counted).
+        among: the same shape: the agent-steps of the denominator (default ``active``; e.g. the
+            eligible ones, active with budget left).
+
+    Returns:
+        (T,) float64 rates, pooled over episodes and the trailing axes (0 where the denominator
+        is empty); pass one agent's columns for that agent's rate.
+    """
+    snd, act = np.asarray(send).astype(bool), np.asarray(active).astype(bool)
+    den = act if among is None else np.asarray(among).astype(bool)
+    if snd.shape != act.shape or den.shape != act.shape or snd.ndim < 2:
+        raise MetricsInputError(
+            f"send, active and among must share a (P, T, ...) shape, got {snd.shape}, {act.shape} "
+            f"and {den.shape}"
+        )
+    axes = (0, *range(2, snd.ndim))
+    return (snd & act).sum(axis=axes) / np.maximum(den.sum(axis=axes), 1)
+
+
 def firing_patterns(result: Mapping[str, Any], max_step: int | None = None) -> dict[str, Any]:
     """Firing statistics of one evaluation (Table 2 and the Gate@t of Table 4).
 
     Returns:
         ``sends``; ``share_steps_0_2`` / ``share_steps_3_6`` / ``share_steps_7_plus`` (shares
-        of all sends); ``rate_per_step`` (0-based t: sends / active agent-steps);
-        ``gate_at`` {"1": ..} and ``gate_at_eligible`` (1-based: sends / active, and sends /
-        eligible agent-steps); ``active_per_step``; ``firing_rate`` and
-        ``firing_rate_eligible``; ``messages_per_episode``; mean ``confidence`` / ``entropy``
-        at send and no-send (all active no-send steps; see :func:`confidence_at_send`).
+        of all sends); ``rate_per_step`` (0-based t: sends / active agent-steps,
+        :func:`firing_rate_by_step`); ``gate_at`` {"1": ..} and ``gate_at_eligible`` (1-based:
+        sends / active, and sends / eligible agent-steps); ``active_per_step``; ``firing_rate``
+        and ``firing_rate_eligible``; ``messages_per_episode``; mean ``confidence`` /
+        ``entropy`` at send and no-send (all active no-send steps; see
+        :func:`confidence_at_send`).
     """
     s = _steps(result)
     t_max = s["active"].shape[1] if max_step is None else min(s["active"].shape[1], max_step + 1)
@@ -133,13 +162,12 @@ def firing_patterns(result: Mapping[str, Any], max_step: int | None = None) -> d
     snd = s["send"][:, :t_max] & act
     total = int(snd.sum())
     per_t = snd.sum(axis=(0, 2))
-    active_t, eligible_t = act.sum(axis=(0, 2)), elig.sum(axis=(0, 2))
 
     def share(lo: int, hi: int | None) -> float:
         return float(per_t[lo : (hi + 1 if hi is not None else None)].sum() / total) if total else 0.0
 
-    rate = (per_t / np.maximum(active_t, 1)).tolist()
-    rate_eligible = (per_t / np.maximum(eligible_t, 1)).tolist()
+    rate = firing_rate_by_step(snd, act).tolist()
+    rate_eligible = firing_rate_by_step(snd, act, among=elig).tolist()
     conf, ent = s["confidence"][:, :t_max], s["entropy"][:, :t_max]
     silent = act & ~snd
     return {
@@ -150,7 +178,7 @@ def firing_patterns(result: Mapping[str, Any], max_step: int | None = None) -> d
         "rate_per_step": rate,
         "gate_at": {str(t + 1): r for t, r in enumerate(rate)},
         "gate_at_eligible": {str(t + 1): r for t, r in enumerate(rate_eligible)},
-        "active_per_step": active_t.astype(int).tolist(),
+        "active_per_step": act.sum(axis=(0, 2)).astype(int).tolist(),
         "firing_rate": float(total / max(int(act.sum()), 1)),
         "firing_rate_eligible": float(total / max(int(elig.sum()), 1)),
         "messages_per_episode": float(total / max(len(act), 1)),

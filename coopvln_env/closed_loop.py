@@ -9,6 +9,7 @@ env returns after the previous action, never from a replay of the reference path
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -134,24 +135,20 @@ def evaluate_policy(
         max_episodes: evaluate only the first ``max_episodes`` episodes (smoke tests).
         **env_options: further :class:`EnvConfig` fields (num_agents, max_steps, ...).
     """
-    opts = {
+    core, total = evaluation_core(
+        world,
+        split=split,
+        budget=budget,
+        num_envs=num_envs,
+        seed=seed,
+        max_episodes=max_episodes,
         **env_options,
-        "split": split,
-        "budget": budget,
-        "autoreset": False,
-        "episode_order": "sequential",
-    }
-    cfg = EnvConfig.from_kwargs(**opts)
-    episodes = world.episodes(split)
-    total = len(episodes) if max_episodes is None else min(max_episodes, len(episodes))
-    e = max(1, min(num_envs, total))
-    core = VectorCoopVLN(world, num_envs=e, config=cfg, seed=seed)
-    n = core.num_agents
+    )
+    episodes = core.episodes
+    e, n = core.num_envs, core.num_agents
     records: list[EpisodeRecord] = []
-    for start in range(0, total, e):
-        idx = np.arange(start, min(start + e, total))
+    for idx, padded in padded_batches(total, e):
         valid = len(idx)
-        padded = np.concatenate([idx, np.full(e - valid, idx[-1])])
         obs, info = core.reset(options={"episode_indices": padded})
         policy.reset(np.ones(e, dtype=bool))
         _tell(policy, info)
@@ -189,6 +186,42 @@ def evaluate_policy(
                 )
             )
     return _score(world, core, records, split, budget)
+
+
+def evaluation_core(
+    world: World,
+    *,
+    split: str,
+    budget: int | None,
+    num_envs: int,
+    seed: int,
+    max_episodes: int | None = None,
+    **env_options,
+) -> tuple[VectorCoopVLN, int]:
+    """The core an evaluation steps, and how many episodes of ``split`` it runs.
+
+    Episodes are started explicitly, in split order (``autoreset=False``,
+    ``episode_order="sequential"``), E = min(``num_envs``, episodes) at a time; both protocols
+    of ``agents.evaluation`` run on it through :func:`padded_batches`.
+    """
+    cfg = EnvConfig.from_kwargs(
+        **env_options, split=split, budget=budget, autoreset=False, episode_order="sequential"
+    )
+    available = len(world.episodes(split))
+    total = available if max_episodes is None else min(max_episodes, available)
+    core = VectorCoopVLN(world, num_envs=max(1, min(num_envs, total)), config=cfg, seed=seed)
+    return core, total
+
+
+def padded_batches(total: int, num_envs: int) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """``(indices, padded)`` of each batch of the first ``total`` episodes, E = ``num_envs`` at a time.
+
+    ``padded`` (E,) is what the core resets to: the last, short batch repeats its last episode in
+    the spare envs, whose results the caller drops (only ``indices`` are real).
+    """
+    for start in range(0, total, num_envs):
+        idx = np.arange(start, min(start + num_envs, total))
+        yield idx, np.concatenate([idx, np.full(num_envs - len(idx), idx[-1])])
 
 
 def _tell(policy: BatchedPolicy, info: dict[str, np.ndarray]) -> None:

@@ -61,7 +61,6 @@ __all__ = [
     "read_submission",
     "score_submission",
     "score_submission_by_episode",
-    "send_rate_by_step",
     "sdtw",
     "spl",
     "success",
@@ -460,26 +459,6 @@ def communication_by_agent(
         "per_episode": {a: messages_per_episode(tx[:, i]) for i, a in enumerate(agents)},
         "per_step": {a: messages_per_step(tx[:, i], st[:, i]) for i, a in enumerate(agents)},
     }
-
-
-def send_rate_by_step(sends: np.ndarray, active: np.ndarray) -> np.ndarray:
-    """Firing rate at each step index t: sends by active agents at t / active agent-steps at t.
-
-    Args:
-        sends: (P, T, ...) send decisions (bool or 0/1) per episode, step and (optionally) agent.
-        active: the same shape: whether the agent was still acting at that step.
-
-    Returns:
-        (T,) float64 rates, pooled over episodes and the trailing axes (0 where no agent acted);
-        pass one agent's columns for that agent's rate.
-    """
-    snd, act = np.asarray(sends).astype(bool), np.asarray(active).astype(bool)
-    if snd.shape != act.shape or snd.ndim < 2:
-        raise MetricsInputError(
-            f"sends and active must share a (P, T, ...) shape, got {snd.shape} and {act.shape}"
-        )
-    axes = (0, *range(2, snd.ndim))
-    return (snd & act).sum(axis=axes) / np.maximum(act.sum(axis=axes), 1)
 
 
 # --------------------------------------------------------------------------------------------

@@ -12,11 +12,13 @@ from scipy import stats as sps
 
 from agents import analysis
 from agents.agent import CoopAgent, MessageControl
-from agents.evaluation import _open_loop_batch, _open_loop_summary, evaluate_run, step_table
+from agents.evaluation import evaluate_run, step_table
+from agents.evaluation.matching import match_rates
+from agents.evaluation.open_loop import open_loop_batch, open_loop_summary
 from agents.gating import make_gate
 from agents.gating.base import Gate
 from agents.gating.heuristics import NoneGate
-from coopvln_env.errors import ConfigError
+from coopvln_env.errors import ConfigError, MetricsInputError
 from tests.helpers import TINY_MSG_DIM, tiny_backbone
 
 SPLIT = "val_unseen"
@@ -45,10 +47,17 @@ def assert_no_comm_alignment_is_zero(none_a: dict, none_b: dict) -> None:
 
 # ------------------------------------------------------------------ Delta(none) = 0
 def test_delta_of_none_is_exactly_zero_against_an_independent_run(evaluate) -> None:
-    first, second = evaluate("none"), evaluate("none")
-    assert first is not second and first["steps"] is not second["steps"]
-    assert_no_comm_alignment_is_zero(first, second)
-    json.dumps(first, allow_nan=False)  # strict JSON: NaN is written as None
+    """``none`` against another gate whose every send the budget forbids (``always`` at B = 0).
+
+    The two runs share nothing but the weights: if a forbidden send still reached the partner,
+    or anything else than messages differed between the runs, h(t) and so Delta would move.
+    """
+    none, silenced = evaluate("none"), evaluate("always", budget=0)
+    assert silenced["policy"] == "always" and silenced["budget"] == 0
+    assert_no_comm_alignment_is_zero(none, silenced)
+    assert silenced["steps"]["cosine"] == none["steps"]["cosine"]
+    assert silenced["per_episode"] == none["per_episode"]
+    json.dumps(none, allow_nan=False)  # strict JSON: NaN is written as None
 
 
 def test_a_none_gate_that_sends_is_detected(evaluate, monkeypatch) -> None:
@@ -193,8 +202,8 @@ def open_loop_on_the_corridor(world, wrong=(), gate=None):
     agent = ScriptedAgent(
         tiny_backbone(world), gate or make_gate("always"), core=core, wrong=wrong, record="summary"
     )
-    tally = _open_loop_batch(world, core, agent, np.array([0]))
-    return tally, _open_loop_summary(tally, agent, list(core.agents), 1, "val_unseen", 10)
+    tally = open_loop_batch(world, core, agent, np.array([0]))
+    return tally, open_loop_summary(tally, agent, list(core.agents), 1, "val_unseen", 10)
 
 
 def test_open_loop_scores_chosen_moves_against_the_gold_path(corridor_world) -> None:
@@ -232,6 +241,73 @@ def test_open_loop_through_evaluate_run(evaluate) -> None:
     assert np.array_equal(s["send"][..., 0][both], s["send"][..., 1][both])
     with pytest.raises(ConfigError):
         evaluate("stop", protocol="open-loop")
+
+
+# ------------------------------------------------------------------ fair baselines
+def test_random_is_matched_per_agent_on_the_evaluated_split(tiny_world, tiny_run) -> None:
+    """Each agent of ``random`` sends the learned gate's messages per episode, on this split."""
+    for split, budget in (("train", 2), ("train", None), (SPLIT, 1)):
+        learned = evaluate_run(tiny_world, tiny_run, "learned", budget, split, num_envs=4)
+        rand = evaluate_run(tiny_world, tiny_run, "random", budget, split, num_envs=4)
+        target = learned["messages"]["per_episode"]
+        got = rand["messages"]["per_episode"]
+        assert rand["matching"]["target_messages_per_episode"] == {a: target[a] for a in rand["agents"]}
+        assert rand["matching"]["messages_per_episode"] == {a: got[a] for a in rand["agents"]}
+        for a in rand["agents"]:
+            # Within 10%, or within one message over the split where 10% is below one message.
+            slack = max(0.10 * target[a], 1.0 / rand["episodes"] + 1e-9)
+            assert abs(got[a] - target[a]) <= slack, (split, budget, a, got, target, rand["matching"])
+        rates = rand["matching"]["rate"]
+        assert np.isclose(
+            np.nanmean(np.array(rand["steps"]["gate_probability"], dtype=float)[..., 0]), rates["agent_0"]
+        )
+        team = evaluate_run(tiny_world, tiny_run, "random@team", budget, split, num_envs=4)
+        assert "matching" not in team  # the paper's one rate, from gate_stats.json
+
+
+def test_matching_iterates_to_the_targets_of_a_coupled_system() -> None:
+    """match_rates on a known, non-linear, coupled response: saturating, each agent's partner matters."""
+
+    def realised(rates: tuple[float, ...]) -> np.ndarray:
+        r = np.array(rates)
+        return 3.0 * (1.0 - np.exp(-4.0 * r)) * (1.0 + 0.2 * r[::-1])  # budget-like saturation
+
+    calls = []
+
+    def measure(rates):
+        calls.append(rates)
+        return {"rates": rates}, realised(rates)
+
+    target = np.array([0.4, 2.5])
+    m = match_rates(measure, target, start=np.array([0.05, 0.05]), episodes=1000)
+    assert np.allclose(m.realised, target, rtol=0.05) and m.rounds == len(calls) <= 8
+    assert m.result == {"rates": m.rates} and m.history[-1][0] == m.rates
+    # A zero target is met exactly at rate 0; an unreachable one stops at rate 1, saturated.
+    m = match_rates(measure, np.array([0.0, 10.0]), start=np.array([0.3, 0.3]), episodes=1000)
+    assert m.rates[0] == 0.0 and m.rates[1] == 1.0 and m.rounds < 8
+
+
+def test_guide_only_sends_from_the_leader_only(tiny_world) -> None:
+    """Under ``leader`` only agent_0 is informed: guide-only is ``always`` for it, silence for agent_1."""
+    from coopvln_env.closed_loop import evaluate_policy
+
+    agent = CoopAgent(
+        tiny_backbone(tiny_world), make_gate("guide-only", instruction_access="leader", num_agents=2)
+    )
+    res = evaluate_policy(
+        tiny_world,
+        agent,
+        split=SPLIT,
+        budget=2,
+        num_envs=4,
+        msg_dim=MSG,
+        max_steps=6,
+        instruction_access="leader",
+    )
+    sent = np.array([[len(s) for s in r.sent_steps] for r in res.records])
+    steps = np.array([r.steps for r in res.records])
+    assert not sent[:, 1].any()
+    assert np.array_equal(sent[:, 0], np.minimum(steps[:, 0], 2))  # at every step until B = 2 is spent
 
 
 # ------------------------------------------------------------------ analyses by hand
@@ -276,6 +352,22 @@ def test_firing_patterns_by_hand() -> None:
     assert fp["confidence_no_send"] == pytest.approx(
         (0.5 + 0.4 + 0.6 + 0.3 + 0.2 + 0.7 + 0.5 + 0.1 + 0.5) / 9
     )
+
+
+def test_firing_rate_by_step_by_hand() -> None:
+    """The one per-step firing rate: sends by active agents / active (or eligible) agent-steps."""
+    send = np.array([[[1, 0], [1, 1]], [[0, 0], [1, 0]]], dtype=bool)  # (P=2, T=2, N=2)
+    active = np.array([[[1, 1], [1, 0]], [[1, 1], [0, 0]]], dtype=bool)
+    assert analysis.firing_rate_by_step(send, active).tolist() == [1 / 4, 1.0]  # inactive sends not counted
+    assert analysis.firing_rate_by_step(send[..., 1], active[..., 1]).tolist() == [0.0, 0.0]
+    eligible = active.copy()
+    eligible[0, 0, 1] = False  # agent_1 of episode 0 had no budget left at t = 0
+    assert analysis.firing_rate_by_step(send, active, among=eligible).tolist() == [1 / 3, 1.0]
+    with pytest.raises(MetricsInputError, match="share"):
+        analysis.firing_rate_by_step(send, active[:, :1])
+    fp = analysis.firing_patterns({"steps": hand_steps()})
+    s = analysis.load_steps(hand_steps())
+    assert fp["rate_per_step"] == analysis.firing_rate_by_step(s["send"], s["active"]).tolist()
 
 
 def test_confidence_at_send_against_eligible_steps_by_hand() -> None:

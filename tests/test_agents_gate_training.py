@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from agents.training.gate_training import classification_metrics, split_by_group, train_gate
@@ -33,8 +34,11 @@ def test_gate_learns_separable_labels() -> None:
     assert val["balanced_accuracy"] > 0.85 > val["chance_balanced_accuracy"]
     assert report.pos_weight > 3  # class balance: many more negatives
     assert 0.05 < val["firing_rate"] < 0.4
-    # Without class balancing, a trivial "never send" would score the chance accuracy.
-    assert val["chance_accuracy"] == max(val["positive_rate"], 1 - val["positive_rate"])
+    # A trivial "never send" scores the chance accuracy and a balanced accuracy of one half.
+    y = (labels > 0.5).astype(np.float64)
+    never = classification_metrics(np.zeros(len(y)), y, tau=0.4)
+    assert never["accuracy"] == pytest.approx(never["chance_accuracy"]) and never["balanced_accuracy"] == 0.5
+    assert val["balanced_accuracy"] > never["balanced_accuracy"]
 
 
 def test_gate_training_is_seeded() -> None:

@@ -15,11 +15,13 @@ from agents.gating import (
     EntropyGate,
     GateInputs,
     GateMLP,
+    GuideOnlyGate,
     LateGate,
     RandomGate,
     ReinforceGate,
     TalkHead,
     discounted_returns,
+    guide_agents,
     make_gate,
     reinforce_loss,
 )
@@ -115,6 +117,51 @@ def test_random_gate_rate_and_seed() -> None:
         RandomGate(1.5)
     with pytest.raises(ValueError, match="rate"):
         make_gate("random")
+
+
+def test_random_gate_per_agent_rates() -> None:
+    """One rate per agent: agent k of every env fires at rate[k] (rows are agent-minor)."""
+    rng = np.random.default_rng(2)
+    e, n = 500, 3
+    inp = random_inputs(rng, (e, n), np.ones((e, n), bool), 0)
+    inp.active = np.ones((e, n), bool)
+    gate = RandomGate((0.0, 0.25, 1.0), seed=3)
+    send = np.stack([gate(inp).numpy() for _ in range(4)])  # (4, E, N)
+    assert not send[..., 0].any() and send[..., 2].all()
+    assert abs(send[..., 1].mean() - 0.25) < 0.03
+    flat = inp.flat()  # the flat form CoopAgent hands a gate: B = E*N
+    assert gate(flat).reshape(e, n)[:, 0].sum() == 0
+    assert gate.probability(flat).reshape(e, n)[0].tolist() == [0.0, 0.25, 1.0]
+    assert RandomGate(0.25).probability(flat).unique().tolist() == [0.25]
+    assert gate.spec()["rate"] == [0.0, 0.25, 1.0]
+    with pytest.raises(ValueError, match="one per agent"):
+        RandomGate((0.5, 1.5))
+    assert make_gate("random@team", rate=0.3).rate == 0.3  # the same gate, the team's one rate
+
+
+def test_guide_agents_follow_the_variant() -> None:
+    assert guide_agents("all", 3) == (0, 1, 2)  # every agent informed: guide-only is always
+    assert guide_agents("leader", 3) == (0,)
+    assert guide_agents("split", 2) == (1,)  # the goal sentences (docs/variants.md)
+    assert guide_agents("none", 2) == ()
+    with pytest.raises(ValueError, match="instruction_access"):
+        guide_agents("some", 2)
+
+
+@pytest.mark.parametrize("access", ["all", "leader", "split", "none"])
+def test_guide_only_sends_from_the_guides_only(access: str) -> None:
+    rng = np.random.default_rng(4)
+    e, n = 6, 2
+    send_bit = rng.random((e, n)) < 0.7
+    inp = random_inputs(rng, (e, n), send_bit, 0)
+    gate = make_gate("guide-only", instruction_access=access, num_agents=n)
+    assert isinstance(gate, GuideOnlyGate)
+    send = gate(inp).numpy().astype(bool)
+    guide = np.zeros(n, bool)
+    guide[list(guide_agents(access, n))] = True
+    # Guides send exactly where they may (``always`` for them), the others never.
+    assert np.array_equal(send, send_bit & inp.active & guide[None, :])
+    assert np.array_equal(gate(inp.flat()).numpy().reshape(e, n).astype(bool), send)
 
 
 def test_entropy_gate_fires_at_high_entropy_after_calibration() -> None:

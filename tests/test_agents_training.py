@@ -24,7 +24,7 @@ from agents.training.rollout import episode_batch
 from coopvln_env.errors import ConfigError
 from tests.helpers import tiny_train_config
 
-POLICIES = ("none", "learned", "random", "entropy", "always", "late")
+POLICIES = ("none", "learned", "random", "entropy", "always", "late")  # every gate of a learned run
 METRICS = {"TL", "NE", "SR", "OSR", "SPL", "nDTW", "SDTW", "CLS"}
 
 
@@ -59,16 +59,22 @@ def test_phase2_trains_the_gate_and_reports_it(tiny_run) -> None:
     assert gate["train_loss"] == [r["gate_train_loss"] for r in losses]
 
 
-def test_phase3_checkpoint_and_calibration(tiny_run) -> None:
+def test_phase3_checkpoint_and_calibration(tiny_run, tiny_world) -> None:
     ckpt = load_checkpoint(tiny_run / "checkpoints" / "phase3.pt", tiny_train_config())
     assert set(ckpt["versions"]) == {"coopvln", "torch", "numpy"} and ckpt["seed"] == 0
     assert ckpt["config"] == tiny_train_config().to_dict()
     records = read_metrics(tiny_run / "metrics.jsonl")
     assert {r["phase"] for r in records} >= {1, 2, 3, "calibration"}
     stats = json.loads((tiny_run / "gate_stats.json").read_text())
-    # The calibrated rate is the learned gate's share of sends over the steps it could send at.
-    assert stats["eligible_steps"] > 0 and "entropy_threshold" in stats
-    assert stats["rate"] == pytest.approx(stats["sends"] / stats["eligible_steps"])
+    # The calibrated rate is the learned gate's share of sends over the steps it could send at,
+    # measured on train episodes: an evaluation of the learned gate on train at the run's budget
+    # fires at about that share (other episodes, so within sampling error).
+    assert 0 < stats["sends"] <= stats["eligible_steps"] and "entropy_threshold" in stats
+    budget = tiny_train_config().budget
+    res = evaluate_run(tiny_world, tiny_run, "learned", budget, "train", num_envs=8, include_steps=True)
+    assert res["gate"]["sends"] > 0
+    measured = res["gate"]["firing_rate_eligible"]
+    assert abs(measured - stats["rate"]) < 0.15, (measured, stats["rate"])
     assert json.loads((tiny_run / "summary.json").read_text())["calibration"]["rate"] == stats["rate"]
 
 
@@ -85,7 +91,12 @@ def test_every_policy_evaluates_within_the_budget(tiny_run, tiny_world) -> None:
     assert results["none"]["gate"]["sends"] == 0
     assert results["always"]["gate"]["share_steps_0_2"] == 1.0  # budget 1, sent at step 0
     table = alignment_table(results)
-    assert table["none"]["total"] == 0.0
+    # Messages are the only coupling of the two GRUs: with nothing sent (budget 0) the hidden
+    # states are exactly those of `none`, and one message per agent moves them.
+    silent = evaluate_run(tiny_world, tiny_run, "always", 0, "val_unseen", num_envs=4, include_steps=True)
+    assert silent["gate"]["sends"] == 0
+    assert alignment_table({"none": results["none"], "always": silent})["always"]["total"] == 0.0
+    assert table["always"]["total"] != 0.0
     assert firing_patterns(results["always"])["sends"] == results["always"]["gate"]["sends"]
 
 

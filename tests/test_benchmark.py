@@ -496,6 +496,23 @@ def test_ray_gives_the_same_rows_as_one_worker(reference, tmp_path):
 
 
 @pytest.mark.slow
+def test_two_workers_train_and_evaluate_exactly_what_one_does(reference, tmp_path):
+    """Results do not depend on the machine: one torch thread per job, parallelism from workers,
+    so ``--workers 2`` (training included) writes the same ``results.csv`` as ``--workers 1``."""
+    import os
+
+    from agents.benchmark import Execution, run_benchmark
+
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("two workers need two cores (workers x threads may not exceed the cores)")
+    ref_root, _ = reference
+    root = tmp_path / "bench"
+    out = run_benchmark(_spec(), root, Execution(workers=2), plots=False)
+    assert out["counts"]["runs_trained"] > 1  # the runs were trained here, two at a time
+    assert (root / "results.csv").read_bytes() == (ref_root / "results.csv").read_bytes()
+
+
+@pytest.mark.slow
 def test_reproduce_quick_cli(tmp_path):
     """The CI smoke test: the public command end to end, as a user runs it."""
     out = tmp_path / "rep"

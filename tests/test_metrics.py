@@ -31,7 +31,6 @@ from coopvln_env.metrics import (
     score_submission,
     score_submission_by_episode,
     sdtw,
-    send_rate_by_step,
     spl,
     success,
     trajectory_length,
@@ -209,8 +208,8 @@ def test_communication_metrics() -> None:
         messages_per_episode([])
 
 
-def test_communication_by_agent_and_send_rate_by_step() -> None:
-    """The per-agent block closed-loop evaluation reports, and the per-step firing rate."""
+def test_communication_by_agent() -> None:
+    """The per-agent block closed-loop evaluation reports."""
     sent = np.array([[3, 0], [1, 2]])
     steps = np.array([[6, 4], [5, 5]])
     assert communication_by_agent(sent, steps, ["agent_0", "agent_1"]) == {
@@ -220,12 +219,6 @@ def test_communication_by_agent_and_send_rate_by_step() -> None:
     }
     with pytest.raises(MetricsInputError, match="episodes, 3"):
         communication_by_agent(sent, steps, ["agent_0", "agent_1", "agent_2"])
-    send = np.array([[[1, 0], [1, 1]], [[0, 0], [1, 0]]], dtype=bool)  # (P=2, T=2, N=2)
-    active = np.array([[[1, 1], [1, 0]], [[1, 1], [0, 0]]], dtype=bool)
-    assert send_rate_by_step(send, active).tolist() == [1 / 4, 1.0]  # an inactive agent's send is not counted
-    assert send_rate_by_step(send[..., 1], active[..., 1]).tolist() == [0.0, 0.0]
-    with pytest.raises(MetricsInputError, match="share"):
-        send_rate_by_step(send, active[:, :1])
 
 
 # --------------------------------------------------------------------------------------------

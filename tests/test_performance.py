@@ -133,7 +133,8 @@ def test_observation_is_valid_until_the_next_step(tiny_world) -> None:
     obs1, *_ = core.step(act)
     assert obs1["candidates"] is kept  # the same array, now holding step 1
     assert np.array_equal(kept, obs1["candidates"])
-    assert not np.array_equal(snapshot, kept) or np.array_equal(snapshot, obs1["candidates"])
+    # The step changed what the reused array holds (else this test could not see the reuse).
+    assert not np.array_equal(snapshot, kept), "step 1 left every candidate row as at reset"
     # The ParallelEnv hands out fresh arrays: PettingZoo callers own their observations.
     from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
 

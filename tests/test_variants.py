@@ -396,7 +396,12 @@ def test_partner_heading_uniform_is_a_fixed_horizontal_draw(unseen_world):
     draws = [uniform_start_view(dataclasses.replace(ep, instr_id=f"x_{i}"), 1) - 12 for i in range(1200)]
     counts = np.bincount(draws, minlength=12)
     assert counts.min() > 60 and counts.max() < 140  # uniform over the 12 headings (expected 100)
-    assert uniform_start_view(ep, 1) == uniform_start_view(ep, 1)
+    # Keyed by (instruction id, agent) alone: the same episode in another world object or another
+    # position of the split faces the same way, and agents 1 and 2 of one episode draw apart.
+    moved = dataclasses.replace(ep, path=ep.path, split="train")
+    assert uniform_start_view(moved, 1) == uniform_start_view(ep, 1)
+    views = {uniform_start_view(dataclasses.replace(ep, instr_id=f"y_{i}"), k) for i in range(40) for k in (1, 2)}
+    assert len(views) > 6  # not a constant
     with pytest.raises(ConfigError, match="partner_heading"):
         EnvConfig(partner_heading="north")
 

@@ -1,4 +1,4 @@
-"""Communication gates: learned (hindsight), random, entropy, always, none, late, reinforce.
+"""Communication gates: learned (hindsight), random, entropy, always, none, late, reinforce, guide-only.
 
 All gates share :class:`Gate` (``gate(GateInputs) -> send``), work on any leading batch shape
 ((E, N) for the vectorized core, (N,) for one env) and never send beyond the budget or the
@@ -9,7 +9,15 @@ send mask. :func:`make_gate` builds one by name from the registry (:mod:`agents.
 from __future__ import annotations
 
 from agents.gating.base import Gate, GateInputs, enforce_budget
-from agents.gating.heuristics import AlwaysGate, EntropyGate, LateGate, NoneGate, RandomGate
+from agents.gating.heuristics import (
+    AlwaysGate,
+    EntropyGate,
+    GuideOnlyGate,
+    LateGate,
+    NoneGate,
+    RandomGate,
+    guide_agents,
+)
 from agents.gating.learned import DEFAULT_TAU, GateMLP, LearnedGate
 from agents.gating.registry import GATE_BUILDERS, GateContext, gate_names, make_gate, register_gate
 from agents.gating.reinforce import ReinforceGate, TalkHead, discounted_returns, reinforce_loss
@@ -28,6 +36,7 @@ __all__ = [
     "Gate",
     "GateInputs",
     "GateMLP",
+    "GuideOnlyGate",
     "LateGate",
     "LearnedGate",
     "NoneGate",
@@ -37,6 +46,7 @@ __all__ = [
     "discounted_returns",
     "enforce_budget",
     "gate_names",
+    "guide_agents",
     "make_gate",
     "register_gate",
     "reinforce_loss",

@@ -1,4 +1,4 @@
-"""The baseline gates of the paper's comparison: none, always, random, entropy, late.
+"""The baseline gates of the paper's comparison (none, always, random, entropy, late) and guide-only.
 
 Each obeys the budget and the send mask through :class:`agents.gating.base.Gate`; what
 differs is *when* they would like to send.
@@ -7,6 +7,7 @@ differs is *when* they would like to send.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -39,33 +40,98 @@ class RandomGate(Gate):
     """Fire with probability ``rate`` at each step the budget allows, independently.
 
     This places the sends at uniformly random steps. With ``rate`` set to the learned gate's
-    measured firing rate (sends per step at which a send was possible) it is the paper's
-    "random (matched rate)" baseline. Draws come from its own seeded generator only.
+    measured firing rate it is the paper's "random (matched rate)" baseline: one rate for the
+    team (``random@team``: the rate per eligible step on training episodes), or one rate per
+    agent (``random``: each agent's rate chosen so that it sends as many messages per episode as
+    the learned gate's agent does on the evaluated split, ``agents.evaluation.matching``). Draws
+    come from its own seeded generator only.
 
     Args:
-        rate: firing probability per eligible step, in [0, 1].
-        seed: seed of the gate's generator (re-seeded by :meth:`reseed`).
+        rate: firing probability per eligible step in [0, 1], or one per agent (agent k's is
+            ``rate[k]``; the flat batch is agent-minor, B = E*N, as everywhere).
+        seed: seed of the gate's generator.
     """
 
     name = "random"
 
-    def __init__(self, rate: float, seed: int = 0):
-        if not 0.0 <= rate <= 1.0:
-            raise ConfigError(f"RandomGate rate must be in [0, 1], got {rate}")
-        self.rate = float(rate)
+    def __init__(self, rate: float | Sequence[float], seed: int = 0):
+        rates = (float(rate),) if isinstance(rate, (int, float)) else tuple(float(r) for r in rate)
+        if not rates or not all(0.0 <= r <= 1.0 for r in rates):
+            raise ConfigError(f"RandomGate rate must be in [0, 1] (one, or one per agent), got {rate}")
+        self.rate: float | tuple[float, ...] = rates[0] if isinstance(rate, (int, float)) else rates
         self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
 
-    def reseed(self, seed: int) -> None:
-        self.seed = seed
-        self.generator.manual_seed(seed)
+    def probability(self, x: GateInputs) -> Tensor:
+        """(B,) the firing probability of each agent-step of a flat input."""
+        if isinstance(self.rate, float):
+            return torch.full(x.budget_left.shape, self.rate)
+        return torch.tensor(self.rate)[agent_of(x, len(self.rate))]
 
     def _decide(self, x: GateInputs) -> Tensor:
         u = torch.rand(x.step.shape, generator=self.generator)
-        return (u < self.rate).long()
+        if isinstance(self.rate, float):
+            return (u < self.rate).long()
+        return (u < self.probability(x)).long()
 
     def spec(self) -> dict[str, Any]:
-        return {"kind": self.name, "rate": self.rate, "seed": self.seed}
+        rate = self.rate if isinstance(self.rate, float) else list(self.rate)
+        return {"kind": self.name, "rate": rate, "seed": self.seed}
+
+
+def agent_of(x: GateInputs, num_agents: int) -> Tensor:
+    """(B,) the agent index of each row of a flat input (rows are agent-minor: b = env * N + k)."""
+    return torch.arange(x.step.shape[0], device=x.step.device) % num_agents
+
+
+def guide_agents(instruction_access: str, num_agents: int) -> tuple[int, ...]:
+    """The agents that hold what their partners lack under ``instruction_access`` (docs/variants.md).
+
+    ``"all"`` (the paper): every agent hears the whole instruction, so every agent is a guide;
+    ``"leader"``: agent_0, the only one that hears it; ``"split"``: agent N-1, which hears the last
+    sentences, those that name the goal where all stop (agent_0 is the one that must be guided
+    there); ``"none"``: nobody knows anything to tell.
+    """
+    if instruction_access == "all":
+        return tuple(range(num_agents))
+    if instruction_access == "leader":
+        return (0,)
+    if instruction_access == "split":
+        return (num_agents - 1,)
+    if instruction_access == "none":
+        return ()
+    raise ConfigError(
+        f"instruction_access={instruction_access!r}: must be 'all', 'leader', 'split' or 'none'"
+    )
+
+
+class GuideOnlyGate(Gate):
+    """The guides send at every step their budget allows (``always``), the other agents never.
+
+    It tells *who* from *when*: a learned gate that wins by making the guide talk is no better
+    than this one. Under ``instruction_access="all"`` every agent is a guide, so it is
+    ``always``; under ``"none"`` nobody is, so it is ``none`` (see :func:`guide_agents`).
+
+    Args:
+        guides: the agent indices that send.
+        num_agents: N (rows of the flat batch are agent-minor).
+    """
+
+    name = "guide-only"
+
+    def __init__(self, guides: Sequence[int], num_agents: int):
+        if any(not 0 <= g < num_agents for g in guides):
+            raise ConfigError(f"guide-only: guides {tuple(guides)} must be agent indices below {num_agents}")
+        self.guides = tuple(int(g) for g in guides)
+        self.num_agents = int(num_agents)
+
+    def _decide(self, x: GateInputs) -> Tensor:
+        guide = torch.zeros(self.num_agents, dtype=torch.long)
+        guide[list(self.guides)] = 1
+        return guide[agent_of(x, self.num_agents).cpu()]
+
+    def spec(self) -> dict[str, Any]:
+        return {"kind": self.name, "guides": list(self.guides), "num_agents": self.num_agents}
 
 
 class EntropyGate(Gate):

@@ -18,7 +18,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from agents.gating.base import Gate
-from agents.gating.heuristics import AlwaysGate, EntropyGate, LateGate, NoneGate, RandomGate
+from agents.gating.heuristics import (
+    AlwaysGate,
+    EntropyGate,
+    GuideOnlyGate,
+    LateGate,
+    NoneGate,
+    RandomGate,
+    guide_agents,
+)
 from agents.gating.learned import DEFAULT_TAU, GateMLP, LearnedGate
 from agents.gating.reinforce import ReinforceGate, TalkHead
 from coopvln_env.config_fields import check_known_keys
@@ -35,9 +43,12 @@ class GateContext:
         budget: B per agent and episode (None = unlimited).
         max_steps: the environment's step cap.
         stop_index: the STOP move index K.
+        num_agents: N, agents per episode.
+        instruction_access: the env variant (who observes the instruction), for ``guide-only``.
         seed: seed of a gate's own generator.
         hidden_dim: width of h(t), for a fresh (untrained) learned or REINFORCE gate.
-        rate: a firing rate, e.g. the learned gate's calibrated rate (matched-rate random gate).
+        rate: a firing rate, or one per agent: the random gates' (``random``: per agent, matched
+            on the evaluated split; ``random@team``: the run's calibrated team rate on train).
         threshold: an entropy threshold in nats (the entropy gate; its calibrated value in a run).
         tau: the learned gate's decision threshold.
         mlp: a trained hindsight GateMLP (``learned``).
@@ -48,9 +59,11 @@ class GateContext:
     budget: int | None = None
     max_steps: int = 15
     stop_index: int = 15
+    num_agents: int = 2
+    instruction_access: str = "all"
     seed: int = 0
     hidden_dim: int | None = None
-    rate: float | None = None
+    rate: float | tuple[float, ...] | None = None
     threshold: float | None = None
     tau: float = DEFAULT_TAU
     mlp: GateMLP | None = None
@@ -105,7 +118,7 @@ def _learned(ctx: GateContext) -> Gate:
 @register_gate("random")
 def _random(ctx: GateContext) -> Gate:
     if ctx.rate is None:
-        raise ConfigError("the random gate needs its firing rate (rate=...)")
+        raise ConfigError("the random gate needs its firing rate (rate=..., one or one per agent)")
     return RandomGate(ctx.rate, seed=ctx.seed)
 
 
@@ -135,3 +148,17 @@ def _reinforce(ctx: GateContext) -> Gate:
         raise ConfigError("the reinforce gate needs a trained head or, for a fresh one, hidden_dim")
     head = ctx.head if ctx.head is not None else TalkHead(ctx.hidden_dim)
     return ReinforceGate(head, greedy=ctx.greedy, seed=ctx.seed)
+
+
+# Fair baselines (beside the paper's): who sends, and the team-matched random gate.
+@register_gate("random@team")
+def _random_team(ctx: GateContext) -> Gate:
+    """The same gate; evaluation gives it the run's one team rate, calibrated on train."""
+    if ctx.rate is None:
+        raise ConfigError("the random@team gate needs its firing rate (rate=...)")
+    return RandomGate(ctx.rate, seed=ctx.seed)
+
+
+@register_gate("guide-only")
+def _guide_only(ctx: GateContext) -> Gate:
+    return GuideOnlyGate(guide_agents(ctx.instruction_access, ctx.num_agents), ctx.num_agents)

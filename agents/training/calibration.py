@@ -1,8 +1,10 @@
 """Closed-loop measurements of a run: end-of-phase validation SR and the gate's calibration.
 
 The calibration pass measures the trained gate's firing rate in closed loop on training
-episodes (the rate the matched-rate random gate uses at evaluation) and sets the entropy
-gate's threshold so that it fires at that rate; both go to ``gate_stats.json``.
+episodes, pooled over the team (the rate of the ``random@team`` gate at evaluation), and sets
+the entropy gate's threshold so that it fires at that rate; both go to ``gate_stats.json``.
+The default ``random`` gate is matched per agent on the evaluated split instead, at evaluation
+time (``agents.evaluation.matching``).
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def step_entropy(logits: torch.Tensor) -> torch.Tensor:
 
 
 def calibrate(run: Run) -> dict[str, Any]:
-    """Closed-loop firing rate of the trained gate; entropy threshold at that rate."""
+    """Closed-loop firing rate of the trained gate on train, for the team; entropy threshold at it."""
     cfg = run.config
     stats: dict[str, Any] = {"budget": cfg.budget, "tau": cfg.tau, "gate_kind": cfg.gate_kind}
     core = run.core("train", cfg.budget)
