@@ -168,7 +168,8 @@ def register(sub) -> None:
         "--policy",
         default="stop",
         help="without --run: stop | random-walk (never move / uniform random walk); with --run a gate: "
-        "learned | random | entropy | always | none | late | reinforce, or 'all' for a table of every gate",
+        "learned | random | random@team | guide-only | entropy | always | none | late | reinforce, or 'all' "
+        "for a table of every gate",
     )
     ev.add_argument(
         "--run",
