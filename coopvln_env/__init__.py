@@ -1,6 +1,9 @@
 """coopvln_env: bandwidth-constrained cooperative VLN on the Matterport3D navigation graph.
 
-The package never imports torch. Typical use::
+Importing the package, the env or the numpy core never imports torch; three parts import it on
+request: the device-resident core (``coopvln_env.core.torch_core``, when imported), the trainer
+adapters (``coopvln_env.integrations``, inside the functions that build torch modules) and
+``coopvln bench env --device``. Typical use::
 
     import coopvln_env
     env = coopvln_env.parallel_env()            # embedded procedural world, 2 agents, budget 3

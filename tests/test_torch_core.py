@@ -184,6 +184,44 @@ def test_tensors_stay_valid_after_later_steps(tiny_world) -> None:
         assert torch.equal(v, kept[k]), k
 
 
+def test_infos_of_both_cores_follow_info_fields(tiny_world) -> None:
+    from coopvln_env.core.vector_env import INFO_FIELDS
+
+    cfg = EnvConfig(split="train", msg_dim=8)
+    shapes = {"agent": (3, cfg.num_agents), "env": (3,)}
+    ref = VectorCoopVLN(tiny_world, num_envs=3, config=cfg, seed=0)
+    dev = TorchVectorCoopVLN(tiny_world, num_envs=3, config=cfg, seed=0)
+    infos = [ref.reset(seed=0)[1], dev.reset(seed=0)[1]]
+    actions = {"move": np.zeros((3, 2), np.int64), "send": np.ones((3, 2), np.int64)}
+    actions["message"] = np.zeros((3, 2, 8), np.float32)
+    infos += [ref.step(actions)[4], dev.step(actions)[4]]
+    for info in infos:
+        assert list(info) == [f.name for f in INFO_FIELDS]
+        for f in INFO_FIELDS:
+            value = info[f.name]
+            got = str(value.dtype).removeprefix("torch.")
+            assert (got, tuple(value.shape)) == (f.dtype, shapes[f.per]), f.name
+
+
+def test_the_device_cores_infos_are_copies_of_its_state(tiny_world) -> None:
+    """Writing an info of the torch core changes nothing (the numpy core's are read-only)."""
+    cfg = EnvConfig(split="train", msg_dim=8, autoreset=False)
+    ref = VectorCoopVLN(tiny_world, num_envs=4, config=cfg, seed=0)
+    dev = TorchVectorCoopVLN(tiny_world, num_envs=4, config=cfg, seed=0)
+    obs_n, info_n = ref.reset(seed=1)
+    _, info_t = dev.reset(seed=1)
+    assert not any(v.flags.writeable for v in info_n.values())
+    rng = np.random.default_rng(0)
+    for t in range(6):
+        for value in info_t.values():
+            value.logical_not_() if value.dtype == torch.bool else value.add_(1)
+        actions = random_actions(rng, obs_n, ref, 0.5, as_tensor=False)
+        out_n, out_t = ref.step(actions), dev.step(actions)
+        for name, a, b in zip(("obs", "rewards", "terminated", "truncated", "infos"), out_n, out_t):
+            assert_same(a, b, f"{name} at step {t}")
+        obs_n, info_t = out_n[0], out_t[4]
+
+
 # ----------------------------------------------------------------------------- errors
 def _bad_actions(core: VectorCoopVLN) -> list[dict]:
     e, n, m, k = core.num_envs, core.num_agents, core.msg_dim, core.max_candidates
@@ -275,7 +313,8 @@ def test_an_option_it_does_not_implement_is_refused_by_name(tiny_world, monkeypa
 
 def test_import_coopvln_env_stays_torch_free() -> None:
     code = (
-        "import sys, coopvln_env, coopvln_env.core, coopvln_env.bench.env_bench, coopvln_env.coopvln_v0; "
+        "import sys, coopvln_env, coopvln_env.core, coopvln_env.core.xp, coopvln_env.oracle, "
+        "coopvln_env.bench.env_bench, coopvln_env.bench.memory_probe, coopvln_env.coopvln_v0; "
         "assert 'torch' not in sys.modules, 'torch imported'; "
         "assert 'coopvln_env.core.torch_core' not in sys.modules"
     )

@@ -23,67 +23,21 @@ import numpy as np
 MEMORY_DIM = 2048
 """Width of the synthetic table (ResNet-152), float32: 2.53 GB over the real graphs, ~1 GB procedural."""
 
-_PROBE = r"""
-import json, resource, sys, threading, time
-import numpy as np
+ENV_PROBE = "coopvln_env.bench.memory_probe"
+"""The module run (``python -m``) for the ``python``, ``world`` and ``cores`` rows."""
 
-def status():
-    try:
-        with open("/proc/self/status") as f:
-            return {k: int(v.split()[0]) * 1024 for k, _, v in (line.partition(":") for line in f)
-                    if k in ("VmHWM", "RssAnon", "RssFile")}
-    except OSError:
-        return {}
-
-peaks = {"RssAnon": 0, "RssFile": 0}
-
-def sample():
-    while True:
-        now = status()
-        for k in peaks:
-            peaks[k] = max(peaks[k], now.get(k, 0))
-        time.sleep(0.02)
-
-threading.Thread(target=sample, daemon=True).start()
-what, feats, world_args = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
-if what == "train":
-    from agents.cli import main
-    flags = []
-    if world_args:
-        flags = ["--connectivity", world_args["connectivity_dir"], "--r2r", world_args["r2r_dir"]]
-    main(["train", "--quick", "--features", feats, "--out", sys.argv[4], *flags])
-elif what != "python":
-    from coopvln_env.core import EnvConfig, VectorCoopVLN
-    from coopvln_env.worlds import load_world
-    world = load_world(world_args.get("world", "procedural"), **{k: v for k, v in world_args.items() if k != "world"},
-                       features=feats)
-    table = world.features.flat_rows()
-    float(table.sum(dtype=np.float64))  # every page resident, as after a long run
-    if what == "cores":
-        cores = [VectorCoopVLN(world, 64, EnvConfig(split=s, obs_mode=m), seed=0)
-                 for s in ("train", "val_unseen") for m in ("features", "indices")]
-        for c in cores:
-            c.reset(seed=0)
-            for _ in range(20):
-                c.step({"move": np.zeros((64, 2), np.int64), "send": np.zeros((64, 2), np.int64),
-                        "message": np.zeros((64, 2, c.msg_dim), np.float32)})
-end = status()
-# VmHWM is this process image's own peak. ru_maxrss is not: Linux carries the forking
-# parent's peak across exec into it, so a child of a big benchmark would report the parent.
-peak = end.get("VmHWM") or resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps({"peak": peak, "anon": end.get("RssAnon"), "file": end.get("RssFile"),
-                  "peak_anon": peaks["RssAnon"], "peak_file": peaks["RssFile"]}))
-"""
+TRAIN_PROBE = "agents.bench_memory_probe"
+"""The module run for the ``train`` row: it runs ``coopvln train``, so it lives in ``agents``, which
+``coopvln_env`` never imports; it is started as a program here, only for that row."""
 
 
 def _probe(what: str, feats: Path, world_args: dict, *extra: str) -> dict:
     """RSS figures of a fresh interpreter doing ``what`` (``python``, ``world``, ``cores``, ``train``)."""
-    out = subprocess.run(
-        [sys.executable, "-c", _PROBE, what, str(feats), json.dumps(world_args), *extra],
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout
+    if what == "train":
+        command = ["-m", TRAIN_PROBE, str(feats), json.dumps(world_args), *extra]
+    else:
+        command = ["-m", ENV_PROBE, what, str(feats), json.dumps(world_args), *extra]
+    out = subprocess.run([sys.executable, *command], check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 

@@ -1,4 +1,8 @@
-"""The vectorized core: the single implementation of the dynamics, batch-first."""
+"""The vectorized core, batch-first: the dynamics, written once over an array namespace (core/xp.py).
+
+:class:`VectorCoopVLN` runs them in numpy; ``coopvln_env.core.torch_core.TorchVectorCoopVLN``
+(imported on request only: it imports torch) runs the same code in torch on a device.
+"""
 
 from __future__ import annotations
 

@@ -7,8 +7,11 @@ distances, teacher moves) are stored flat, one block per scan, and addressed as
 
 from __future__ import annotations
 
+import dataclasses
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -221,4 +224,105 @@ def build_episode_tables(
         path_nodes=paths,
         tokens=np.ascontiguousarray(tokens, dtype=np.int64),
         token_mask=np.ascontiguousarray(mask, dtype=np.int8),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class StepTables:
+    """Every look-up table a step gathers from, in one array library (built once, in numpy).
+
+    Both cores step over the same tables: the numpy core holds these arrays, the torch core the
+    same arrays moved to its device (:meth:`map`). B = E*N agents, K candidates, M = msg width.
+    """
+
+    degree: Any  # (G,) int64
+    neighbors: Any  # (G*K,) int64 flat GraphTables.neighbors: the node a move to slot k reaches
+    point_ids: Any  # (G*K,) int64 flat GraphTables.point_ids: the view an agent faces after it
+    move_mask: Any  # (G, K+1) int8
+    cand_angles: Any  # (G*12, K, 4) float32
+    pano_angles: Any  # (12, 36, 4) float32
+    feature_row: Any  # (G,) int64 first feature row of the node's views (0 where it has none)
+    cand_rows: Any  # (G, K) int64 feature row of each candidate; the zero pad row where padded
+    local: Any  # (G,) int64
+    row_base: Any  # (G,) int64
+    distances: Any  # flat float64 geodesic distances
+    teacher_move: Any  # flat int8 (the oracle's)
+    start_node: Any  # (P, N) int64
+    start_view: Any  # (P, N) int64
+    goal: Any  # (P,) int64
+    tokens: Any  # (P, L) int64, or (P*N, L) with per-agent instructions
+    token_mask: Any  # (P, L) int8, or (P*N, L)
+    budget_left: Any  # (budget + 1, 1) float32 by transmissions used ((1, 1) without a positive budget)
+    step_fraction: Any  # (max_steps + 1, 1) float32 by steps taken
+    send_rows: Any  # (2, 2) int8 send mask rows, indexed by "may send now"
+    inactive_mask: Any  # (K+1,) int8 move mask of a finished agent: STOP only
+    partner_mask: Any  # (N, N) bool, False on the diagonal
+    partner_index: Any  # (N, N-1) int64 the partners of each agent, in order
+    agent_of_slot: Any  # (B,) int64 agent n of each flat slot e*N + n
+    view_offsets: Any  # (36,) int64
+    zero_rows: Any  # (B,) int64 zeros (budget_left's row without a positive budget)
+    reward_success: Any  # () float64
+    reward_failure: Any  # () float64
+
+    def map(self, fn: Callable[[np.ndarray], Any]) -> StepTables:
+        """The same tables with ``fn`` applied to each (e.g. moved to a device)."""
+        return StepTables(**{f.name: fn(getattr(self, f.name)) for f in dataclasses.fields(self)})
+
+
+def build_step_tables(
+    graph: GraphTables,
+    episode: EpisodeTables,
+    agent_instructions: tuple[np.ndarray, np.ndarray] | None,
+    *,
+    num_envs: int,
+    num_agents: int,
+    pad_row: int,
+    budget: int,
+    max_steps: int,
+    success_reward: float,
+    failure_reward: float,
+) -> StepTables:
+    """The :class:`StepTables` of a core (``budget`` -1 for unlimited; ``pad_row`` the zero feature row)."""
+    k, n = graph.max_candidates, num_agents
+    feature_row = np.where(graph.feature_row < 0, 0, graph.feature_row)
+    if budget > 0:
+        budget_left = ((budget - np.arange(budget + 1)) / budget).astype(np.float32)[:, None]
+    else:
+        budget_left = np.full((1, 1), 1.0 if budget < 0 else 0.0, dtype=np.float32)
+    inactive = np.zeros(k + 1, dtype=np.int8)
+    inactive[k] = 1
+    tokens, token_mask = (
+        (episode.tokens, episode.token_mask) if agent_instructions is None else agent_instructions
+    )
+    return StepTables(
+        degree=graph.degree,
+        neighbors=graph.neighbors.reshape(-1),
+        point_ids=graph.point_ids.reshape(-1),
+        move_mask=graph.move_mask,
+        cand_angles=graph.cand_angles,
+        pano_angles=graph.pano_angles,
+        feature_row=feature_row,
+        cand_rows=np.where(graph.move_mask[:, :k] == 1, feature_row[:, None] + graph.point_ids, pad_row),
+        local=graph.local,
+        row_base=graph.row_base,
+        distances=graph.distances,
+        teacher_move=graph.teacher_move,
+        start_node=episode.start_node,
+        start_view=episode.start_view,
+        goal=episode.goal,
+        tokens=tokens,
+        token_mask=token_mask,
+        budget_left=budget_left,
+        step_fraction=(np.arange(max_steps + 1) / max_steps).astype(np.float32)[:, None],
+        send_rows=np.array([[1, 0], [1, 1]], dtype=np.int8),
+        inactive_mask=inactive,
+        partner_mask=~np.eye(n, dtype=bool),
+        partner_index=np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(
+            n, n - 1
+        ),
+        agent_of_slot=np.tile(np.arange(n), num_envs),
+        view_offsets=np.arange(NUM_VIEWS),
+        zero_rows=np.zeros(num_envs * n, dtype=np.int64),
+        reward_success=np.array(success_reward, dtype=np.float64),
+        reward_failure=np.array(failure_reward, dtype=np.float64),
     )

@@ -1,17 +1,22 @@
 """The vectorized core on a torch device: VectorCoopVLN's dynamics with state and observations in tensors.
 
 Import this module only when you want it (``from coopvln_env.core.torch_core import
-TorchVectorCoopVLN``): it is the one module of ``coopvln_env`` that imports torch, and nothing
-in the package imports it, so ``import coopvln_env`` stays torch-free (``lint-imports`` checks
-both).
+TorchVectorCoopVLN``): it imports torch, and nothing in ``coopvln_env`` imports it at import time
+(``bench env --device`` does inside a function, on request), so ``import coopvln_env`` stays
+torch-free (``lint-imports`` and ``tests/test_torch_core.py`` check both).
 
-:class:`TorchVectorCoopVLN` *is* a :class:`~coopvln_env.core.VectorCoopVLN`: the same
-constructor builds the same graph and episode tables, spaces, action checker and episode
-generator with the numpy builders; those tables are then moved to ``device`` once, and
-``reset``/``step`` run in torch there. Observations, rewards, terminations and infos come back
-as tensors on ``device`` with the numpy core's keys, shapes and dtypes; actions go in as tensors
-(on ``device`` to avoid a copy). ``tests/test_torch_core.py`` proves it equal to the numpy core
-step for step on the CPU.
+:class:`TorchVectorCoopVLN` *is* a :class:`~coopvln_env.core.VectorCoopVLN`, and steps by the
+same code: the same constructor builds the same graph and episode tables, step tables
+(:class:`~coopvln_env.core.tables.StepTables`), spaces, action checker and episode generator with
+the numpy builders; the step tables are then moved to ``device`` once, and ``reset``/``step`` run
+the numpy core's ``_start``, ``_advance``, ``_may_talk``, ``_observe`` and ``_infos`` over
+:class:`TorchArrays` (its ``xp``) instead of numpy's (core/xp.py), with the same
+:class:`~coopvln_env.oracle.Oracle`. What this module overrides is what must differ on a device:
+the action check (below), message delivery (:meth:`TorchVectorCoopVLN._deliver`), when the
+number of finished envs is read, and no reused observation buffers. Observations, rewards,
+terminations and infos come back as tensors on ``device`` with the numpy core's keys, shapes and
+dtypes; actions go in as tensors (on ``device`` to avoid a copy). ``tests/test_torch_core.py``
+proves it equal to the numpy core step for step on the CPU.
 
 What still crosses to the host, and why:
 
@@ -26,15 +31,17 @@ What still crosses to the host, and why:
   ``reset(options={"episode_indices": ...})``.
 
 Returned tensors are never written in place by the core (every step builds new ones), so an
-observation or info stays valid after later steps; treat them as read-only (several infos are
-the core's state: writing ``infos["viewpoint"]`` would move agents).
+observation or info stays valid after later steps. Tensors cannot be made read-only, so the
+infos that are the core's state (``InfoField.state`` in vector_env.py: ``viewpoint``,
+``active``, ...) are handed out as copies: writing one does not move an agent. Observations are
+not copied: treat them as read-only (``message`` and ``message_from`` are the core's inbox).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import torch
@@ -44,8 +51,6 @@ from coopvln_env.core.actions import require_fields
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.errors import ConfigError
-from coopvln_env.graph.geometry import NUM_HEADINGS, NUM_VIEWS
-from coopvln_env.task import SUCCESS_RADIUS_M
 from coopvln_env.worlds import World
 
 SUPPORTED_OPTIONS = frozenset(
@@ -120,22 +125,110 @@ def _take(table: Tensor, index: Tensor) -> Tensor:
 _INTEGER_DTYPES = frozenset({torch.bool, torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64})
 
 
-class TorchOracle:
-    """The oracle of a :class:`TorchVectorCoopVLN`: the numpy Oracle's answers, as tensors on the device."""
+class TorchArrays:
+    """The step's array operations in torch on ``device`` (see :mod:`coopvln_env.core.xp` for the
+    contract; :class:`~coopvln_env.core.xp.NumpyArrays` is the numpy twin, operation for operation).
 
-    def __init__(self, core: TorchVectorCoopVLN) -> None:
-        self._core = core
+    Built here because this is the one module of the package that imports torch.
+    """
 
-    def teacher_moves(self) -> Tensor:
-        """(E, N) int64: the candidate index of the next hop toward the goal; STOP (K) at the goal."""
-        c = self._core
-        move = _take(c._teacher, _take(c._row_base, c.node) + c.goal_local).long()
-        return torch.where(c.active, move, c.STOP).reshape(c.num_envs, c.num_agents)
+    name = "torch"
+    bool = torch.bool
+    int8 = torch.int8
+    int64 = torch.int64
+    float32 = torch.float32
+    float64 = torch.float64
 
-    def distance_to_goal(self) -> Tensor:
-        """(E, N) float64 geodesic distance (metres) from each agent to the goal."""
-        c = self._core
-        return c.dist.reshape(c.num_envs, c.num_agents).clone()
+    def __init__(self, device: torch.device) -> None:
+        self.device = device
+
+    # --------------------------------------------------------- array API operations
+    def upload(self, table: np.ndarray) -> Tensor:
+        return to_device(np.asarray(table), self.device)
+
+    def asarray(self, a: object, dtype: torch.dtype) -> Tensor:
+        return torch.as_tensor(a, dtype=dtype, device=self.device)
+
+    def zeros(self, shape: int | tuple[int, ...], dtype: torch.dtype) -> Tensor:
+        return torch.zeros(shape, dtype=dtype, device=self.device)
+
+    def ones(self, shape: int | tuple[int, ...], dtype: torch.dtype) -> Tensor:
+        return torch.ones(shape, dtype=dtype, device=self.device)
+
+    def arange(self, n: int) -> Tensor:
+        return torch.arange(n, device=self.device)
+
+    take = staticmethod(_take)
+
+    @staticmethod
+    def where(cond: Tensor, a: object, b: object) -> Tensor:
+        return torch.where(cond, a, b)  # type: ignore[arg-type]  # a Python int is accepted
+
+    @staticmethod
+    def repeat(a: Tensor, n: int) -> Tensor:
+        return a.repeat_interleave(n)
+
+    @staticmethod
+    def any(a: Tensor, axis: int) -> Tensor:
+        return a.any(dim=axis)
+
+    @staticmethod
+    def minimum(a: Tensor, high: int) -> Tensor:
+        return torch.clamp(a, max=high)
+
+    @staticmethod
+    def astype(a: Tensor, dtype: torch.dtype) -> Tensor:
+        return a.to(dtype)
+
+    @staticmethod
+    def scaled(mask: Tensor, factor: float) -> Tensor:
+        return mask.to(torch.float64) * factor  # torch would make ``factor * mask`` float32
+
+    @staticmethod
+    def copy(a: Tensor) -> Tensor:
+        return a.clone()
+
+    @staticmethod
+    def put(a: Tensor, index: Tensor, values: object) -> Tensor:
+        return a.index_put((index,), torch.as_tensor(values, dtype=a.dtype, device=a.device))
+
+    @staticmethod
+    def as_index(mask: Tensor) -> Tensor:
+        return mask.long()  # index_select takes int64 (or int32) indices only
+
+    @staticmethod
+    def tile_last(a: Tensor, reps: int) -> Tensor:
+        return a if reps == 1 else a.repeat(*(1,) * (a.ndim - 1), reps)
+
+    to_host = staticmethod(to_host)
+
+    # ------------------------------------------- where a host and a device library differ
+    @staticmethod
+    def is_any(mask: Tensor) -> bool:
+        return bool(mask.any())  # a sync: used on error paths only
+
+    @staticmethod
+    def if_any(mask: Tensor, then: Callable[[], Tensor], otherwise: Tensor) -> Tensor:
+        return torch.where(mask.any(), then(), otherwise)  # both computed, no host read
+
+    @staticmethod
+    def first_true(mask: Tensor, count: int) -> Tensor:
+        # The True entries in ascending order without a sync (their count is known on the host).
+        return torch.argsort((~mask).to(torch.int32), stable=True)[:count]
+
+    @staticmethod
+    def mask_rows(a: Tensor, keep: Tensor, row: Tensor) -> Tensor:
+        return torch.where(keep[:, None], a, row)
+
+    @staticmethod
+    def frozen(a: Tensor) -> Tensor:
+        return a  # tensors have no read-only flag; the core never writes the ones it shares
+
+    @staticmethod
+    def hand_out(a: Tensor, shape: tuple[int, ...], state: bool) -> Tensor:
+        """A copy of the core's state (tensors cannot be read-only); a step's own values as they are."""
+        view = a.reshape(shape)
+        return view.clone() if state else view
 
 
 class TorchVectorCoopVLN(VectorCoopVLN):
@@ -157,9 +250,10 @@ class TorchVectorCoopVLN(VectorCoopVLN):
         cfg = config or EnvConfig()
         check_supported(cfg)
         self.device = torch.device(device)
+        self.xp = TorchArrays(self.device)  # type: ignore[assignment]  # the step runs over it
         self._device_table: Tensor | None = None
-        super().__init__(world, num_envs, cfg, seed)  # its _alloc_state is ours: state on the device
-        self.oracle = TorchOracle(self)
+        self._pending_resets: Tensor | None = None  # (device) count of envs that finished, not yet read
+        super().__init__(world, num_envs, cfg, seed)
 
     @property
     def device_feature_table(self) -> Tensor:
@@ -168,105 +262,26 @@ class TorchVectorCoopVLN(VectorCoopVLN):
             self._device_table = to_device(self.feature_table, self.device)
         return self._device_table
 
-    # ------------------------------------------------------------------ state
-    def _alloc_state(self) -> None:
-        """The numpy tables the step gathers from, moved to the device once, and the state there."""
-        e, n, k, dev = self.num_envs, self.num_agents, self.max_candidates, self.device
-        b = e * n
-        t, ep = self.tables, self.episode_tables
+    # ----------------------------------------------- what must differ on a device
+    @property
+    def _step_features(self) -> Tensor:
+        return self.device_feature_table
 
-        def put(a) -> Tensor:
-            return to_device(np.asarray(a), dev)
+    def _candidate_block(self) -> None:
+        """None: the numpy core's (G, K, D) candidate blocks would be a second copy of the features
+        on the device, and there a gather of K rows is as fast."""
+        return None
 
-        self._nbr = put(t.neighbors.reshape(-1))
-        self._pid = put(t.point_ids.reshape(-1))
-        self._degree = put(t.degree)
-        self._move_mask = put(t.move_mask)
-        self._cand_angles = put(t.cand_angles)
-        self._pano_angles = put(t.pano_angles)
-        self._feature_row_t = put(self._feature_row)
-        self._local = put(t.local)
-        self._row_base = put(t.row_base)
-        self._distances = put(t.distances)
-        self._teacher = put(t.teacher_move)
-        self._cand_rows = put(
-            np.where(t.move_mask[:, :k] == 1, self._feature_row[:, None] + t.point_ids, self.pad_row)
-        )
-        self._start_node = put(ep.start_node)
-        self._start_view = put(ep.start_view)
-        self._goal = put(ep.goal)
-        if self._agent_instructions is None:
-            self._tokens, self._token_mask = put(ep.tokens), put(ep.token_mask)
-        else:
-            self._tokens, self._token_mask = (put(a) for a in self._agent_instructions)
-        budget = max(self._budget, 0)
-        if self._budget > 0:
-            left = ((budget - np.arange(budget + 1)) / budget).astype(np.float32)[:, None]
-        else:
-            left = np.full((1, 1), 1.0 if self._budget < 0 else 0.0, dtype=np.float32)
-        self._budget_left = put(left)
-        self._step_fraction = put(
-            (np.arange(self.config.max_steps + 1) / self.config.max_steps).astype(np.float32)[:, None]
-        )
-        self._send_rows = put(np.array([[1, 0], [1, 1]], dtype=np.int8))  # indexed by "may send now"
-        inactive = np.zeros(k + 1, dtype=np.int8)
-        inactive[k] = 1
-        self._inactive_mask = put(inactive)
-        self._partner_mask = put(~np.eye(n, dtype=bool))
-        self._partner_index = put(
-            np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(n, n - 1)
-        )
-        self._agent_offsets = torch.arange(n, device=dev)
-        self._agent_of_slot = self._agent_offsets.repeat(e)
-        self._view_offsets = torch.arange(NUM_VIEWS, device=dev)
-        self._zero_rows = torch.zeros(b, dtype=torch.int64, device=dev)
-        r = self.config.rewards
-        self._r_success = torch.tensor(r.success, dtype=torch.float64, device=dev)
-        self._r_failure = torch.tensor(r.failure, dtype=torch.float64, device=dev)
-
-        def zeros(size, dtype) -> Tensor:
-            return torch.zeros(size, dtype=dtype, device=dev)
-
-        self.node, self.view = zeros(b, torch.int64), zeros(b, torch.int64)
-        self.active, self.success = zeros(b, torch.bool), zeros(b, torch.bool)
-        self.used, self.steps = zeros(b, torch.int64), zeros(b, torch.int64)
-        self.goal, self.goal_local = zeros(b, torch.int64), zeros(b, torch.int64)
-        self.dist = zeros(b, torch.float64)
-        self.episode_index = zeros(e, torch.int64)
-        self.agent_episode = zeros(b, torch.int64)
-        self.needs_reset = zeros(e, torch.bool)
-        self._any_reset = False
-        self._reset_count = 0
-        self._pending_resets: Tensor | None = None  # (device) count of envs that finished, not yet read
-        self._false = zeros(b, torch.bool)
-        self._silent_inbox = zeros((e, n, self.msg_dim), torch.float32)
-        self._silent_from = zeros((e, n, max(n - 1, 0)), torch.int8)
-        self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
+    def _make_obs_buffers(self) -> dict:
+        """None: every observation is a fresh tensor, so that a handed-out one stays valid after
+        later steps (the numpy core reuses its arrays because fresh host pages are the cost there;
+        a device allocator hands back cached blocks)."""
+        return {}
 
     def _start(self, envs, episode_idx) -> None:
-        """Place the agents of ``envs`` at the starts of ``episode_idx`` (both (count,), host or device)."""
-        n, dev = self.num_agents, self.device
-        envs = torch.as_tensor(envs, dtype=torch.int64, device=dev)
-        idx = torch.as_tensor(episode_idx, dtype=torch.int64, device=dev)
-        ag = (envs[:, None] * n + self._agent_offsets).reshape(-1)
-        true, false, zero = (torch.tensor(v, device=dev) for v in (True, False, 0))
-        self.episode_index = self.episode_index.index_put((envs,), idx)
-        self.node = self.node.index_put((ag,), _take(self._start_node, idx).reshape(-1))
-        self.view = self.view.index_put((ag,), _take(self._start_view, idx).reshape(-1))
-        self.goal = self.goal.index_put((ag,), _take(self._goal, idx).repeat_interleave(n))
-        self.active = self.active.index_put((ag,), true)
-        self.success = self.success.index_put((ag,), false)
-        self.used = self.used.index_put((ag,), zero)
-        self.steps = self.steps.index_put((ag,), zero)
-        self.goal_local = _take(self._local, self.goal)
-        self.dist = self.dist.index_put(
-            (ag,),
-            _take(self._distances, _take(self._row_base, _take(self.node, ag)) + _take(self.goal_local, ag)),
-        )
-        self.agent_episode = self.episode_index.repeat_interleave(n)
-        self.needs_reset = self.needs_reset.index_put((envs,), false)
-        # Every env that needed a reset is started here (reset starts all, a step all resetting ones).
-        self._any_reset, self._reset_count, self._pending_resets = False, 0, None
+        """As VectorCoopVLN._start; also forgets a count of finished envs not yet read (now moot)."""
+        super()._start(envs, episode_idx)
+        self._pending_resets = None
 
     def reset(self, seed: int | None = None, options: Mapping | None = None):
         """As VectorCoopVLN.reset (same draws for the same seed); ``episode_indices`` may be a tensor."""
@@ -356,69 +371,18 @@ class TorchVectorCoopVLN(VectorCoopVLN):
             self._any_reset = self._reset_count > 0
             self._pending_resets = None
 
-    def _advance(self, move: Tensor, send: Tensor, msg: Tensor | None):
-        """``step`` after validation, in torch: the numpy core's ``_advance`` line for line."""
-        cfg, k, n, e = self.config, self.max_candidates, self.num_agents, self.num_envs
-        self._resolve_resets()  # already done by the tensor check; a host action reads it here
-        resetting = self.needs_reset
-        active = self.active
-        if self._any_reset:
-            active = active & ~resetting.repeat_interleave(n)  # agents of an env being reset do not act
-        node = self.node
-        is_stop = (move == k) & active
-        going = active & ~is_stop
-        is_move = (move < _take(self._degree, node)) & going
-        illegal = going ^ is_move
-        if cfg.illegal_move == "raise" and bool(illegal.any()):
-            raise self.action_checker.error("move", to_host(illegal), "is masked (a padded candidate slot)")
-        # Communication: what an agent sends describes its state before it moves.
-        wants = (send == 1) & self._may_talk(active)
-        transmitted = wants if self._budget < 0 else wants & (self.used < self._budget)
-        self.used = self.used + transmitted
-        if cfg.message_source == "observation":
-            rows = _take(self._feature_row_t, node) + self.view
-            msg = _take(self.device_feature_table, rows).to(torch.float32).reshape(e, n, -1)
-        if n > 1:
-            self._deliver(transmitted.reshape(e, n), msg)
-        # Moves.
-        flat = node * k + torch.clamp(move, max=k - 1)
-        self.node = new_node = torch.where(is_move, _take(self._nbr, flat), node)
-        self.view = torch.where(is_move, _take(self._pid, flat), self.view)
-        self.steps = steps = self.steps + active
-        new_dist = _take(self._distances, _take(self._row_base, new_node) + self.goal_local)
-        success = is_stop & (new_dist < SUCCESS_RADIUS_M)
-        r = cfg.rewards
-        rewards = (self.dist - new_dist) * (active.to(torch.float64) * r.progress)
-        # The numpy core adds the terminal terms only when someone stopped: the same, without a sync.
-        terminal = torch.where(success, self._r_success, self._r_failure) * is_stop
-        rewards = torch.where(is_stop.any(), rewards + terminal, rewards)
-        self.success = self.success | success
-        if r.message_cost:
-            rewards = rewards - transmitted.to(torch.float64) * r.message_cost
-        self.dist = new_dist
-        timed_out = (steps >= cfg.max_steps) & going
-        self.active = going ^ timed_out
-        if self._any_reset:
-            # The resetting envs in ascending order, without a sync (their count is known here).
-            order = torch.argsort((~resetting).to(torch.int32), stable=True)
-            self._start(order[: self._reset_count], self._draw_episodes(self._reset_count))
-        if cfg.autoreset:
-            self.needs_reset = ~self.active.reshape(e, n).any(dim=1)
-            self._pending_resets = self.needs_reset.sum()  # read with the next step's action check
-        shape = (e, n)
-        obs = self._observe()
-        infos = self._infos(transmitted, wants & ~transmitted, illegal, resetting)
-        return (
-            obs,
-            rewards.to(torch.float32).reshape(shape),
-            is_stop.reshape(shape),
-            timed_out.reshape(shape),
-            infos,
-        )
+    def _count_resets(self) -> None:
+        """Keep the count of finished envs on the device: it is read with the next step's action
+        check (one transfer), not here, where it would stall the device every step."""
+        self._pending_resets = self.needs_reset.sum()
 
     def _deliver(self, transmitted: Tensor, msg: Tensor) -> None:
-        """This step's transmissions into every receiver's inbox (the numpy core's rule)."""
-        n = self.num_agents
+        """This step's transmissions into every receiver's inbox (the numpy core's rule).
+
+        Separate from the numpy core's: that one branches on whether anything was sent (a host read
+        here) and averages with numpy's float32 matmul, whose rounding torch's does not reproduce.
+        """
+        n, lut = self.num_agents, self.lut
         if n == 2:
             arrived = transmitted.flip(1)[:, :, None]  # receiver r hears sender 1 - r
             self.inbox_from = arrived.to(torch.int8)
@@ -429,8 +393,8 @@ class TorchVectorCoopVLN(VectorCoopVLN):
             self.inbox = inbox
             return
         # Receivers average the messages that reached them (self excluded).
-        w = (transmitted[:, None, :] & self._partner_mask[None]).to(torch.float32)  # (E, recv, send)
-        index = self._partner_index.expand(w.shape[0], n, n - 1)
+        w = (transmitted[:, None, :] & lut.partner_mask[None]).to(torch.float32)  # (E, recv, send)
+        index = lut.partner_index.expand(w.shape[0], n, n - 1)
         self.inbox_from = torch.gather(w, 2, index).to(torch.int8)
         weight = (w / torch.clamp(w.sum(dim=2, keepdim=True), min=1.0)).to(torch.float64)
         # The numpy core's float32 matmul sums the senders in order with fused multiply-adds
@@ -441,81 +405,6 @@ class TorchVectorCoopVLN(VectorCoopVLN):
         for j in range(n):
             inbox = (inbox.to(torch.float64) + weight[:, :, j, None] * payload[:, None, j]).to(torch.float32)
         self.inbox = inbox
-
-    def _may_talk(self, active: Tensor) -> Tensor:
-        """(B,) agents allowed to transmit (see VectorCoopVLN._may_talk)."""
-        if not self.config.finished_can_send:
-            return active
-        n = self.num_agents
-        return active.reshape(self.num_envs, n).any(dim=1).repeat_interleave(n)
-
-    # ------------------------------------------------------------ observation
-    def _observe(self) -> dict[str, Tensor]:
-        cfg, k = self.config, self.max_candidates
-        e, n = self.num_envs, self.num_agents
-        node, view, active = self.node, self.view, self.active
-        base = _take(self._feature_row_t, node)
-        heading_bin = view % NUM_HEADINGS
-        obs: dict[str, Tensor] = {}
-        if cfg.obs_mode == "features":
-            table = self.device_feature_table
-            obs["view"] = _take(table, base + view).reshape(e, n, -1)
-            obs["candidates"] = _take(table, _take(self._cand_rows, node)).reshape(e, n, k, -1)
-        else:
-            obs["view_row"] = (base + view).reshape(e, n, 1)
-            obs["candidate_rows"] = _take(self._cand_rows, node).reshape(e, n, k)
-        obs["candidate_angles"] = self._tiled(_take(self._cand_angles, node * NUM_HEADINGS + heading_bin))
-        mm = torch.where(active[:, None], _take(self._move_mask, node), self._inactive_mask)
-        obs["move_mask"] = mm.reshape(e, n, k + 1)  # a finished agent can only STOP (a no-op)
-        talk = self._may_talk(active)
-        can_send = talk if self._budget < 0 else talk & (self.used < self._budget)
-        obs["send_mask"] = _take(self._send_rows, can_send.long()).reshape(e, n, 2)
-        rows = (
-            self.agent_episode
-            if self._agent_instructions is None
-            else self.agent_episode * n + self._agent_of_slot
-        )
-        obs["instruction"] = _take(self._tokens, rows).reshape(e, n, -1)
-        obs["instruction_mask"] = _take(self._token_mask, rows).reshape(e, n, -1)
-        obs["message"] = self.inbox
-        obs["message_from"] = self.inbox_from
-        used = self.used if self._budget > 0 else self._zero_rows
-        obs["budget_left"] = _take(self._budget_left, used).reshape(e, n, 1)
-        obs["step_fraction"] = _take(self._step_fraction, self.steps).reshape(e, n, 1)
-        if cfg.include_panorama:
-            pano = base[:, None] + self._view_offsets
-            if cfg.obs_mode == "features":
-                obs["panorama"] = _take(self.device_feature_table, pano).reshape(e, n, NUM_VIEWS, -1)
-            else:
-                obs["panorama_rows"] = pano.reshape(e, n, NUM_VIEWS)
-            obs["panorama_angles"] = self._tiled(_take(self._pano_angles, heading_bin))
-        return obs
-
-    def _tiled(self, angles: Tensor) -> Tensor:
-        """(B, V, 4) angle features tiled to ``angle_feat_size`` along the last axis, as (E, N, V, A)."""
-        reps = self.angle_feat_size // 4
-        if reps > 1:
-            angles = angles.repeat(1, 1, reps)
-        return angles.reshape(self.num_envs, self.num_agents, angles.shape[1], -1)
-
-    def _infos(self, transmitted, blocked, illegal, reset) -> dict[str, Tensor]:
-        """The numpy core's infos as tensors (several are the core's state: do not write them)."""
-        shape = (self.num_envs, self.num_agents)
-        reset = torch.as_tensor(reset, device=self.device)
-        return {
-            "active": self.active.reshape(shape),
-            "episode_index": self.episode_index,
-            "step": self.steps.reshape(shape),
-            "viewpoint": self.node.reshape(shape),
-            "view_index": self.view.reshape(shape),
-            "transmitted": transmitted.reshape(shape),
-            "send_blocked": blocked.reshape(shape),
-            "transmissions_used": self.used.reshape(shape),
-            "illegal_move": illegal.reshape(shape),
-            "success": self.success.reshape(shape),
-            "distance_to_goal": self.dist.reshape(shape),  # privileged: for evaluation only
-            "reset": reset.reshape(self.num_envs),
-        }
 
     def close(self) -> None:
         """Drop the device tables' references (the memory goes back to torch's allocator)."""

@@ -1,13 +1,19 @@
 """The vectorized core: E episodes x N agents stepped at once in arrays.
 
-This is the single implementation of the dynamics; the PettingZoo ParallelEnv is a view of it
-at E = 1. Observation and info semantics are documented in docs/architecture.md.
+The dynamics are written once, here, over a small array namespace (``VectorCoopVLN.xp``,
+core/xp.py): this numpy core runs them with numpy, and the device-resident
+:class:`~coopvln_env.core.torch_core.TorchVectorCoopVLN` (a subclass) runs the same methods with
+torch, overriding only what must differ between a host and a device library (action checking,
+message delivery, when a count is read back, buffer reuse); each override says why. The
+PettingZoo ParallelEnv is a view of this core at E = 1. Observation and info semantics are
+documented in docs/architecture.md.
 """
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping
+from typing import NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -19,7 +25,14 @@ from coopvln_env.config_fields import exact_int
 from coopvln_env.core.actions import ActionChecker, check_episode_indices, check_options, check_seed
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.instructions import agent_instruction_rows
-from coopvln_env.core.tables import GraphTables, build_episode_tables, build_graph_tables
+from coopvln_env.core.tables import (
+    GraphTables,
+    StepTables,
+    build_episode_tables,
+    build_graph_tables,
+    build_step_tables,
+)
+from coopvln_env.core.xp import NUMPY, frozen
 from coopvln_env.errors import DataError
 from coopvln_env.graph.geometry import NUM_HEADINGS, NUM_VIEWS, VIEW_ELEVATIONS, VIEW_HEADINGS
 from coopvln_env.oracle import Oracle
@@ -70,7 +83,7 @@ def candidate_blocks(world: World, dtype: np.dtype, max_candidates: int, cand_ro
     if size > CANDIDATE_BLOCK_LIMIT_BYTES:
         return None
     return derived_table(
-        world, ("candidate_blocks", np.dtype(dtype).str, max_candidates), lambda: _frozen(table[cand_rows])
+        world, ("candidate_blocks", np.dtype(dtype).str, max_candidates), lambda: frozen(table[cand_rows])
     )
 
 
@@ -97,22 +110,33 @@ def _take_tiled(table: np.ndarray, rows: np.ndarray, out: np.ndarray) -> None:
     tiled[...] = np.take(table, rows, axis=0, mode="clip")[..., None, :]
 
 
-def _gather(table: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """``table[rows]``: fancy indexing has less overhead on a few rows, ``np.take`` streams many faster."""
-    return table[rows] if rows.size < 512 else np.take(table, rows, axis=0)
+class InfoField(NamedTuple):
+    """One key of the infos both cores return (``VectorCoopVLN._infos`` builds them in this order)."""
+
+    name: str
+    per: str
+    """``"agent"``: shape (E, N); ``"env"``: shape (E,)."""
+    dtype: str
+    state: bool
+    """Whether the value is the core's own state array (so a handed-out view of it aliases the core:
+    numpy's are read-only, the torch core hands out copies); False for values of one step only."""
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    """Mark an array that observations share as read-only, so no caller can corrupt the env."""
-    a.flags.writeable = False
-    return a
-
-
-def _read_only(a: np.ndarray, shape) -> np.ndarray:
-    """A read-only view of ``a`` in ``shape`` (the array itself stays writable for the core)."""
-    view = a.reshape(shape)
-    view.setflags(write=False)  # cheaper than assigning view.flags.writeable
-    return view
+INFO_FIELDS: tuple[InfoField, ...] = (
+    InfoField("active", "agent", "bool", True),
+    InfoField("episode_index", "env", "int64", True),
+    InfoField("step", "agent", "int64", True),
+    InfoField("viewpoint", "agent", "int64", True),
+    InfoField("view_index", "agent", "int64", True),
+    InfoField("transmitted", "agent", "bool", False),
+    InfoField("send_blocked", "agent", "bool", False),
+    InfoField("transmissions_used", "agent", "int64", True),
+    InfoField("illegal_move", "agent", "bool", False),
+    InfoField("success", "agent", "bool", True),
+    InfoField("distance_to_goal", "agent", "float64", True),  # privileged: for evaluation only
+    InfoField("reset", "env", "bool", True),  # in a step, the core's needs_reset
+)
+"""The infos of every ``reset`` and ``step`` of both cores: name, shape, dtype, aliasing."""
 
 
 try:  # gymnasium >= 1.1 names the autoreset modes
@@ -174,14 +198,9 @@ class VectorCoopVLN:
         used = np.unique(np.concatenate([self.episode_tables.start_node.ravel(), self.episode_tables.goal]))
         if np.isin(used, missing).any():
             raise DataError(f"features lack viewpoints used by split {cfg.split!r}")
-        self._feature_row = np.where(t.feature_row < 0, 0, t.feature_row)
         self.msg_dim = d if cfg.message_source == "observation" else cfg.msg_dim
         self.angle_feat_size = cfg.angle_feat_size
         self._budget = -1 if cfg.budget is None else cfg.budget
-        self._partner_mask = ~np.eye(n, dtype=bool)
-        self._partner_index = np.array(
-            [[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64
-        ).reshape(n, n - 1)
         self.single_observation_space = self._make_observation_space()
         self.single_action_space = self._make_action_space()
         # Gymnasium's vector contract: the batched spaces, (E, N, ...) like every array of step().
@@ -256,54 +275,62 @@ class VectorCoopVLN:
     # Per-agent state is kept flat, shape (B,) with B = E*N (agent n of env e at e*N + n), so that a
     # step is a short, fixed list of gathers whatever E is. Infos hand out read-only views of these
     # arrays, which the core never mutates afterwards: a step builds new ones, _start copies first.
+    # Everything from here to the end of _infos is written once, over ``self.xp`` (core/xp.py), and
+    # is also the torch core's step; the methods it overrides say why they must differ.
+    xp = NUMPY
+    """The array operations of the step (:data:`coopvln_env.core.xp.NUMPY`; the torch core's own)."""
+
     def _alloc_state(self) -> None:
-        e, n = self.num_envs, self.num_agents
+        xp, e, n = self.xp, self.num_envs, self.num_agents
         b = e * n
-        t = self.tables
-        self.node = np.zeros(b, dtype=np.int64)
-        self.view = np.zeros(b, dtype=np.int64)
-        self.active = np.zeros(b, dtype=bool)
-        self.success = np.zeros(b, dtype=bool)
-        self.used = np.zeros(b, dtype=np.int64)
-        self.steps = np.zeros(b, dtype=np.int64)
-        self.goal = np.zeros(b, dtype=np.int64)
-        self.goal_local = np.zeros(b, dtype=np.int64)
-        self.dist = np.zeros(b)
-        self.episode_index = np.zeros(e, dtype=np.int64)
-        self.agent_episode = np.zeros(b, dtype=np.int64)
-        self.needs_reset = np.zeros(e, dtype=bool)
-        self._any_reset = False
-        self._false = np.zeros(b, dtype=bool)
-        # Static gathers: flat neighbour and view-index tables per candidate slot.
-        k = self.max_candidates
-        self._nbr_flat = t.neighbors.reshape(-1)
-        self._pid_flat = t.point_ids.reshape(-1)
-        self._cand_rows = np.where(
-            t.move_mask[:, :k] == 1, self._feature_row[:, None] + t.point_ids, self.pad_row
-        )
-        self._cand_block = (
-            candidate_blocks(self.world, np.dtype(self.config.feature_dtype), k, self._cand_rows)
-            if self.config.obs_mode == "features"
-            else None
-        )
+        self.lut: StepTables = self._step_tables().map(xp.upload)
+        self.node, self.view = xp.zeros(b, xp.int64), xp.zeros(b, xp.int64)
+        self.active, self.success = xp.zeros(b, xp.bool), xp.zeros(b, xp.bool)
+        self.used, self.steps = xp.zeros(b, xp.int64), xp.zeros(b, xp.int64)
+        self.goal, self.goal_local = xp.zeros(b, xp.int64), xp.zeros(b, xp.int64)
+        self.dist = xp.zeros(b, xp.float64)
+        self.episode_index = xp.zeros(e, xp.int64)
+        self.agent_episode = xp.zeros(b, xp.int64)
+        self.needs_reset = xp.zeros(e, xp.bool)
+        self._any_reset, self._reset_count = False, 0
+        self._cand_block = self._candidate_block()
+        shape = (e, n)
+        per = {"agent": shape, "env": (e,)}
+        self._info_layout = [(f.name, per[f.per], f.state) for f in INFO_FIELDS]
+        self._obs_shape = {name: shape + s.shape for name, s in self.single_observation_space.spaces.items()}
         self._obs_buffers = self._make_obs_buffers()
-        self._obs_shape = {name: a.shape for name, a in self._obs_buffers.items()}
-        self._view_offsets = np.arange(NUM_VIEWS)
-        self._inactive_mask = np.zeros(k + 1, dtype=np.int8)
-        self._inactive_mask[k] = 1
-        self._send_rows = np.array([[1, 0], [1, 1]], dtype=np.int8)  # indexed by "may send now"
-        # Lookup tables for the scalar observations (cheaper than arithmetic on tiny arrays).
-        budget = max(self._budget, 0)
-        if self._budget > 0:
-            self._budget_left = ((budget - np.arange(budget + 1)) / budget).astype(np.float32)[:, None]
-        else:
-            self._budget_left = np.full((1, 1), 1.0 if self._budget < 0 else 0.0, dtype=np.float32)
-        self._step_fraction = (np.arange(self.config.max_steps + 1) / self.config.max_steps).astype(
-            np.float32
-        )[:, None]
-        self._silent_inbox = _frozen(np.zeros((e, n, self.msg_dim), dtype=np.float32))
-        self._silent_from = _frozen(np.zeros((e, n, max(n - 1, 0)), dtype=np.int8))
+        self._silent_inbox = xp.frozen(xp.zeros((e, n, self.msg_dim), xp.float32))
+        self._silent_from = xp.frozen(xp.zeros((e, n, max(n - 1, 0)), xp.int8))
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
+
+    def _step_tables(self) -> StepTables:
+        """The look-up tables of the step, in numpy (both cores build them here)."""
+        cfg = self.config
+        return build_step_tables(
+            self.tables,
+            self.episode_tables,
+            self._agent_instructions,
+            num_envs=self.num_envs,
+            num_agents=self.num_agents,
+            pad_row=self.pad_row,
+            budget=self._budget,
+            max_steps=cfg.max_steps,
+            success_reward=cfg.rewards.success,
+            failure_reward=cfg.rewards.failure,
+        )
+
+    def _candidate_block(self) -> np.ndarray | None:
+        """The (G, K, D) candidate features per node the observation gathers from, or None."""
+        if self.config.obs_mode != "features":
+            return None
+        return candidate_blocks(
+            self.world, np.dtype(self.config.feature_dtype), self.max_candidates, self.lut.cand_rows
+        )
+
+    @property
+    def _step_features(self):
+        """The feature table the step gathers from, in the step's array library."""
+        return self.feature_table
 
     def _draw_episodes(self, count: int) -> np.ndarray:
         p = len(self.episodes)
@@ -313,33 +340,30 @@ class VectorCoopVLN:
             return idx
         return self.np_random.integers(0, p, size=count)
 
-    def _start(self, envs: np.ndarray, episode_idx: np.ndarray) -> None:
-        """Place the agents of ``envs`` at the starts of ``episode_idx``."""
-        n, t = self.num_agents, self.tables
-        ag = (envs[:, None] * n + np.arange(n)).ravel()
-        self.episode_index = self.episode_index.copy()
-        self.episode_index[envs] = episode_idx
-        for name, value in (
-            ("node", self.episode_tables.start_node[episode_idx].ravel()),
-            ("view", self.episode_tables.start_view[episode_idx].ravel()),
-            ("goal", np.repeat(self.episode_tables.goal[episode_idx], n)),
-            ("active", True),
-            ("success", False),
-            ("used", 0),
-            ("steps", 0),
-        ):
-            arr = getattr(self, name).copy()
-            arr[ag] = value
-            setattr(self, name, arr)
-        self.goal_local = t.local[self.goal]
-        self.dist = self.dist.copy()
-        self.dist[ag] = t.distances[t.row_base[self.node[ag]] + self.goal_local[ag]]
+    def _start(self, envs, episode_idx) -> None:
+        """Place the agents of ``envs`` at the starts of ``episode_idx`` (both (count,) int arrays)."""
+        xp, lut, n = self.xp, self.lut, self.num_agents
+        envs, idx = xp.asarray(envs, xp.int64), xp.asarray(episode_idx, xp.int64)
+        ag = (envs[:, None] * n + xp.arange(n)).reshape(-1)
+        self.episode_index = xp.put(self.episode_index, envs, idx)
+        self.node = xp.put(self.node, ag, xp.take(lut.start_node, idx).reshape(-1))
+        self.view = xp.put(self.view, ag, xp.take(lut.start_view, idx).reshape(-1))
+        self.goal = xp.put(self.goal, ag, xp.repeat(xp.take(lut.goal, idx), n))
+        self.active = xp.put(self.active, ag, True)
+        self.success = xp.put(self.success, ag, False)
+        self.used = xp.put(self.used, ag, 0)
+        self.steps = xp.put(self.steps, ag, 0)
+        self.goal_local = xp.take(lut.local, self.goal)
+        start_dist = xp.take(
+            lut.distances, xp.take(lut.row_base, xp.take(self.node, ag)) + xp.take(self.goal_local, ag)
+        )
+        self.dist = xp.put(self.dist, ag, start_dist)
         # No inbox to clear: a step delivers into a fresh inbox, and agents of an env that is being
         # reset were inactive in that step, so nothing reached them.
-        self.agent_episode = np.repeat(self.episode_index, n)
-        self.needs_reset = self.needs_reset.copy()
-        self.needs_reset[envs] = False
-        self._any_reset = bool(self.needs_reset.any())
+        self.agent_episode = xp.repeat(self.episode_index, n)
+        self.needs_reset = xp.put(self.needs_reset, envs, False)
+        # Every env that needed a reset is started here (reset starts all, a step all resetting ones).
+        self._any_reset, self._reset_count = False, 0
 
     def reset(self, seed: int | None = None, options: Mapping | None = None):
         """Start every env on a new episode; returns ``(observations, infos)``."""
@@ -360,8 +384,9 @@ class VectorCoopVLN:
             idx = check_episode_indices(idx, self.num_envs, len(self.episodes), self.config.split)
         self._start(np.arange(self.num_envs), idx)
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
-        f = self._false
-        return self._observe(), self._infos(f, f, f, np.ones(self.num_envs, dtype=bool))
+        xp, b = self.xp, self.num_envs * self.num_agents
+        none = xp.zeros(b, xp.bool)  # fresh: the infos are handed out
+        return self._observe(), self._infos(none, none, none, xp.ones(self.num_envs, xp.bool))
 
     # ------------------------------------------------------------------- step
     def step(self, actions: Mapping):
@@ -373,67 +398,86 @@ class VectorCoopVLN:
         """
         return self._advance(*self.action_checker.check(actions))
 
-    def _advance(self, move: np.ndarray, send: np.ndarray, msg: np.ndarray | None):
+    def _advance(self, move, send, msg):
         """``step`` after validation: flat (B,) int64 move and send, (E, N, M) float32 message or None."""
-        cfg, t, k, n = self.config, self.tables, self.max_candidates, self.num_agents
+        xp, lut = self.xp, self.lut
+        cfg, k, n, e = self.config, self.max_candidates, self.num_agents, self.num_envs
+        self._resolve_resets()
         resetting = self.needs_reset
         active = self.active
         if self._any_reset:
-            active = active & ~np.repeat(resetting, n)  # agents of an env being reset do not act
+            active = active & ~xp.repeat(resetting, n)  # agents of an env being reset do not act
         node = self.node
         is_stop = (move == k) & active
         going = active & ~is_stop
-        is_move = (move < t.degree[node]) & going
+        is_move = (move < xp.take(lut.degree, node)) & going
         illegal = going ^ is_move
-        if cfg.illegal_move == "raise" and np.count_nonzero(illegal):
-            raise self.action_checker.error("move", illegal, "is masked (a padded candidate slot)")
+        if cfg.illegal_move == "raise" and xp.is_any(illegal):
+            raise self.action_checker.error(
+                "move", xp.to_host(illegal), "is masked (a padded candidate slot)"
+            )
         # Communication: what an agent sends describes its state before it moves.
         wants = (send == 1) & self._may_talk(active)
         transmitted = wants if self._budget < 0 else wants & (self.used < self._budget)
         self.used = self.used + transmitted
         if cfg.message_source == "observation":
-            msg = (
-                self.feature_table[self._feature_row[node] + self.view]
-                .astype(np.float32)
-                .reshape(self.num_envs, n, -1)
-            )
+            rows = xp.take(lut.feature_row, node) + self.view
+            msg = xp.astype(xp.take(self._step_features, rows), xp.float32).reshape(e, n, -1)
         if n > 1:
-            self._deliver(transmitted.reshape(self.num_envs, n), msg)
+            self._deliver(transmitted.reshape(e, n), msg)
         # Moves.
-        flat = node * k + np.minimum(move, k - 1)
-        self.node = new_node = np.where(is_move, self._nbr_flat[flat], node)
-        self.view = np.where(is_move, self._pid_flat[flat], self.view)
+        flat = node * k + xp.minimum(move, k - 1)
+        self.node = new_node = xp.where(is_move, xp.take(lut.neighbors, flat), node)
+        self.view = xp.where(is_move, xp.take(lut.point_ids, flat), self.view)
         self.steps = steps = self.steps + active
-        new_dist = t.distances[t.row_base[new_node] + self.goal_local]
+        new_dist = xp.take(lut.distances, xp.take(lut.row_base, new_node) + self.goal_local)
         success = is_stop & (new_dist < SUCCESS_RADIUS_M)
         r = cfg.rewards
-        rewards = (self.dist - new_dist) * (r.progress * active)
-        if np.count_nonzero(is_stop):
-            rewards += np.where(success, r.success, r.failure) * is_stop
-            self.success = self.success | success
+        rewards = (self.dist - new_dist) * xp.scaled(active, r.progress)
+        rewards = xp.if_any(
+            is_stop,
+            lambda: rewards + xp.where(success, lut.reward_success, lut.reward_failure) * is_stop,
+            rewards,
+        )
+        self.success = self.success | success
         if r.message_cost:
-            rewards -= r.message_cost * transmitted
+            rewards = rewards - xp.scaled(transmitted, r.message_cost)
         self.dist = new_dist
         timed_out = (steps >= cfg.max_steps) & going
         self.active = going ^ timed_out
         if self._any_reset:
-            self._start(np.flatnonzero(resetting), self._draw_episodes(int(resetting.sum())))
+            count = self._reset_count
+            self._start(xp.first_true(resetting, count), self._draw_episodes(count))
         if cfg.autoreset:
-            self.needs_reset = ~self.active.reshape(self.num_envs, n).any(axis=1)
-            self._any_reset = bool(self.needs_reset.any())
-        shape = (self.num_envs, n)
+            self.needs_reset = ~xp.any(self.active.reshape(e, n), 1)
+            self._count_resets()
+        shape = (e, n)
         obs = self._observe()
         infos = self._infos(transmitted, wants & ~transmitted, illegal, resetting)
         return (
             obs,
-            rewards.astype(np.float32).reshape(shape),
+            xp.astype(rewards, xp.float32).reshape(shape),
             is_stop.reshape(shape),
             timed_out.reshape(shape),
             infos,
         )
 
+    def _resolve_resets(self) -> None:
+        """Nothing to do: the numpy core counts the finished envs when the step that finishes them
+        ends (:meth:`_count_resets`); the torch core defers that read (see its override)."""
+
+    def _count_resets(self) -> None:
+        """How many envs the next step restarts, counted on the host at once (free for numpy)."""
+        self._reset_count = int(np.count_nonzero(self.needs_reset))
+        self._any_reset = self._reset_count > 0
+
     def _deliver(self, transmitted: np.ndarray, msg: np.ndarray) -> None:
-        """Put this step's transmissions in every receiver's inbox for its next observation."""
+        """Put this step's transmissions in every receiver's inbox for its next observation.
+
+        Separate per library: this one tests on the host whether anything was sent and copies only
+        the sent messages (under a budget most slots are silent), and averages with numpy's float32
+        matmul; a device core must not branch on the data, and torch's matmul rounds differently.
+        """
         n = self.num_agents
         if not np.count_nonzero(transmitted):
             self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
@@ -447,82 +491,80 @@ class VectorCoopVLN:
             self.inbox = inbox
             return
         # Receivers average the messages that reached them (self excluded).
-        w = (transmitted[:, None, :] & self._partner_mask[None]).astype(np.float32)  # (E, recv, send)
+        lut = self.lut
+        w = (transmitted[:, None, :] & lut.partner_mask[None]).astype(np.float32)  # (E, recv, send)
         self.inbox_from = np.take_along_axis(
-            w, np.broadcast_to(self._partner_index, w.shape[:2] + (n - 1,)), 2
+            w, np.broadcast_to(lut.partner_index, w.shape[:2] + (n - 1,)), 2
         ).astype(np.int8)
         count = w.sum(axis=2, keepdims=True)
         self.inbox = np.matmul(w / np.maximum(count, 1.0), msg.astype(np.float32, copy=False))
 
-    def _may_talk(self, active: np.ndarray) -> np.ndarray:
+    def _may_talk(self, active):
         """(B,) agents allowed to transmit: the active ones, and with ``finished_can_send`` every
         agent of an env that still has an active agent (a stopped scout keeps guiding)."""
         if not self.config.finished_can_send:
             return active
         n = self.num_agents
-        return np.repeat(active.reshape(self.num_envs, n).any(axis=1), n)
+        return self.xp.repeat(self.xp.any(active.reshape(self.num_envs, n), 1), n)
 
     # ------------------------------------------------------------ observation
-    def _observe(self) -> dict[str, np.ndarray]:
-        cfg, t, k = self.config, self.tables, self.max_candidates
+    def _observe(self) -> dict:
+        xp, lut, cfg, k = self.xp, self.lut, self.config, self.max_candidates
         e, n = self.num_envs, self.num_agents
         node, view, active = self.node, self.view, self.active
-        base = self._feature_row[node]
+        base = xp.take(lut.feature_row, node)
         heading_bin = view % NUM_HEADINGS
-        # Reused arrays, or (ParallelEnv) none: then _fill gathers fresh ones, faster at E = 1.
+        # Reused arrays (numpy only, see _make_obs_buffers), or none: then _fill gathers fresh ones.
         obs = dict(self._obs_buffers) if self.reuse_observations else {}
         fill = self._fill
-        b = e * n
         if cfg.obs_mode == "features":
-            fill(obs, "view", self.feature_table, base + view)
+            table = self._step_features
+            fill(obs, "view", table, base + view)
             if self._cand_block is not None:
                 fill(obs, "candidates", self._cand_block, node)
             else:
-                fill(obs, "candidates", self.feature_table, _take(self._cand_rows, node))
+                fill(obs, "candidates", table, xp.take(lut.cand_rows, node))
         else:
             self._fill_sum(obs, "view_row", base, view)
-            fill(obs, "candidate_rows", self._cand_rows, node)
-        self._fill_tiled(obs, "candidate_angles", t.cand_angles, node * NUM_HEADINGS + heading_bin)
-        fill(obs, "move_mask", t.move_mask, node)
-        mm = obs["move_mask"].reshape(b, k + 1)
-        if np.count_nonzero(active) != active.size:
-            mm[~active] = self._inactive_mask  # a finished agent can only STOP (a no-op)
+            fill(obs, "candidate_rows", lut.cand_rows, node)
+        self._fill_tiled(obs, "candidate_angles", lut.cand_angles, node * NUM_HEADINGS + heading_bin)
+        fill(obs, "move_mask", lut.move_mask, node)
+        # A finished agent can only STOP (a no-op).
+        mm = xp.mask_rows(obs["move_mask"].reshape(e * n, k + 1), active, lut.inactive_mask)
+        obs["move_mask"] = mm.reshape(e, n, k + 1)
         talk = self._may_talk(active)
         can_send = talk if self._budget < 0 else talk & (self.used < self._budget)
-        obs["send_mask"] = self._send_rows.take(can_send.view(np.int8), axis=0).reshape(e, n, 2)
-        if self._agent_instructions is None:
-            obs["instruction"] = _gather(self.episode_tables.tokens, self.agent_episode).reshape(e, n, -1)
-            obs["instruction_mask"] = _gather(self.episode_tables.token_mask, self.agent_episode).reshape(
-                e, n, -1
-            )
-        else:
-            rows = self.agent_episode * n + np.tile(np.arange(n), e)
-            obs["instruction"] = _gather(self._agent_instructions[0], rows).reshape(e, n, -1)
-            obs["instruction_mask"] = _gather(self._agent_instructions[1], rows).reshape(e, n, -1)
+        obs["send_mask"] = xp.take(lut.send_rows, xp.as_index(can_send)).reshape(e, n, 2)
+        rows = (
+            self.agent_episode
+            if self._agent_instructions is None
+            else self.agent_episode * n + lut.agent_of_slot
+        )
+        obs["instruction"] = xp.take(lut.tokens, rows).reshape(e, n, -1)
+        obs["instruction_mask"] = xp.take(lut.token_mask, rows).reshape(e, n, -1)
         obs["message"] = self.inbox
         obs["message_from"] = self.inbox_from
-        if self._budget > 0:
-            fill(obs, "budget_left", self._budget_left, self.used)
-        else:
-            fill(obs, "budget_left", self._budget_left, np.zeros(b, dtype=np.int64))
-        fill(obs, "step_fraction", self._step_fraction, self.steps)
+        fill(obs, "budget_left", lut.budget_left, self.used if self._budget > 0 else lut.zero_rows)
+        fill(obs, "step_fraction", lut.step_fraction, self.steps)
         if cfg.include_panorama:
             if cfg.obs_mode == "features":
-                fill(obs, "panorama", self.feature_table, base[:, None] + self._view_offsets)
+                fill(obs, "panorama", self._step_features, base[:, None] + lut.view_offsets)
             else:
-                self._fill_sum(obs, "panorama_rows", base[:, None], self._view_offsets)
-            self._fill_tiled(obs, "panorama_angles", t.pano_angles, heading_bin)
+                self._fill_sum(obs, "panorama_rows", base[:, None], lut.view_offsets)
+            self._fill_tiled(obs, "panorama_angles", lut.pano_angles, heading_bin)
         return obs
 
-    def _fill(self, obs: dict, name: str, table: np.ndarray, rows: np.ndarray) -> None:
+    # The three fills write into the numpy core's reused arrays when there are some, and otherwise
+    # build fresh arrays over xp (the ParallelEnv's numpy core, and always the torch core).
+    def _fill(self, obs: dict, name: str, table, rows) -> None:
         """``obs[name] = table[rows]`` as (E, N, ...): into its reused array, or a fresh gather."""
         out = obs.get(name)
         if out is None:
-            obs[name] = _gather(table, rows).reshape(self._obs_shape[name])
+            obs[name] = self.xp.take(table, rows).reshape(self._obs_shape[name])
         else:
             _take(table, rows, out)
 
-    def _fill_sum(self, obs: dict, name: str, a: np.ndarray, b: np.ndarray) -> None:
+    def _fill_sum(self, obs: dict, name: str, a, b) -> None:
         """``obs[name] = a + b`` as (E, N, ...), for row numbers in indices mode."""
         out = obs.get(name)
         if out is None:
@@ -530,42 +572,46 @@ class VectorCoopVLN:
         else:
             np.add(a, b, out=out.reshape(np.broadcast_shapes(a.shape, b.shape)))
 
-    def _fill_tiled(self, obs: dict, name: str, table: np.ndarray, rows: np.ndarray) -> None:
+    def _fill_tiled(self, obs: dict, name: str, table, rows) -> None:
         """Angle features, tiled to ``angle_feat_size`` along the last axis (``np.tile``)."""
-        if name not in obs:
-            obs[name] = np.empty(self._obs_shape[name], dtype=np.float32)
-        _take_tiled(table, rows, obs[name])
+        out = obs.get(name)
+        if out is None:
+            reps = self.angle_feat_size // table.shape[-1]
+            obs[name] = self.xp.tile_last(self.xp.take(table, rows), reps).reshape(self._obs_shape[name])
+        else:
+            _take_tiled(table, rows, out)
 
     def _make_obs_buffers(self) -> dict[str, np.ndarray]:
         """One (E, N, ...) array per observation key that ``_observe`` fills in place.
 
         The instruction, message and send keys are built by their own code and are not here.
         """
-        shape = (self.num_envs, self.num_agents)
         skip = ("instruction", "instruction_mask", "message", "message_from", "send_mask")
         return {
-            name: np.empty(shape + space.shape, dtype=space.dtype)
+            name: np.empty(self._obs_shape[name], dtype=space.dtype)
             for name, space in self.single_observation_space.spaces.items()
             if name not in skip
         }
 
-    def _infos(self, transmitted, blocked, illegal, reset) -> dict[str, np.ndarray]:
-        """Read-only views: several alias the core's state (writing ``viewpoint`` would move agents)."""
-        shape = (self.num_envs, self.num_agents)
-        return {
-            "active": _read_only(self.active, shape),
-            "episode_index": _read_only(self.episode_index, self.num_envs),
-            "step": _read_only(self.steps, shape),
-            "viewpoint": _read_only(self.node, shape),
-            "view_index": _read_only(self.view, shape),
-            "transmitted": _read_only(transmitted, shape),
-            "send_blocked": _read_only(blocked, shape),
-            "transmissions_used": _read_only(self.used, shape),
-            "illegal_move": _read_only(illegal, shape),
-            "success": _read_only(self.success, shape),
-            "distance_to_goal": _read_only(self.dist, shape),  # privileged: for evaluation only
-            "reset": _read_only(reset, self.num_envs),
-        }
+    def _infos(self, transmitted, blocked, illegal, reset) -> dict:
+        """The infos of :data:`INFO_FIELDS`, handed out by ``xp.hand_out`` (numpy: read-only views;
+        several alias the core's state: writing ``viewpoint`` would move agents)."""
+        values = (
+            self.active,
+            self.episode_index,
+            self.steps,
+            self.node,
+            self.view,
+            transmitted,
+            blocked,
+            self.used,
+            illegal,
+            self.success,
+            self.dist,
+            reset,
+        )
+        hand_out = self.xp.hand_out
+        return {name: hand_out(v, shape, state) for (name, shape, state), v in zip(self._info_layout, values)}
 
     # ---------------------------------------------------------------- helpers
     def episode(self, env: int = 0):
