@@ -68,10 +68,6 @@ class PhaseTimer:
         total = sum(self.seconds.values()) or 1.0
         return {k: v / total for k, v in sorted(self.seconds.items())}
 
-    def merge(self, other: PhaseTimer) -> None:
-        for k, v in other.seconds.items():
-            self.seconds[k] += v
-
 
 def episode_batch(seed: int, stream: int, update: int, batch: int, num_episodes: int) -> np.ndarray:
     """Episode indices of update ``update``: consecutive slices of seeded permutations.
@@ -262,15 +258,17 @@ class BatchRollout:
                 teacher_env = core.oracle.teacher_moves()
             t0 = time.perf_counter()
             data0 = agent.input_seconds
-            result = agent.forward(obs, inbox)
+            teacher = torch.as_tensor(teacher_env.reshape(e * n), device=agent.device)
+            step = agent.decide(
+                obs,
+                message=inbox,
+                choose_move=lambda r, teacher=teacher: self.choose_move(agent, r, teacher),
+                choose_send=lambda r, m: self.choose_send(agent, r, m),
+            )
+            result, moves, sends = step.result, step.moves, step.sends
             data_s = agent.input_seconds - data0
             timer.add("data", data_s)
             timer.add("forward", time.perf_counter() - t0 - data_s)
-            with timer("forward"):
-                teacher = torch.as_tensor(teacher_env.reshape(e * n), device=agent.device)
-                moves = self.choose_move(agent, result, teacher)
-                moves = torch.where(result.active, moves, torch.full_like(moves, core.STOP))
-                sends = self.choose_send(agent, result, moves)
             yield Step(result, teacher, moves, sends, e, n)
             with timer("forward"):
                 agent.advance(result, moves, sends)
