@@ -30,11 +30,11 @@ from coopvln_env.features import GEOMETRIC_SPEC, FeatureTable, load_features
 from coopvln_env.graph.connectivity import connectivity_path, list_scans, read_connectivity_file
 from coopvln_env.graph.navgraph import NavGraph, graph_from_connectivity
 from coopvln_env.io import read_json
+from coopvln_env.options import WORLD_KINDS  # noqa: F401  (re-exported: its home is coopvln_env.options)
 from coopvln_env.stats import UNRELEASED_SPLIT, held_out_split, reference_splits
 
 logger = logging.getLogger(__name__)
 
-WORLD_KINDS = ("procedural", "r2r")
 WORLD_KEYS = ("world", "world_seed", "connectivity_dir", "r2r_dir", "features")
 """The world flags an env constructor accepts besides its EnvConfig fields."""
 

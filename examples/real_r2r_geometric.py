@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 
@@ -31,9 +29,11 @@ def data_dirs(args) -> tuple[str, str, str]:
     """The folders to read, and where they came from."""
     if args.connectivity and args.r2r:
         return args.connectivity, args.r2r, "given"
-    if os.environ.get("COOPVLN_DATA"):
-        root = Path(os.environ["COOPVLN_DATA"])
-        return str(root / "matterport" / "connectivity"), str(root / "r2r"), "COOPVLN_DATA"
+    from coopvln_env.data.locations import DATA_ENV, real_data_dirs
+
+    found = real_data_dirs()
+    if found is not None:
+        return str(found[0]), str(found[1]), DATA_ENV
     from coopvln_env.procedural import ProceduralConfig, ensure_procedural_world
 
     root = ensure_procedural_world(ProceduralConfig())

@@ -8,22 +8,12 @@ tests look for that folder; library code takes explicit paths or ``$COOPVLN_DATA
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 
-DATA_ENV = "COOPVLN_DATA"
-
-
-SIBLING_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-
-
-def real_data_root() -> Path | None:
-    """``$COOPVLN_DATA``, else the sibling ``shared/data`` folder if it exists."""
-    if os.environ.get(DATA_ENV):
-        return Path(os.environ[DATA_ENV])
-    return SIBLING_DATA if SIBLING_DATA.is_dir() else None
+from coopvln_env.data.locations import CHECKOUT_DATA as SIBLING_DATA
+from coopvln_env.data.locations import DATA_ENV, real_data_root
 
 
 def _require(relative: str) -> Path:

@@ -20,44 +20,17 @@ imported only then, so ``import coopvln_env.bench`` stays torch-free.
 from __future__ import annotations
 
 import logging
-import os
 import re
 import time
-from pathlib import Path
 
 import numpy as np
 
 from coopvln_env.bench.naive import NaiveCoopVLN
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
+from coopvln_env.data.locations import CHECKOUT_DATA, DATA_ENV, real_data_dirs  # noqa: F401  (re-exported)
 
 logger = logging.getLogger(__name__)
-
-
-DATA_ENV = "COOPVLN_DATA"
-"""Environment variable naming a data root with ``matterport/connectivity`` and ``r2r`` beneath it."""
-
-
-CHECKOUT_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
-"""Where a development checkout finds the real data when ``$COOPVLN_DATA`` is unset: a
-``shared/data`` folder beside the checkout (as the tests look for it; absent for an installed wheel)."""
-
-
-def real_data_dirs(connectivity_dir=None, r2r_dir=None) -> tuple[Path, Path] | None:
-    """The real-data directories to benchmark: the explicit ones, else those under ``$COOPVLN_DATA``,
-    else under :data:`CHECKOUT_DATA` when it exists.
-
-    None when none names existing directories (the bench then runs the procedural world only).
-    """
-    root = os.environ.get(DATA_ENV) or (str(CHECKOUT_DATA) if CHECKOUT_DATA.is_dir() else None)
-    if connectivity_dir is None and root:
-        connectivity_dir = Path(root) / "matterport" / "connectivity"
-    if r2r_dir is None and root:
-        r2r_dir = Path(root) / "r2r"
-    if connectivity_dir is None or r2r_dir is None:
-        return None
-    conn, r2r = Path(connectivity_dir), Path(r2r_dir)
-    return (conn, r2r) if conn.is_dir() and r2r.is_dir() else None
 
 
 BATCHES = (1, 64, 1024)
