@@ -46,3 +46,23 @@ class RunDirectoryError(CoopVLNError, ValueError):
 
 class MetricsInputError(CoopVLNError, ValueError):
     """Inputs to a metric or a statistic are malformed (wrong lengths, NaN, unknown viewpoints)."""
+
+
+class OutputError(CoopVLNError, OSError):
+    """An output file or directory cannot be written: a read-only filesystem, no permission, a file
+    where a directory is wanted. Names the file; also an OSError (``errno`` kept), which is what
+    callers caught before this class existed."""
+
+    def __init__(self, message: str, *, path: object | None = None, errno: int | None = None):
+        super().__init__(f"{message} (file {path})" if path is not None else message)
+        self.path = path
+        self.filename = None if path is None else str(path)
+        self.errno = errno
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""  # OSError would prefix "[Errno N]"
+
+
+class DiskFullError(OutputError):
+    """A write failed because the disk (or the quota) is full (ENOSPC, EDQUOT); names the file.
+    Nothing is left behind: the temp file is removed and the file it was to replace is untouched."""

@@ -639,3 +639,595 @@ def test_atomic_writes_use_the_users_file_mode(tmp_path) -> None:
     finally:
         os.umask(old)
     assert path.stat().st_mode & 0o777 == 0o640  # 0666 & ~umask, not mkstemp's 0600
+
+
+# ----------------------------------------------------------------------------- benchmark directories
+# A finished tiny benchmark (the CLI's --quick training, one seed, one budget, 8 episodes), copied
+# per case and broken in one place: every case is a named error with exit 2 before any work, or
+# a correct result; nothing already saved is damaged.
+
+BENCH_GRID = [
+    "--quick",
+    "--max-episodes",
+    "8",
+    "--seeds",
+    "0",
+    "--budgets",
+    "1",
+    "--policies",
+    "learned,none",
+    "--splits",
+    "val_unseen",
+    "--workers",
+    "1",
+]
+LEARNED_CELL = "closed-loop__val_unseen__learned__B1__s0.npz"
+NONE_CELL = "closed-loop__val_unseen__none__B1__s0.npz"
+
+
+def bench_argv(out: Path, *extra: str, grid: list[str] | None = None) -> list[str]:
+    return ["benchmark", *(BENCH_GRID if grid is None else grid), *extra, "--out", str(out)]
+
+
+@pytest.fixture(scope="module")
+def finished_bench(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("broken_bench") / "bench"
+    assert main(bench_argv(root)) == 0
+    return root
+
+
+@pytest.fixture
+def bench_copy(finished_bench, tmp_path) -> Path:
+    dst = tmp_path / "bench"
+    shutil.copytree(finished_bench, dst, symlinks=True)
+    return dst
+
+
+def _member_data_offset(npz: Path, member: str) -> tuple[int, int]:
+    """(offset, size) of ``member``'s compressed bytes inside the zip ``npz``."""
+    import zipfile
+
+    with zipfile.ZipFile(npz) as z:
+        info = z.getinfo(member)
+    raw = npz.read_bytes()
+    h = info.header_offset
+    name_len = int.from_bytes(raw[h + 26 : h + 28], "little")
+    extra_len = int.from_bytes(raw[h + 28 : h + 30], "little")
+    return h + 30 + name_len + extra_len, info.compress_size
+
+
+def _flip_member(member: str) -> Callable[[Path], object]:
+    def flip(root: Path) -> None:
+        cell = root / "cells" / LEARNED_CELL
+        off, size = _member_data_offset(cell, member)
+        data = bytearray(cell.read_bytes())
+        data[off + size // 2] ^= 0xFF
+        cell.write_bytes(bytes(data))
+
+    return flip
+
+
+def _cell_meta(change: Callable[[dict], object]) -> Callable[[Path], object]:
+    def edit(root: Path) -> None:
+        cell = root / "cells" / LEARNED_CELL
+        with np.load(cell) as z:
+            arrays = {k: z[k] for k in z.files}
+        meta = json.loads(str(arrays["meta"]))
+        change(meta)
+        arrays["meta"] = np.array(json.dumps(meta))
+        with cell.open("wb") as f:
+            np.savez_compressed(f, **arrays)
+
+    return edit
+
+
+def _replace(name: str, make: Callable[[Path], object]) -> Callable[[Path], object]:
+    def swap(root: Path) -> None:
+        p = root / name
+        shutil.rmtree(p) if p.is_dir() else p.unlink()
+        make(p)
+
+    return swap
+
+
+BENCH_BREAKS: dict[str, tuple[Callable[[Path], object], tuple[str, ...], tuple[str, ...]]] = {
+    # name: (break the copy, extra flags, what the message must name)
+    "cell-holds-another-cell": (
+        lambda r: shutil.copyfile(r / "cells" / NONE_CELL, r / "cells" / LEARNED_CELL),
+        (),
+        (LEARNED_CELL, NONE_CELL, "delete"),
+    ),
+    "cell-truncated": (
+        lambda r: (r / "cells" / LEARNED_CELL).write_bytes((r / "cells" / LEARNED_CELL).read_bytes()[:100]),
+        (),
+        (LEARNED_CELL, "unreadable", "delete"),
+    ),
+    "cell-empty": (lambda r: (r / "cells" / LEARNED_CELL).write_bytes(b""), (), (LEARNED_CELL, "delete")),
+    "cell-bit-flip-in-meta": (_flip_member("meta.npy"), (), (LEARNED_CELL, "delete")),
+    "cell-bit-flip-in-arrays": (_flip_member("step_cosine.npy"), (), (LEARNED_CELL, "delete")),
+    "cell-meta-without-key": (_cell_meta(lambda m: m.pop("key")), (), (LEARNED_CELL, "key", "delete")),
+    "cell-meta-other-max-episodes": (
+        _cell_meta(lambda m: m["settings"].update(max_episodes=10)),
+        (),
+        (LEARNED_CELL, "max_episodes", "delete"),
+    ),
+    "cell-without-settings-record": (
+        _cell_meta(lambda m: m.pop("settings")),
+        (),
+        (LEARNED_CELL, "no settings"),
+    ),
+    "cell-is-a-directory": (_replace(f"cells/{LEARNED_CELL}", Path.mkdir), (), (LEARNED_CELL,)),
+    "settings-truncated": (
+        lambda r: (r / "benchmark.json").write_text((r / "benchmark.json").read_text()[:40]),
+        (),
+        ("benchmark.json", "delete it"),
+    ),
+    "settings-not-an-object": (
+        lambda r: (r / "benchmark.json").write_text("[1, 2]"),
+        (),
+        ("benchmark.json", "JSON object"),
+    ),
+    "settings-identity-not-an-object": (
+        lambda r: (r / "benchmark.json").write_text('{"identity": 3}'),
+        (),
+        ("benchmark.json", "settings record"),
+    ),
+    "settings-is-a-directory": (_replace("benchmark.json", Path.mkdir), (), ("benchmark.json",)),
+    "results-csv-is-a-directory": (_replace("results.csv", Path.mkdir), (), ("results.csv", "directory")),
+    "cells-is-a-file": (_replace("cells", Path.touch), (), ("cells", "not a directory")),
+    "runs-is-a-file": (_replace("runs", Path.touch), (), ("runs", "not a directory")),
+    "other-max-episodes-without-settings-file": (
+        lambda r: (r / "benchmark.json").unlink(),
+        ("--max-episodes", "6"),
+        (LEARNED_CELL, "max_episodes: saved 8 != requested 6"),
+    ),
+    "full-training-on-quick-cells-without-settings-file": (
+        lambda r: (r / "benchmark.json").unlink(),
+        ("--full",),
+        ("phase1_updates", "delete"),
+    ),
+    "full-training-on-quick-runs-without-settings-file-or-cells": (
+        lambda r: ((r / "benchmark.json").unlink(), shutil.rmtree(r / "cells")),
+        ("--full",),
+        ("runs/seed0/phase1", "phase1_updates", "delete"),
+    ),
+    "run-config-missing": (
+        lambda r: ((r / "benchmark.json").unlink(), (r / "runs/seed0/learned-B1/config.json").unlink()),
+        (),
+        ("learned-B1", "no config.json"),
+    ),
+    "run-config-corrupt": (
+        lambda r: (r / "runs/seed0/phase1/config.json").write_text("{"),
+        (),
+        ("phase1/config.json", "delete"),
+    ),
+}
+
+
+def _outputs_digest(root: Path) -> dict[str, str]:
+    import hashlib
+
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and not p.is_symlink()
+    }
+
+
+@pytest.mark.parametrize("case", list(BENCH_BREAKS), ids=list(BENCH_BREAKS))
+def test_broken_benchmark_directory_is_named(case, bench_copy, capsys, monkeypatch) -> None:
+    from agents.benchmark import cells
+
+    brk, extra, names = BENCH_BREAKS[case]
+    brk(bench_copy)
+    grid = BENCH_GRID
+    if "--full" in extra:
+        grid, extra = [g for g in BENCH_GRID if g != "--quick"], ()
+    before = _outputs_digest(bench_copy)
+
+    def no_evaluation(*a, **k):  # the error comes before any work (or, for arrays, instead of a row)
+        raise AssertionError("a cell was evaluated")
+
+    monkeypatch.setattr(cells, "evaluate_cell", no_evaluation)
+    err = assert_cli_error(bench_argv(bench_copy, *extra, grid=grid), capsys, *names)
+    assert "Traceback" not in err
+    assert _outputs_digest(bench_copy) == before  # nothing saved was touched
+    assert not list(bench_copy.rglob("*.tmp"))
+
+
+def test_finished_benchmark_rerun_rewrites_nothing(bench_copy, capsys) -> None:
+    stamps = {p: p.stat().st_mtime_ns for p in bench_copy.rglob("*") if p.is_file()}
+    assert main(bench_argv(bench_copy)) == 0
+    assert "reused 3" in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in bench_copy.rglob("*") if p.is_file()} == stamps
+
+
+# ----------------------------------------------------------------------------- mounts (root only)
+
+
+def _mount(*args: str) -> bool:
+    import subprocess
+
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        return False
+    return subprocess.run(["mount", *args], capture_output=True).returncode == 0
+
+
+def _umount(path: Path) -> None:
+    import subprocess
+
+    subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+@pytest.fixture
+def read_only_view(tmp_path):
+    """``read_only_view(src)``: a read-only bind mount of ``src`` (skips where mounting is refused)."""
+    mounted: list[Path] = []
+
+    def make(src: Path) -> Path:
+        dst = tmp_path / f"ro{len(mounted)}"
+        dst.mkdir()
+        if not (_mount("--bind", str(src), str(dst)) and _mount("-o", "remount,ro,bind", str(dst))):
+            _umount(dst)
+            pytest.skip("cannot make a read-only bind mount here (needs root and mount)")
+        mounted.append(dst)
+        return dst
+
+    yield make
+    for d in mounted:
+        _umount(d)
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path):
+    """A 64 KiB tmpfs (skips where mounting is refused): a real full disk."""
+    d = tmp_path / "tmpfs"
+    d.mkdir()
+    if not _mount("-t", "tmpfs", "-o", "size=64k", "tmpfs", str(d)):
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    yield d
+    _umount(d)
+
+
+def test_finished_benchmark_reports_from_a_read_only_mount(finished_bench, read_only_view, capsys) -> None:
+    ro = read_only_view(finished_bench)
+    before = _outputs_digest(finished_bench)
+    assert main(bench_argv(ro)) == 0, capsys.readouterr().err
+    assert "reused 3" in capsys.readouterr().out
+    assert _outputs_digest(finished_bench) == before
+
+
+@pytest.mark.parametrize("command", ["benchmark", "reproduce"])
+def test_out_on_a_read_only_mount_is_named_before_any_work(command, tmp_path, read_only_view, capsys) -> None:
+    src = tmp_path / "empty"
+    src.mkdir()
+    ro = read_only_view(src)
+    argv = (
+        bench_argv(ro / "bench")
+        if command == "benchmark"
+        else ["reproduce", "--quick", "--out", str(ro / "r")]
+    )
+    assert_cli_error(argv, capsys, "read-only", str(ro / ("bench" if command == "benchmark" else "r")))
+
+
+@pytest.mark.parametrize("command", ["benchmark", "reproduce"])
+@pytest.mark.parametrize("kind", ["file", "under-a-file", "symlink-loop", "read-only"])
+def test_out_of_benchmark_and_reproduce(command, kind, tmp_path, capsys, monkeypatch) -> None:
+    """--out at a file, under a file, at a symlink loop, or unwritable (EROFS simulated): a named
+    error before any world is loaded or any run trained."""
+    from agents.benchmark import benchmark, execute
+
+    for module in (benchmark, execute):
+        monkeypatch.setattr(module, "world_of", lambda spec: pytest.fail("work started"))
+    f = tmp_path / "a-file"
+    f.write_text("x")
+    out = {
+        "file": f,
+        "under-a-file": f / "sub" / "dir",
+        "symlink-loop": symlink_loop(tmp_path / "loop"),
+        "read-only": tmp_path / "ro" / "bench",
+    }[kind]
+    if kind == "read-only":
+        import errno
+        import tempfile
+
+        real = tempfile.mkstemp
+
+        def refuse(*a, dir=None, **k):
+            if dir is not None and str(tmp_path / "ro") in str(dir):
+                raise OSError(errno.EROFS, "Read-only file system", str(dir))
+            return real(*a, dir=dir, **k)
+
+        monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    argv = bench_argv(out) if command == "benchmark" else ["reproduce", "--quick", "--out", str(out)]
+    expected = {"file": "a-file", "under-a-file": "a-file", "symlink-loop": "loop", "read-only": "read-only"}
+    assert_cli_error(argv, capsys, expected[kind])
+
+
+# ----------------------------------------------------------------------------- full disks
+
+
+def _enospc(*a, **k):
+    import errno
+
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+class _FullFile:
+    """Wraps ``os.fdopen``'s file so that its writes fail with ENOSPC (a simulated full disk)."""
+
+    def __init__(self, f):
+        self._f = f
+
+    def write(self, data):
+        _enospc()
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._f.close()
+
+
+@pytest.fixture
+def full_disk(monkeypatch):
+    """Every file :mod:`coopvln_env.io` opens for writing refuses its writes with ENOSPC."""
+    import coopvln_env.io as io_mod
+
+    real = io_mod.os.fdopen
+    monkeypatch.setattr(io_mod.os, "fdopen", lambda fd, *a, **k: _FullFile(real(fd, *a, **k)))
+
+
+def test_atomic_write_on_a_full_disk_is_named_and_leaves_the_old_file(tmp_path, full_disk) -> None:
+    from coopvln_env.errors import DiskFullError
+    from coopvln_env.io import atomic_write_text
+
+    target = tmp_path / "result.json"
+    target.write_text("old")
+    with pytest.raises(DiskFullError, match="result.json") as info:
+        atomic_write_text(target, "new")
+    assert info.value.errno == 28 and isinstance(info.value, OSError)
+    assert target.read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]  # no temp file left
+
+
+def test_checkpoint_on_a_full_disk_is_named_and_keeps_the_saved_one(run_copy, full_disk) -> None:
+    import hashlib
+
+    from agents.training import TrainConfig
+    from agents.training.checkpoint import load_checkpoint, save_checkpoint
+    from coopvln_env.errors import DiskFullError
+
+    ckpt = run_copy / "checkpoints" / "phase3.pt"
+    digest = hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    config = TrainConfig.from_dict(json.loads((run_copy / "config.json").read_text()))
+    with pytest.raises(DiskFullError, match="phase3.pt") as info:
+        save_checkpoint(ckpt, {"phase": 3}, config, keep_previous=True)
+    assert "unexpected pos" not in str(info.value)
+    assert hashlib.sha256(ckpt.read_bytes()).hexdigest() == digest
+    assert not list(ckpt.parent.glob("*.tmp")) and not list(ckpt.parent.glob("*.prev.pt"))
+    load_checkpoint(ckpt)
+
+
+def test_checkpoint_on_a_real_full_tmpfs(small_tmpfs) -> None:
+    import torch
+
+    from agents.training import TrainConfig
+    from agents.training.checkpoint import save_checkpoint
+    from coopvln_env.errors import DiskFullError
+
+    with pytest.raises(DiskFullError, match="big.pt"):
+        save_checkpoint(small_tmpfs / "big.pt", {"weights": torch.randn(64, 1024)}, TrainConfig())
+    assert list(small_tmpfs.iterdir()) == []  # the temp file is gone: the disk is not left full
+
+
+def test_convert_features_on_a_full_disk_keeps_the_old_pair(world_files, tmp_path, monkeypatch) -> None:
+    import coopvln_env.io as io_mod
+    from coopvln_env.errors import DiskFullError
+    from coopvln_env.features import convert_features
+    from coopvln_env.features.npy import keys_path
+
+    *_, feats = world_files
+    out = tmp_path / "feats.npy"
+    convert_features(feats, out)
+    old = (out.read_bytes(), keys_path(out).read_bytes())
+    real = io_mod.os.fdopen
+    opened = []
+
+    def second_file_full(fd, *a, **k):  # the .npy fits; its key index does not
+        opened.append(fd)
+        f = real(fd, *a, **k)
+        return _FullFile(f) if len(opened) == 2 else f
+
+    monkeypatch.setattr(io_mod.os, "fdopen", second_file_full)
+    with pytest.raises(DiskFullError, match="keys.txt"):
+        convert_features(feats, out, dtype="float16")
+    assert (out.read_bytes(), keys_path(out).read_bytes()) == old
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
+
+
+def test_convert_features_on_a_real_full_tmpfs(world_files, small_tmpfs, monkeypatch) -> None:
+    from coopvln_env.errors import DiskFullError
+    from coopvln_env.features import convert_features
+    from coopvln_env.features.table import FeatureTable
+
+    *_, feats = world_files
+    real = FeatureTable.flat_rows
+    monkeypatch.setattr(
+        FeatureTable, "flat_rows", lambda self: np.resize(real(self), (4096, real(self).shape[1]))
+    )
+    with pytest.raises(DiskFullError, match="feats.npy"):
+        convert_features(feats, small_tmpfs / "feats.npy")
+    assert list(small_tmpfs.iterdir()) == []
+
+
+def test_write_on_a_read_only_mount_is_named(tmp_path, read_only_view) -> None:
+    from coopvln_env.errors import DiskFullError, OutputError
+    from coopvln_env.io import atomic_write_text
+
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "a.txt").write_text("old")
+    ro = read_only_view(src)
+    with pytest.raises(OutputError, match="read-only") as info:
+        atomic_write_text(ro / "a.txt", "new")
+    assert not isinstance(info.value, DiskFullError) and "a.txt" in str(info.value)
+    assert (src / "a.txt").read_text() == "old"
+
+
+@pytest.mark.parametrize("code", ["EROFS", "EACCES"])
+def test_unwritable_targets_are_output_errors(code, tmp_path, monkeypatch) -> None:
+    """Root ignores chmod, so EROFS / EACCES are simulated at the temp file's creation."""
+    import errno
+    import tempfile
+
+    from coopvln_env.errors import OutputError
+    from coopvln_env.io import atomic_write_text
+
+    def refuse(*a, **k):
+        raise OSError(getattr(errno, code), os.strerror(getattr(errno, code)))
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(OutputError, match="out.json"):
+        atomic_write_text(tmp_path / "out.json", "{}")
+
+
+def test_benchmark_on_a_full_disk_is_named_and_keeps_its_cells(bench_copy, capsys, monkeypatch) -> None:
+    (bench_copy / "cells" / LEARNED_CELL).unlink()
+    keep = _outputs_digest(bench_copy / "cells")
+    import coopvln_env.io as io_mod
+
+    real = io_mod.os.fdopen
+    monkeypatch.setattr(io_mod.os, "fdopen", lambda fd, *a, **k: _FullFile(real(fd, *a, **k)))
+    err = assert_cli_error(bench_argv(bench_copy), capsys, "no space left", LEARNED_CELL)
+    assert "Traceback" not in err
+    assert _outputs_digest(bench_copy / "cells") == keep
+    assert not list(bench_copy.rglob("*.tmp"))
+
+
+# ----------------------------------------------------------------------------- budgets
+
+
+def test_budget_above_the_documented_maximum_is_refused() -> None:
+    from coopvln_env.core.config import MAX_BUDGET, EnvConfig
+
+    assert EnvConfig(budget=MAX_BUDGET).budget == MAX_BUDGET
+    for bad in (MAX_BUDGET + 1, 2**63, 10**30):
+        with pytest.raises(ConfigError, match="MAX_BUDGET"):
+            EnvConfig(budget=bad)
+
+
+def _table_bytes(core) -> int:
+    import dataclasses
+
+    return sum(int(getattr(v, "nbytes", 0)) for v in dataclasses.asdict(core.lut).values())
+
+
+def _huge_budget_cores(world, budgets):
+    from coopvln_env.core.config import EnvConfig
+    from coopvln_env.core.vector_env import VectorCoopVLN
+
+    return {
+        b: VectorCoopVLN(world, num_envs=2, config=EnvConfig(split="val_unseen", budget=b), seed=0)
+        for b in budgets
+    }
+
+
+def test_a_budget_above_max_steps_costs_what_unlimited_costs_and_behaves_alike(corridor_world) -> None:
+    """10**6 (a 4 MB table before the fix: harmless to try) against None; 10**9 and 2**31 - 1 in
+    the subprocess test below, under a memory limit."""
+    cores = _huge_budget_cores(corridor_world, (None, 3, 10**6))
+    steps = cores[None].config.max_steps + getattr(cores[None].config, "talk_rounds", 0)
+    # one float32 row per transmission count an episode can reach: a few hundred bytes
+    assert _table_bytes(cores[10**6]) - _table_bytes(cores[None]) <= 4 * (steps + 1)
+    for c in cores.values():
+        c.reset(seed=3)
+    act = {"move": np.zeros((2, 2), dtype=np.int64), "send": np.ones((2, 2), dtype=np.int64)}
+    if "message" in cores[None].action_checker.fields:
+        act["message"] = np.ones((2, 2, cores[None].msg_dim), dtype=np.float32)
+    for _ in range(5):
+        out = {b: c.step(act) for b, c in cores.items()}
+        assert np.array_equal(out[10**6][4]["transmitted"], out[None][4]["transmitted"])
+        for b in (3, 10**6):  # budget_left is (B - used) / B, as before: not clamped
+            used = np.asarray(out[b][4]["transmissions_used"])
+            expected = ((b - used) / b).astype(np.float32)
+            assert np.array_equal(np.asarray(out[b][0]["budget_left"])[..., 0], expected)
+
+
+HUGE_BUDGET_SCRIPT = """
+import resource, sys
+resource.setrlimit(resource.RLIMIT_DATA, (3 << 30, resource.RLIM_INFINITY))  # 10**9 would need 7.45 GiB
+from pathlib import Path
+from coopvln_env.core.config import EnvConfig
+from coopvln_env.core.vector_env import VectorCoopVLN
+from coopvln_env.worlds import load_world
+conn, r2r, feats = sys.argv[1:4]
+world = load_world("r2r", connectivity_dir=conn, r2r_dir=r2r, features=feats)
+sizes = {}
+for b in (None, 10**9, 2**31 - 1):
+    core = VectorCoopVLN(world, num_envs=2, config=EnvConfig(split="val_unseen", budget=b), seed=0)
+    core.reset(seed=0)
+    sizes[b] = int(core.lut.budget_left.nbytes)
+steps = core.config.max_steps + getattr(core.config, "talk_rounds", 0)
+print(sizes[10**9] - sizes[None], sizes[2**31 - 1] - sizes[None], 4 * (steps + 1))
+"""
+
+
+def test_budgets_of_a_billion_cost_what_unlimited_costs(corridor_world_files) -> None:
+    import subprocess
+
+    conn, r2r, feats = corridor_world_files
+    proc = subprocess.run(
+        [sys.executable, "-c", HUGE_BUDGET_SCRIPT, str(conn), str(r2r), str(feats)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]  # a MemoryError: the table grows with the budget
+    extra_1e9, extra_max, bound = map(int, proc.stdout.split())
+    assert extra_1e9 <= bound and extra_max <= bound
+
+
+# ----------------------------------------------------------------------------- ParallelEnv dtypes
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [np.ones(4, dtype=bool), np.array(["a"] * 4)],
+    ids=["bool-beside-float", "string-beside-float"],
+)
+def test_per_agent_message_dtype_names_the_agent(bad, corridor_world) -> None:
+    from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
+
+    env = CoopVLNParallelEnv(corridor_world, split="val_unseen", msg_dim=4)
+    env.reset(seed=0)
+    actions = {
+        "agent_0": {"move": 0, "send": 1, "message": np.zeros(4, dtype=np.float32)},
+        "agent_1": {"move": 0, "send": 1, "message": bad},
+    }
+    with pytest.raises(ActionError, match="agent_1: action field 'message'"):
+        env.step(actions)
+    with pytest.raises(ActionError):  # the core refuses the same bool message batched
+        env.core.step(
+            {
+                "move": np.zeros((1, 2), int),
+                "send": np.ones((1, 2), int),
+                "message": np.stack([np.zeros(4, bool), np.ones(4, bool)])[None],
+            }
+        )
+
+
+def test_plots_of_a_grid_without_curves_warn_nothing(tmp_path) -> None:
+    import warnings
+
+    from agents.benchmark import plots
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        plots.plot_firing_by_step({}, "val_unseen", tmp_path / "a.png")
+        plots.plot_sr_vs_budget([], "val_unseen", tmp_path / "b.png")
+        plots.plot_delta_by_step({}, "val_unseen", 3, tmp_path / "c.png")
+    assert (tmp_path / "a.png").stat().st_size > 0

@@ -1,16 +1,86 @@
-"""The benchmark driver: check the directory, compute what is missing, rebuild the outputs."""
+"""The benchmark driver: check the directory, compute what is missing, rebuild the outputs.
+
+Everything that can be checked is checked before any work: ``--out`` itself (a file, a path
+under a file, a symlink loop), the directory's layout (``cells`` and ``runs`` directories, the
+outputs files), ``benchmark.json``, and the settings record of every cell and run that would be
+reused. Only when something is to be computed is the directory probed for writing (a read-only
+or full target is then a named error before any training); a finished benchmark writes nothing
+that is unchanged, so it can be reported again from a read-only mount.
+"""
 
 from __future__ import annotations
 
 import logging
+import os
 from pathlib import Path
 from typing import Any
 
+from agents.benchmark import cells as cells_mod
+from agents.benchmark import runs as runs_mod
 from agents.benchmark.execute import Execution, ProgressCallback, check_cores, compute_missing, world_of
-from agents.benchmark.outputs import write_outputs
-from agents.benchmark.spec import BenchmarkSpec, check_settings
+from agents.benchmark.outputs import OUTPUT_FILES, write_outputs
+from agents.benchmark.spec import (
+    SETTINGS_FILE,
+    BenchmarkSpec,
+    check_settings,
+    settings_record,
+    write_settings,
+)
+from coopvln_env.errors import RunDirectoryError
 
 logger = logging.getLogger(__name__)
+
+SUBDIRECTORIES = ("cells", "runs", "plots")
+"""Directories of a benchmark directory (a file in their place is refused before any work)."""
+
+
+def check_out(out_dir: Path, flag: str = "--out") -> None:
+    """``out_dir`` names a directory or nothing yet, and its parts are what they should be.
+
+    Raises:
+        CoopVLNError: ``out_dir`` is a file, lies under a file, or is a symlink loop.
+        RunDirectoryError: ``cells``, ``runs`` or ``plots`` is a file, or an output file
+            (``results.csv`` ...) or ``benchmark.json`` is a directory.
+    """
+    from agents.flags import check_out_dir
+    from coopvln_env.errors import CoopVLNError
+
+    check_out_dir(str(out_dir), flag)
+    parent = out_dir.parent
+    while not os.path.lexists(parent) and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():  # lexists(out_dir) is False under a file: find the file
+        raise CoopVLNError(f"{flag} {out_dir}: {parent} is a file, not a directory")
+    if not out_dir.is_dir():
+        return
+    for name in SUBDIRECTORIES:
+        if os.path.lexists(out_dir / name) and not (out_dir / name).is_dir():
+            raise RunDirectoryError(
+                f"{out_dir / name} is not a directory; remove it (it is rebuilt) or use another {flag}"
+            )
+    for name in (*OUTPUT_FILES, SETTINGS_FILE, "report.md"):
+        if (out_dir / name).is_dir():
+            raise RunDirectoryError(
+                f"{out_dir / name} is a directory where a file belongs; remove it (it is rebuilt) "
+                f"or use another {flag}"
+            )
+
+
+def _check_reused(spec: BenchmarkSpec, out_dir: Path) -> bool:
+    """Check the settings record of every cell and run that would be reused; True if work is left."""
+    settings = settings_record(spec)
+    work = False
+    for key in spec.cells():
+        path = cells_mod.cell_path(out_dir, key)
+        if os.path.lexists(path):
+            cells_mod.check_cell(path, key, settings)
+        else:
+            work = True
+    phase1, forks = runs_mod.needed_runs(spec)
+    for key in (*phase1, *forks):
+        runs_mod.check_run(out_dir, key, spec)
+        work = work or not runs_mod.run_finished(out_dir, key)
+    return work
 
 
 def run_benchmark(
@@ -37,16 +107,29 @@ def run_benchmark(
         :func:`agents.benchmark.outputs.write_outputs`.
 
     Raises:
-        RunDirectoryError: ``out_dir`` holds a benchmark made with other settings.
+        CoopVLNError: ``out_dir`` is a file, under a file or a symlink loop.
+        RunDirectoryError: ``out_dir`` holds a benchmark, a cell or a run made with other settings,
+            or a damaged one (each message names the file and says how to proceed).
+        OutputError: ``out_dir`` cannot be written (read-only, permission) while work is left;
+            ``DiskFullError`` when the disk fills.
         ConfigError: a bad grid, or more workers x threads than cores.
     """
+    from coopvln_env.io import check_writable_dir
+
     out_dir = Path(out_dir)
     execution = execution or Execution()
     if execution.ray in (None, "local"):  # a remote cluster has its own cores
         check_cores(execution.workers, spec.threads)
-    check_settings(out_dir, spec)
-    counts = compute_missing(spec, out_dir, execution, progress=progress, max_cells=max_cells)
+    check_out(out_dir)
+    settings_missing = check_settings(out_dir, spec)
+    work = _check_reused(spec, out_dir)
+    if work:
+        check_writable_dir(out_dir, "benchmark directory")
     world = world_of(spec)
+    if work or settings_missing:
+        _check_run_worlds(spec, out_dir, world)
+        write_settings(out_dir, spec)
+    counts = compute_missing(spec, out_dir, execution, progress=progress, max_cells=max_cells)
     outputs = write_outputs(out_dir, spec, world.name)
     if plots and max_cells is None:
         from agents.benchmark.plots import draw_all
@@ -54,3 +137,14 @@ def run_benchmark(
         outputs["plots"] = draw_all(out_dir, spec, outputs, world)
     logger.info("benchmark %s: %s", out_dir, counts)
     return {"counts": counts, **outputs}
+
+
+def _check_run_worlds(spec: BenchmarkSpec, out_dir: Path, world) -> None:
+    """Every existing run's ``world.json`` against the benchmark's world (before any training)."""
+    from agents.training.run import world_record
+
+    record = world_record(world)
+    phase1, forks = runs_mod.needed_runs(spec)
+    for key in (*phase1, *forks):
+        if key.path(out_dir).is_dir():
+            runs_mod.check_run(out_dir, key, spec, record)

@@ -1,9 +1,16 @@
 """One cell: evaluate it, store it as one file, read it back.
 
 A cell file ``cells/{protocol}__{split}__{policy}__B{budget}__s{seed}.npz`` holds the cell's
-summary (``meta``, JSON: metrics per agent, messages, firing statistics) and the per-episode
-and per-step arrays the analyses need. It is written atomically once the evaluation is
-finished, so a benchmark killed at any moment leaves only whole cells; a re-run skips them.
+summary (``meta``, JSON: its key, the settings it was computed with, metrics per agent,
+messages, firing statistics) and the per-episode and per-step arrays the analyses need. It is
+written atomically once the evaluation is finished, so a benchmark killed at any moment leaves
+only whole cells; a re-run skips them.
+
+A cell is keyed twice, by its file name and by the key in its meta, and carries the settings
+record of its benchmark (:func:`agents.benchmark.spec.settings_record`): a file whose content
+is another cell's, or that was made with other settings (another ``--max-episodes``, the
+``--quick`` training), or that cannot be read, is a `RunDirectoryError` naming it and saying
+how to proceed; it is never silently reused or dropped.
 """
 
 from __future__ import annotations
@@ -12,13 +19,22 @@ import io
 import json
 import logging
 import time
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from agents.benchmark.spec import BenchmarkSpec, CellKey, parse_policy
+from agents.benchmark.spec import (
+    SETTINGS_KEY,
+    BenchmarkSpec,
+    CellKey,
+    parse_policy,
+    settings_differences,
+    settings_record,
+)
 from coopvln_env.errors import RunDirectoryError
 from coopvln_env.io import json_default
 
@@ -54,29 +70,114 @@ class CellResult:
         return {k[3:]: v for k, v in self.arrays.items() if k.startswith("ep_")}
 
 
+UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error)
+"""What numpy's ``.npz`` reader raises for a truncated, empty, bit-flipped or foreign file."""
+
+
 def cell_path(root: Path, key: CellKey) -> Path:
     return root / "cells" / key.file_name
 
 
 def save_cell(root: Path, cell: CellResult) -> Path:
     """Write one cell atomically (temp file, fsync, rename)."""
-    from coopvln_env.io import atomic_write
+    from coopvln_env.io import atomic_write_bytes
 
     buf = io.BytesIO()
     meta = json.dumps({"key": cell.key.to_dict(), **cell.meta}, sort_keys=True)
     np.savez_compressed(buf, meta=np.array(meta), **cell.arrays)
-    return atomic_write(cell_path(root, cell.key), lambda f: f.write(buf.getvalue()))
+    return atomic_write_bytes(cell_path(root, cell.key), buf.getvalue(), what="cell file")
 
 
-def load_cell(path: Path) -> CellResult:
+def _recompute(path: Path) -> str:
+    return f"delete {path} to recompute it"
+
+
+def _read_meta(path: Path, z) -> dict[str, Any]:
+    meta = json.loads(str(z["meta"]))
+    if not isinstance(meta, dict):
+        raise ValueError(f"its meta is a JSON {type(meta).__name__}, not an object")
+    return meta
+
+
+def _key_of(path: Path, meta: dict[str, Any]) -> CellKey:
+    """The key a cell's meta names; the file name must be that key's (keyed by name and content)."""
+    try:
+        key = CellKey.from_dict(meta["key"])
+        name = key.file_name
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
+        raise RunDirectoryError(
+            f"cell file {path} holds no valid cell key ({type(e).__name__}: {e}); {_recompute(path)}"
+        ) from None
+    if name != path.name:
+        raise RunDirectoryError(
+            f"cell file {path} holds the cell {name} (its name and its content disagree: a copied or "
+            f"renamed file); {_recompute(path)}"
+        )
+    return key
+
+
+def _check_settings(path: Path, meta: dict[str, Any], settings: dict[str, Any] | None) -> None:
+    if settings is None:
+        return
+    if SETTINGS_KEY not in meta:
+        raise RunDirectoryError(
+            f"cell file {path} records no settings (written before cells recorded them); delete "
+            f"{path.parent} to recompute every cell, or use another --out"
+        )
+    detail = settings_differences(meta[SETTINGS_KEY], settings)
+    if detail:
+        raise RunDirectoryError(
+            f"cell file {path} was computed with other settings ({detail}); {_recompute(path)} "
+            "with these settings, or use another --out"
+        )
+
+
+def check_cell(path: Path, key: CellKey, settings: dict[str, Any]) -> None:
+    """Check a cell file before it is reused: readable, holding ``key``, made with ``settings``.
+
+    Reads only the meta (the arrays are read, and their checksums checked, when the outputs are
+    built by :func:`load_cell`).
+
+    Raises:
+        RunDirectoryError: naming the file and what to do.
+    """
     try:
         with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
+            meta = _read_meta(path, z)
+    except UNREADABLE as e:
+        raise RunDirectoryError(
+            f"cell file {path} is unreadable ({_reason(e)}); {_recompute(path)}"
+        ) from None
+    if _key_of(path, meta) != key:  # the file name is the key's: equal names, equal keys
+        raise RunDirectoryError(f"cell file {path} does not hold the cell {key}; {_recompute(path)}")
+    _check_settings(path, meta, settings)
+
+
+def load_cell(path: Path, settings: dict[str, Any] | None = None) -> CellResult:
+    """Read a cell file whole; with ``settings``, check that it was computed with them.
+
+    Raises:
+        RunDirectoryError: the file is unreadable (truncated, empty, bit-flipped, not a cell), its
+            content is another cell's, or it records other settings; the message says what to do.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = _read_meta(path, z)
             arrays = {k: z[k] for k in z.files if k != "meta"}
-    except (OSError, ValueError, KeyError) as e:
-        raise RunDirectoryError(f"cell file {path} is unreadable ({e}); delete it to recompute") from e
-    key = CellKey.from_dict(meta.pop("key"))
+    except UNREADABLE as e:
+        raise RunDirectoryError(
+            f"cell file {path} is unreadable ({_reason(e)}); {_recompute(path)}"
+        ) from None
+    key = _key_of(path, meta)
+    _check_settings(path, meta, settings)
+    meta.pop("key")
     return CellResult(key, meta, arrays)
+
+
+def _reason(e: BaseException) -> str:
+    name = "zlib.error" if isinstance(e, zlib.error) else type(e).__name__
+    text = str(e).strip()
+    return f"{name}: {text}" if text else name
 
 
 def evaluate_cell(world, spec: BenchmarkSpec, root: Path, key: CellKey) -> CellResult:
@@ -98,7 +199,9 @@ def evaluate_cell(world, spec: BenchmarkSpec, root: Path, key: CellKey) -> CellR
         seed=key.seed,
         **kwargs,
     )
-    return _to_cell(key, res, time.perf_counter() - t0)
+    cell = _to_cell(key, res, time.perf_counter() - t0)
+    cell.meta[SETTINGS_KEY] = settings_record(spec)
+    return cell
 
 
 STEP_DTYPES = {"episode_index": np.int64, "running": bool, "active": bool, "send": bool, "eligible": bool}

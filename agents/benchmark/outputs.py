@@ -11,13 +11,15 @@ import csv
 import io
 import json
 import math
+import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from agents.benchmark.aggregate import COLUMNS, paired_over_seeds, summarise
 from agents.benchmark.cells import CellResult, load_cell
-from agents.benchmark.spec import BenchmarkSpec, CellKey, budget_label, budget_sort_key
+from agents.benchmark.spec import BenchmarkSpec, CellKey, budget_label, budget_sort_key, settings_record
+from coopvln_env.errors import RunDirectoryError
 from coopvln_env.io import atomic_write_text, json_default
 
 COMPARISONS = (
@@ -34,16 +36,31 @@ COMPARISONS = (
 """Policy pairs compared on the same episodes (and, but for reinforce/plain, the same weights)."""
 
 
-def load_cells(root: Path, keys: Iterable[CellKey] | None = None) -> dict[CellKey, CellResult]:
-    """The cells of ``keys`` (default: every cell file under ``root/cells``)."""
+def load_cells(
+    root: Path, keys: Iterable[CellKey] | None = None, settings: dict[str, Any] | None = None
+) -> dict[CellKey, CellResult]:
+    """The cells of ``keys`` (default: every cell file under ``root/cells``).
+
+    Every file is keyed by its name and its content (:func:`agents.benchmark.cells.load_cell`):
+    one holding another cell's content is an error, never a row silently dropped or counted
+    twice. With ``settings`` (:func:`agents.benchmark.spec.settings_record`) each cell must have
+    been computed with them.
+
+    Raises:
+        RunDirectoryError: ``cells`` is not a directory, or a cell file is unreadable, holds
+            another cell, or records other settings (each message says how to proceed).
+    """
+    cells_dir = root / "cells"
+    if os.path.lexists(cells_dir) and not cells_dir.is_dir():
+        raise RunDirectoryError(f"{cells_dir} is not a directory; remove it to recompute the cells")
     if keys is None:
-        paths = sorted((root / "cells").glob("*.npz"))
+        paths = sorted(cells_dir.glob("*.npz")) if cells_dir.is_dir() else []
     else:
-        paths = [root / "cells" / k.file_name for k in keys]
+        paths = [cells_dir / k.file_name for k in keys]
     out = {}
     for p in paths:
-        if p.exists():
-            c = load_cell(p)
+        if os.path.lexists(p):
+            c = load_cell(p, settings)
             out[c.key] = c
     return out
 
@@ -232,24 +249,29 @@ def write_outputs(root: Path, spec: BenchmarkSpec, world_name: str) -> dict[str,
     closed- and open-loop grids of ``reproduce`` share one directory).
     """
     from agents.benchmark.aggregate import build_rows
+    from agents.benchmark.export import marl_eval_layout
 
-    cells = load_cells(root)
+    cells = load_cells(root, settings=settings_record(spec))
     rows = build_rows(world_name, cells)
     summary = summarise(rows)
     comps = comparisons(rows, cells)
-    atomic_write_text(root / "results.csv", rows_to_csv(rows))
     payload = {"world": world_name, "rows": rows, "summary": summary, "comparisons": comps}
-    atomic_write_text(
-        root / "results.json", json.dumps(_clean(payload), indent=1, default=json_default, allow_nan=False)
-    )
-    atomic_write_text(root / "summary.md", summary_markdown(summary, comps))
-    from agents.benchmark.export import marl_eval_layout
-
-    atomic_write_text(
-        root / "results_marl_eval.json",
-        json.dumps(_clean(marl_eval_layout(rows, cells)), indent=1, default=json_default, allow_nan=False),
-    )
+    texts = {
+        "results.csv": rows_to_csv(rows),
+        "results.json": json.dumps(_clean(payload), indent=1, default=json_default, allow_nan=False),
+        "summary.md": summary_markdown(summary, comps),
+        "results_marl_eval.json": json.dumps(
+            _clean(marl_eval_layout(rows, cells)), indent=1, default=json_default, allow_nan=False
+        ),
+    }
+    # Unchanged files are not rewritten: a finished benchmark on a read-only mount reports again.
+    for name, text in texts.items():
+        atomic_write_text(root / name, text, skip_unchanged=True, what="benchmark output")
     return {"cells": cells, "rows": rows, "summary": summary, "comparisons": comps}
+
+
+OUTPUT_FILES = ("results.csv", "results.json", "summary.md", "results_marl_eval.json")
+"""The files :func:`write_outputs` writes into the benchmark directory."""
 
 
 def _clean(o: Any) -> Any:

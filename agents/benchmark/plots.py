@@ -41,11 +41,22 @@ def _figure(width: float = 6.4, height: float = 4.0):
 
 
 def _save(fig, path: Path) -> Path:
-    from coopvln_env.io import atomic_write
+    import io
 
-    path.parent.mkdir(parents=True, exist_ok=True)
+    from coopvln_env.io import atomic_write_bytes
+
     fig.tight_layout()
-    return atomic_write(path, lambda f: fig.savefig(f, format="png"))
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    # An unchanged picture is not rewritten (a finished benchmark on a read-only mount).
+    return atomic_write_bytes(path, buf.getvalue(), skip_unchanged=True, what="plot")
+
+
+def _legend(ax, **kwargs: Any) -> None:
+    """``ax.legend(**kwargs)`` when something is labelled: a small grid can leave a plot without
+    a curve, where matplotlib would print "No artists with labels found" into the output."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kwargs)
 
 
 def _select(cells: Mapping[CellKey, CellResult], split: str, **kw: Any) -> list[CellResult]:
@@ -84,11 +95,11 @@ def plot_firing_by_step(cells, split: str, path: Path) -> Path:
         ax2 = ax.twinx()
         ax2.plot(np.arange(len(active)), active, color="grey", ls=":", label="agents still active")
         ax2.set_ylabel("mean agents active at step")
-        ax2.legend(loc="center right", fontsize=8)
+        _legend(ax2, loc="center right", fontsize=8)
     ax.set_xlabel("step t")
     ax.set_ylabel("firing rate (sends / active agent-steps)")
     ax.set_title(f"learned gate: firing by step ({split}, mean over seeds)")
-    ax.legend(loc="upper right", fontsize=8)
+    _legend(ax, loc="upper right", fontsize=8)
     return _save(fig, path)
 
 
@@ -125,7 +136,7 @@ def plot_delta_by_step(cells, split: str, budget: int | None, path: Path) -> Pat
     ax.set_xlabel("step t")
     ax.set_ylabel("Δ_t (cosine vs no-communication baseline)")
     ax.set_title(f"alignment gain by step at B = {budget_label(budget)} ({split})")
-    ax.legend(fontsize=7, ncol=2)
+    _legend(ax, fontsize=7, ncol=2)
     return _save(fig, path)
 
 
@@ -162,7 +173,7 @@ def plot_sr_vs_budget(rows, split: str, path: Path) -> Path:
     ax.set_xlabel("budget B (messages per agent and episode)")
     ax.set_ylabel("agent_0 SR (mean ± 95% CI over seeds)")
     ax.set_title(f"success rate against budget ({split})")
-    ax.legend(fontsize=7, ncol=2)
+    _legend(ax, fontsize=7, ncol=2)
     return _save(fig, path)
 
 
@@ -194,7 +205,7 @@ def plot_confidence(cells, split: str, path: Path) -> Path:
     ax.set_xticks(x, [f"B = {budget_label(b)}" for b in budgets])
     ax.set_ylabel("confidence (max softmax of the moves)")
     ax.set_title(f"learned gate: confidence at send vs no-send ({split})")
-    ax.legend(fontsize=8)
+    _legend(ax, fontsize=8)
     return _save(fig, path)
 
 

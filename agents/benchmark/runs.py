@@ -6,20 +6,23 @@ Layout under the benchmark directory::
     runs/seed{S}/{kind}-B{budget}/       forked from it; phases 2-3 (kind: learned,
                                          reinforce, learned-plain)
 
-A run whose ``checkpoints/phase3.pt`` and ``gate_stats.json`` exist is reused as it is; an
-interrupted one resumes through :func:`agents.training.train` (which skips finished phases).
+A run whose ``checkpoints/phase3.pt`` and ``gate_stats.json`` exist is reused once its own
+settings record agrees (:func:`check_run`: ``config.json``, the whole TrainConfig, against the
+one the benchmark asks for, and ``world.json`` against the world); an interrupted one resumes
+through :func:`agents.training.train` (which skips finished phases and checks the same files).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from agents.benchmark.spec import BenchmarkSpec, budget_label, parse_policy
-from coopvln_env.errors import ConfigError
+from coopvln_env.errors import ConfigError, DataError, RunDirectoryError
 
 logger = logging.getLogger(__name__)
 
@@ -71,6 +74,57 @@ def run_finished(root: Path, key: RunKey) -> bool:
     if key.kind == "phase1":
         return (d / "checkpoints" / "phase1.pt").exists()
     return (d / "checkpoints" / "phase3.pt").exists() and (d / "gate_stats.json").exists()
+
+
+def check_run(
+    root: Path, key: RunKey, spec: BenchmarkSpec, world_record: dict[str, Any] | None = None
+) -> None:
+    """Check a run directory's settings record before it is reused or resumed (reads only).
+
+    ``config.json`` must hold the TrainConfig :func:`train_config` asks for (the fields that do
+    not change what is computed, such as threads and device, excepted); with ``world_record``
+    (:func:`agents.training.run.world_record` of the benchmark's world) ``world.json`` must agree
+    with it. A directory without ``config.json`` that holds no finished run is simply trained.
+
+    Raises:
+        RunDirectoryError: the record is missing (of a finished run), unreadable, not a
+            TrainConfig, or different; the message names the run and says how to proceed.
+    """
+    from agents.training.checkpoint import WORLD_RECORD, config_differences
+    from coopvln_env.io import read_json
+
+    d = key.path(root)
+    retrain = f"delete {d} to train it again with these settings, or use another --out"
+    path = d / "config.json"
+    if not os.path.lexists(path):
+        if run_finished(root, key):
+            raise RunDirectoryError(f"finished run {d} records no settings (no config.json); {retrain}")
+        return
+    try:
+        saved = read_json(path, "run config file", expect=dict)
+        diff = config_differences(saved, train_config(spec, key))
+    except DataError as exc:
+        raise RunDirectoryError(f"{exc}; {retrain}") from None
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise RunDirectoryError(
+            f"run config file {path} does not hold a TrainConfig ({exc}); {retrain}"
+        ) from None
+    if diff:
+        detail = ", ".join(f"{k}: saved {a!r} != requested {b!r}" for k, (a, b) in sorted(diff.items()))
+        raise RunDirectoryError(f"run {d} was trained with other settings ({detail}); {retrain}")
+    world_path = d / WORLD_RECORD
+    if world_record is None or not os.path.lexists(world_path):
+        return
+    try:
+        saved_world = read_json(world_path, "run world file", expect=dict)
+    except DataError as exc:
+        raise RunDirectoryError(f"{exc}; {retrain}") from None
+    wdiff = {
+        k: (saved_world[k], v) for k, v in world_record.items() if k in saved_world and saved_world[k] != v
+    }
+    if wdiff:
+        detail = ", ".join(f"{k}: saved {a!r} != requested {b!r}" for k, (a, b) in sorted(wdiff.items()))
+        raise RunDirectoryError(f"run {d} was trained on another world ({detail}); {retrain}")
 
 
 def train_one(world, spec: BenchmarkSpec, root: Path, key: RunKey) -> Path:

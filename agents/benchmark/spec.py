@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -247,6 +248,14 @@ class BenchmarkSpec:
 
 
 SETTINGS_FILE = "benchmark.json"
+SETTINGS_KEY = "settings"
+"""Where a cell's meta records the settings it was computed with (:func:`settings_record`)."""
+
+
+def settings_record(spec: BenchmarkSpec) -> dict[str, Any]:
+    """The settings every cell and run of a benchmark directory is made with, as plain JSON
+    (:meth:`BenchmarkSpec.identity`): saved in ``benchmark.json`` and in every cell file."""
+    return json.loads(json.dumps(spec.identity()))
 
 
 def _with_new_defaults(saved: dict[str, Any], requested: dict[str, Any]) -> dict[str, Any]:
@@ -263,28 +272,72 @@ def _with_new_defaults(saved: dict[str, Any], requested: dict[str, Any]) -> dict
     return out
 
 
-def check_settings(out_dir: Path, spec: BenchmarkSpec) -> None:
-    """Create ``benchmark.json`` or check that the directory was made with the same settings.
+def settings_differences(saved: Any, requested: dict[str, Any]) -> str:
+    """``""`` when a saved settings record equals ``requested``; else what differs, in words.
+
+    A record that is not a JSON object, or misses a part, differs in every part it lacks.
+    """
+    if not isinstance(saved, dict):
+        return f"the record is {type(saved).__name__}, not a JSON object"
+    saved = dict(saved)
+    if isinstance(saved.get("train"), dict) and isinstance(requested.get("train"), dict):
+        saved["train"] = _with_new_defaults(saved["train"], requested["train"])
+    diff = sorted(k for k in set(saved) | set(requested) if saved.get(k) != requested.get(k))
+    parts = []
+    for k in diff:
+        a, b = saved.get(k), requested.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            sub = sorted(f for f in set(a) | set(b) if a.get(f) != b.get(f))
+            parts.append("; ".join(f"{k}.{f}: saved {a.get(f)!r} != requested {b.get(f)!r}" for f in sub))
+        else:
+            parts.append(f"{k}: saved {a!r} != requested {b!r}")
+    return "; ".join(parts)
+
+
+def check_settings(out_dir: Path, spec: BenchmarkSpec) -> bool:
+    """Check ``benchmark.json`` against the requested settings; reads only.
+
+    Returns:
+        Whether the file is missing (then :func:`write_settings` creates it, once the cells' and
+        runs' own settings records have been checked too).
 
     Raises:
-        RunDirectoryError: the directory holds a benchmark made with other settings.
+        RunDirectoryError: the directory holds a benchmark made with other settings, or its
+            settings file is unreadable, malformed or not a settings record (saying how to proceed).
     """
-    from coopvln_env.io import atomic_write_text, read_json
+    from coopvln_env.errors import DataError
+    from coopvln_env.io import read_json
 
     path = out_dir / SETTINGS_FILE
-    ident = json.loads(json.dumps(spec.identity()))
-    if path.exists():
-        saved = read_json(path, "benchmark settings file", expect=dict).get("identity", {})
-        if isinstance(saved.get("train"), dict):
-            saved["train"] = _with_new_defaults(saved["train"], ident["train"])
-        diff = sorted(k for k in set(saved) | set(ident) if saved.get(k) != ident.get(k))
-        if diff:
-            detail = "; ".join(f"{k}: saved {saved.get(k)!r} != requested {ident.get(k)!r}" for k in diff)
-            raise RunDirectoryError(
-                f"benchmark directory {out_dir} was made with other settings ({detail}); "
-                "use another --out or the same settings"
-            )
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if not os.path.lexists(path):
+        return True
+    try:
+        data = read_json(path, "benchmark settings file", expect=dict)
+    except DataError as exc:
+        raise RunDirectoryError(
+            f"{exc}; delete it to rebuild it (every cell and run records its own settings, which are "
+            "checked) or use another --out"
+        ) from None
+    saved = data.get("identity")
+    if not isinstance(saved, dict):
+        raise RunDirectoryError(
+            f"benchmark settings file {path} holds no settings record ('identity' object); delete it "
+            "to rebuild it from the cells' and runs' own records, or use another --out"
+        )
+    detail = settings_differences(saved, settings_record(spec))
+    if detail:
+        raise RunDirectoryError(
+            f"benchmark directory {out_dir} was made with other settings ({detail}); "
+            "use another --out or the same settings"
+        )
+    return False
+
+
+def write_settings(out_dir: Path, spec: BenchmarkSpec) -> Path:
+    """Write ``benchmark.json`` (the settings record and the last grid's axes); not at all when
+    the file already holds exactly that (a finished benchmark on a read-only mount)."""
+    from coopvln_env.io import atomic_write_text
+
     axes = {
         "policies": list(spec.policies),
         "budgets": [budget_label(b) for b in spec.budgets],
@@ -292,4 +345,7 @@ def check_settings(out_dir: Path, spec: BenchmarkSpec) -> None:
         "splits": list(spec.splits),
         "protocols": list(spec.protocols),
     }
-    atomic_write_text(path, json.dumps({"identity": ident, "last_axes": axes}, indent=2) + "\n")
+    text = json.dumps({"identity": settings_record(spec), "last_axes": axes}, indent=2) + "\n"
+    return atomic_write_text(
+        out_dir / SETTINGS_FILE, text, skip_unchanged=True, what="benchmark settings file"
+    )

@@ -32,7 +32,7 @@ from agents.training.errors import (
     WorldMismatchError,
 )
 from coopvln_env.errors import ConfigError, DataError
-from coopvln_env.io import atomic_write, atomic_write_text, json_default, read_json
+from coopvln_env.io import atomic_write, atomic_write_text, json_default, output_error, read_json
 
 try:
     import fcntl
@@ -94,13 +94,19 @@ def save_checkpoint(
     torch.save(full, buffer)
     blob = buffer.getvalue()
     envelope = {"envelope": ENVELOPE, "sha256": hashlib.sha256(blob).hexdigest(), "checkpoint": blob}
+    # Serialised in memory, then written as plain bytes: torch's own writer turns a failed write
+    # (a full disk) into "unexpected pos 64 vs 0"; a plain write keeps the OSError, which
+    # atomic_write names (DiskFullError, OutputError) after removing its temp file.
+    outer = io.BytesIO()
+    torch.save(envelope, outer)
     path = Path(path)
     return atomic_write(
         path,
-        lambda f: torch.save(envelope, f),
+        lambda f: f.write(outer.getbuffer()),
         "wb",
         verify=lambda tmp: _read_verified(tmp, "cpu", shown=path),
         previous=previous_path(path) if keep_previous else None,
+        what="checkpoint",
     )
 
 
@@ -195,17 +201,23 @@ class MetricsLog:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        _cut_torn_line(self.path)
-        self._seen = {record_key(r) for r in read_metrics(self.path)} if self.path.exists() else set()
-        self._file = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the run
+        try:
+            _cut_torn_line(self.path)
+            self._seen = {record_key(r) for r in read_metrics(self.path)} if self.path.exists() else set()
+            self._file = open(self.path, "a", encoding="utf-8")  # noqa: SIM115 - kept open for the run
+        except OSError as exc:
+            raise output_error(exc, self.path, "metrics log") from exc
 
     def log(self, **record: Any) -> None:
         key = record_key(record)
         if key in self._seen:
             return
         self._seen.add(key)
-        self._file.write(json.dumps(record, sort_keys=True, default=json_default) + "\n")
-        self._file.flush()
+        try:
+            self._file.write(json.dumps(record, sort_keys=True, default=json_default) + "\n")
+            self._file.flush()
+        except OSError as exc:  # a full disk: the torn line is cut when the log is next opened
+            raise output_error(exc, self.path, "metrics log") from exc
 
     def close(self) -> None:
         if not self._file.closed:
@@ -267,10 +279,13 @@ class RunLock:
         self._file: IO[str] | None = None
 
     def __enter__(self) -> RunLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        if fcntl is None:
-            return self
-        f = open(self.path, "a+", encoding="utf-8")  # noqa: SIM115 - held until __exit__
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if fcntl is None:
+                return self
+            f = open(self.path, "a+", encoding="utf-8")  # noqa: SIM115 - held until __exit__
+        except OSError as exc:  # a read-only or unwritable run directory, named before any work
+            raise output_error(exc, self.path, "run directory lock") from exc
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:

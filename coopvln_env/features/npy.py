@@ -25,7 +25,7 @@ from coopvln_env.errors import DataError
 from coopvln_env.features._checks import FeatureRequest, check_path, check_width, raise_if_missing
 from coopvln_env.features.table import ExpectedKeys, FeatureTable, Key, key_string, storage_dtype
 from coopvln_env.graph.geometry import NUM_VIEWS
-from coopvln_env.io import atomic_write_text, read_text
+from coopvln_env.io import atomic_write_all, read_text
 
 logger = logging.getLogger(__name__)
 
@@ -227,8 +227,13 @@ def write_npy_features(table: FeatureTable, out: str | Path) -> Path:
         raise DataError("the output of convert-features must end in .npy", path=out)
     storage_dtype(table.dtype)
     flat = table.flat_rows()
-    tmp = out.with_name(out.name + ".tmp.npy")
-    np.save(tmp, flat, allow_pickle=False)
-    tmp.replace(out)
-    atomic_write_text(keys_path(out), "".join(key_string(*k) + "\n" for k in table.keys))
+    index = "".join(key_string(*k) + "\n" for k in table.keys).encode("utf-8")
+    # Both files are written in full before either replaces an old one: a full disk leaves the
+    # old pair (or nothing) and no temp file; never an .npy without its key index.
+    atomic_write_all(
+        [
+            (out, lambda f: np.save(f, flat, allow_pickle=False), "feature file"),
+            (keys_path(out), lambda f: f.write(index), "feature key index"),
+        ]
+    )
     return out
