@@ -22,7 +22,7 @@ from agents.options import (
     RECIPE_NAMES,
 )
 from coopvln_env.errors import ConfigError, CoopVLNError
-from coopvln_env.options import FEATURE_DTYPES, INSTRUCTION_ACCESS, PARTNER_HEADINGS, WORLD_KINDS
+from coopvln_env.options import FEATURE_DTYPES, INSTRUCTION_ACCESS, MAX_BUDGET, PARTNER_HEADINGS, WORLD_KINDS
 
 UNLIMITED = ("none", "inf", "unlimited")
 """How a budget says "no limit" on the command line."""
@@ -40,6 +40,8 @@ def parse_budget(text: str, flag: str = "--budget") -> int | None:
         raise ConfigError(f"{flag} {text!r}: a budget is an int >= 0 or 'none'") from None
     if b < 0:
         raise ConfigError(f"{flag} {text!r}: a budget must be >= 0 (or 'none')")
+    if b > MAX_BUDGET:
+        raise ConfigError(f"{flag} {text!r}: a budget must be <= {MAX_BUDGET} (or 'none' for unlimited)")
     return b
 
 

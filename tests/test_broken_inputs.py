@@ -1231,3 +1231,23 @@ def test_plots_of_a_grid_without_curves_warn_nothing(tmp_path) -> None:
         plots.plot_sr_vs_budget([], "val_unseen", tmp_path / "b.png")
         plots.plot_delta_by_step({}, "val_unseen", 3, tmp_path / "c.png")
     assert (tmp_path / "a.png").stat().st_size > 0
+
+
+def test_an_unusable_world_cache_falls_back_to_no_cache_with_one_warning(tmp_path, monkeypatch, caplog):
+    """$COOPVLN_CACHE naming a file: the world is generated without a cache, with one warning."""
+    import logging
+
+    from coopvln_env.procedural import ProceduralConfig, ensure_procedural_world
+    from tests.helpers import tiny_procedural_config
+
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("x")
+    monkeypatch.setenv("COOPVLN_CACHE", str(blocker))
+    cfg = ProceduralConfig(**{**tiny_procedural_config().to_dict(), "seed": 5150})
+    with caplog.at_level(logging.WARNING, logger="coopvln_env.procedural.writer"):
+        first = ensure_procedural_world(cfg)
+        again = ensure_procedural_world(cfg)
+    assert first == again and (first / "world.json").is_file()
+    assert blocker.read_text() == "x"  # nothing written over the file
+    warnings = [r for r in caplog.records if "cannot use the procedural world cache" in r.getMessage()]
+    assert len(warnings) == 1

@@ -230,3 +230,37 @@ def test_eval_message_control_flag_runs_the_control(tiny_world, tiny_run, monkey
     assert real["steps"]["cosine"] != shuffled["steps"]["cosine"]  # the contents did change
     assert cli.main(["eval", "--policy", "stop", "--message-control", "noise"]) == 2
     assert "--message-control needs a trained run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["--policies", ""], "--policies"),
+        (["--policies", "learned,,none"], "--policies"),
+        (["--budgets", ""], "--budgets"),
+        (["--budgets", "1,-2"], "--budgets"),
+        (["--budgets", str(2**40)], "--budgets"),
+        (["--seeds", "3-1,0"], "--seeds"),
+        (["--seeds", "0-10000000000"], "--seeds"),
+        (["--seeds", str(2**64)], "--seeds"),
+        (["--splits", ",,"], "--splits"),
+    ],
+)
+def test_axis_strings_are_parsed_strictly_before_any_work(argv, flag, tmp_path, capsys):
+    """Empty lists, empty ranges and out-of-range values: exit 2 naming the flag, nothing created."""
+    from agents.cli import main
+
+    out = tmp_path / "bench"
+    assert main(["benchmark", *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert flag in err and "Traceback" not in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv", [["--workers", "0"], ["--threads", "0"], ["--max-episodes", "-1"]])
+def test_counts_must_be_positive(argv, tmp_path, capsys):
+    from agents.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["benchmark", *argv, "--out", str(tmp_path / "b")])
+    assert exc.value.code == 2 and argv[0] in capsys.readouterr().err

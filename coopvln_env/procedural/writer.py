@@ -20,6 +20,7 @@ connectivity file are the bytes that version 2 wrote.
 
 from __future__ import annotations
 
+import atexit
 import json
 import logging
 import os
@@ -417,16 +418,19 @@ def ensure_procedural_world(
     """
     cfg = config or ProceduralConfig()
     target = world_dir(cfg, cache_dir)
-    if (target / "world.json").is_file():
-        logger.debug("procedural world cache hit: %s", target)
-        return target
-    if target.exists():
-        raise DataError(
-            "cached procedural world is incomplete (no world.json); delete the directory", path=target
-        )
-    target.parent.mkdir(parents=True, exist_ok=True)
-    _remove_stale_temps(target)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    try:
+        if (target / "world.json").is_file():
+            logger.debug("procedural world cache hit: %s", target)
+            return target
+        if target.exists():
+            raise DataError(
+                "cached procedural world is incomplete (no world.json); delete the directory", path=target
+            )
+        target.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temps(target)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    except OSError as exc:  # a cache that is a file, read-only, or another user's: no cache
+        return _uncached_world(cfg, target, exc)
     try:
         generate_world(cfg, tmp)
         # mkdtemp makes the dir private; a cache (possibly shared via $COOPVLN_CACHE) is readable.
@@ -442,3 +446,24 @@ def ensure_procedural_world(
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return target
+
+
+_UNCACHED: dict[str, Path] = {}
+"""Worlds generated without a cache in this process, by config hash (each generated once)."""
+
+
+def _uncached_world(cfg: ProceduralConfig, target: Path, exc: OSError) -> Path:
+    """Generate the world into a private temp dir (removed at exit) when the cache cannot be used;
+    one warning per process and config."""
+    key = cfg.config_hash()
+    if key not in _UNCACHED:
+        logger.warning(
+            "cannot use the procedural world cache %s (%s); generating the world without a cache "
+            "(set $COOPVLN_CACHE to a writable directory to keep it)",
+            target.parent,
+            exc.strerror or exc,
+        )
+        tmp = Path(tempfile.mkdtemp(prefix="coopvln-world-"))
+        atexit.register(shutil.rmtree, tmp, ignore_errors=True)
+        _UNCACHED[key] = generate_world(cfg, tmp / target.name)
+    return _UNCACHED[key]
