@@ -43,7 +43,20 @@ every ``EnvConfig`` field: ``split``, ``num_agents``, ``budget``, ``max_steps``,
 ``instruction_len``, ``rewards``, ``illegal_move``, ``absorbing``, ``episode_order``,
 ``feature_dtype``, ``instruction_access`` ("all" | "leader" | "split" | "none": who observes the
 instruction), ``finished_can_send``, ``partner_heading`` ("arrival" | "uniform": where agents
-k >= 1 face at their start); ``render_mode`` ("human" | "rgb_array" | "ansi"). See docs/environment.md.
+k >= 1 face at their start), ``talk_rounds`` (R >= 0 send-only rounds before the first move),
+``addressing`` ("broadcast" | "direct": a ``to`` recipient mask in the action);
+``render_mode`` ("human" | "rgb_array" | "ansi"). See docs/environment.md.
+
+Talk rounds (``talk_rounds=R``): each episode opens with R rounds in which agents may only send.
+The observation gains ``talk_round`` (1,) int8, 1 in a talk round; there ``move_mask`` allows
+only move K, which means "stay" (a no-op, not STOP), and any other move is a masked move. Sends
+are charged to the budget and arrive with the usual one-step latency; ``max_steps``,
+``infos[agent]["step"]`` and ``step_fraction`` count moves only.
+
+Addressed messages (``addressing="direct"``): the action gains ``to``, MultiBinary(N) (own bit
+ignored; all ones is a broadcast); a transmission reaches only its recipients and costs one unit
+whatever they are; the observation gains ``messages`` (N-1, M), one inbox row per partner in
+``message_from`` order, beside ``message`` (the mean of what reached the receiver).
 
 Trainers (RLlib, TorchRL, BenchMARL, SuperSuit + SB3): ``coopvln_env.integrations`` and
 docs/integrations.md.
@@ -58,6 +71,10 @@ Version History
   start headings unchanged.
 - v0, ``instruction_access="none"`` added (no agent observes the instruction: the control that
   measures what it is worth); the other values are unchanged.
+- v0, options ``talk_rounds`` (send-only rounds before the first move, observation key
+  ``talk_round``) and ``addressing`` (``"direct"``: action field ``to``, observation key
+  ``messages``) added; their defaults (0, ``"broadcast"``) keep v0's observations, actions,
+  rewards and termination unchanged.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ WORLD_KINDS = ("procedural", "r2r")
 FEATURE_DTYPES = ("float32", "float16")
 INSTRUCTION_ACCESS = ("all", "leader", "split", "none")
 PARTNER_HEADINGS = ("arrival", "uniform")
+ADDRESSING = ("broadcast", "direct")
 MAX_BUDGET = 2**31 - 1
 """The largest ``EnvConfig.budget``; any budget above ``talk_rounds + max_steps`` already behaves
 as unlimited (and costs what None costs)."""

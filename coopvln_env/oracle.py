@@ -41,14 +41,15 @@ class CoreState(Protocol):
     STOP: int
     node: Any
     goal_local: Any
-    active: Any
+    acting: Any  # (B,) active and past the talk rounds: the agents whose next step is a move
     dist: Any
 
 
 def teacher_moves(xp: ArrayOps, tables: TeacherTables, node, goal_local, active, stop: int):
     """(B,) int64 the teacher's move of each agent: the candidate index of the next hop along a
     shortest path from ``node`` to the goal (``goal_local``, its index in the scan); ``stop`` (K)
-    at the goal and for agents no longer ``active`` (STOP is the only move their mask allows)."""
+    at the goal and for agents not ``active`` (finished, or in a talk round: K is the only move
+    their mask allows)."""
     move = xp.astype(xp.take(tables.teacher_move, xp.take(tables.row_base, node) + goal_local), xp.int64)
     return xp.where(active, move, stop)
 
@@ -63,10 +64,11 @@ class Oracle:
     def teacher_moves(self):
         """(E, N) int64: the candidate index of the next hop toward the goal; STOP (K) at the goal.
 
-        Finished agents get STOP, the only move their mask allows.
+        Finished agents get STOP, the only move their mask allows; so do agents in a talk round,
+        where K is the no-op "stay".
         """
         c = self._core
-        move = teacher_moves(c.xp, c.lut, c.node, c.goal_local, c.active, c.STOP)
+        move = teacher_moves(c.xp, c.lut, c.node, c.goal_local, c.acting, c.STOP)
         return move.reshape(c.num_envs, c.num_agents)
 
     def distance_to_goal(self):

@@ -70,6 +70,8 @@ class CoopVLNParallelEnv(ParallelEnv):
         self._idle_action = {"move": self.core.STOP, "send": 0}
         if "message" in self.core.action_checker.fields:
             self._idle_action["message"] = np.zeros(self.core.msg_dim, dtype=np.float32)
+        if "to" in self.core.action_checker.fields:  # addressing="direct"
+            self._idle_action["to"] = np.zeros(len(self.possible_agents), dtype=np.int8)
         self.state_space = self._state_space()
 
     # PettingZoo requires the very same space object on every call.
@@ -153,7 +155,7 @@ class CoopVLNParallelEnv(ParallelEnv):
         if not self.agents:
             raise ActionError("step() called with no live agents: call reset() first")
         c = self.core
-        was_active = c.active
+        was_active, was_talking = c.active, c.active & ~c.acting
         obs, rew, term, trunc, info = c.step(self._batch_actions(actions))
         live = self.agents
         moved = was_active & (info["viewpoint"][0] != self._last_node)
@@ -165,10 +167,14 @@ class CoopVLNParallelEnv(ParallelEnv):
                 if moved[i]:  # one trajectory entry per viewpoint change (DTW counts repeats)
                     self._traj[a].append(self._record(0, i))
                 if sent[i]:
-                    # The step it was sent at, and the trajectory entry the sender stood on then.
-                    self._sends[a].append(
-                        (int(info["step"][0, i]) - 1, len(self._traj[a]) - 1 - int(moved[i]))
+                    # The step it was sent at (talk rounds -R..-1), and the trajectory entry the
+                    # sender stood on then.
+                    at = (
+                        int(c.talks[i]) - 1 - c.config.talk_rounds
+                        if was_talking[i]
+                        else int(info["step"][0, i]) - 1
                     )
+                    self._sends[a].append((at, len(self._traj[a]) - 1 - int(moved[i])))
         rew_l, term_l, trunc_l = rew[0].tolist(), term[0].tolist(), trunc[0].tolist()
         rewards, terminations, truncations = {}, {}, {}
         hold = self.config.absorbing and bool(c.active.any())
@@ -204,7 +210,16 @@ class CoopVLNParallelEnv(ParallelEnv):
             if act is not None or a in self.agents:
                 require_fields(act, checker.fields, f"{a}: action")
         rows = [self._idle_action if actions.get(a) is None else actions[a] for a in self.possible_agents]
-        return {f: checker.stack(f, [row[f] for row in rows]) for f in checker.fields}
+        out = {}
+        for f in checker.fields:
+            values = [row[f] for row in rows]
+            # Stacking promotes: a bool message beside a float one would become float, and a
+            # string among numbers would be refused without the agent's name. Each agent's
+            # value is checked for its own dtype first, naming the agent.
+            for a, v in zip(self.possible_agents, values):
+                _check_agent_dtype(a, f, v)
+            out[f] = checker.stack(f, values)
+        return out
 
     # ----------------------------------------------------------- extras
     def trajectories(self) -> list[dict]:
@@ -213,7 +228,8 @@ class CoopVLNParallelEnv(ParallelEnv):
         return [{"agent": a, "instr_id": ep.instr_id, "trajectory": list(t)} for a, t in self._traj.items()]
 
     def sends(self, agent: str) -> list[tuple[int, int]]:
-        """``agent``'s transmissions this episode: ``(step, index of its trajectory entry then)``."""
+        """``agent``'s transmissions this episode: ``(step, index of its trajectory entry then)``;
+        a send in talk round r (0-based, of R = ``talk_rounds``) has step ``r - R``, so -R..-1."""
         self._check_agent(agent)
         return list(self._sends.get(agent, []))
 
@@ -229,7 +245,7 @@ class CoopVLNParallelEnv(ParallelEnv):
     def _state_space(self) -> spaces.Box:
         """Bounds of :meth:`state`: node ids, view indices (0-35), transmissions used, steps taken."""
         n, cfg = len(self.possible_agents), self.config
-        used_max = cfg.max_steps if cfg.budget is None else cfg.budget
+        used_max = cfg.max_steps + cfg.talk_rounds if cfg.budget is None else cfg.budget
         high = np.concatenate(
             [
                 np.full(n, self.world.num_nodes - 1),
@@ -276,3 +292,30 @@ class ParallelOracle:
 
     def distance_to_goal(self, agent: str) -> float:
         return float(self._env.core.dist[self._env._index[agent]])
+
+
+_FIELD_KINDS = {
+    "move": ("biuf", "integers"),
+    "send": ("biuf", "integers"),
+    "message": ("iuf", "numbers"),
+    "to": ("biuf", "integers"),  # addressing="direct": 0/1 recipient flags
+}
+"""The dtype kinds each action field accepts per agent: what the core's check accepts (whole
+floats and bools for moves and sends; a message is numeric, never bool)."""
+
+
+def _check_agent_dtype(agent: str, name: str, value: object) -> None:
+    if name not in _FIELD_KINDS:  # another field (a recipient mask): the core's check decides
+        return
+    kinds, what = _FIELD_KINDS[name]
+    dtype = getattr(value, "dtype", None)
+    if dtype is None:
+        if isinstance(value, (int, float)):
+            return  # plain Python numbers: the core checks the values
+        else:
+            try:
+                dtype = np.asarray(value).dtype
+            except (TypeError, ValueError):  # ragged: the shape check names the agent
+                return
+    if np.dtype(dtype).kind not in kinds:
+        raise ActionError(f"{agent}: action field {name!r} must hold {what}, got dtype {dtype}")

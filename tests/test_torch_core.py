@@ -44,7 +44,8 @@ def assert_same(np_value, torch_value, what) -> None:
 
 
 def random_actions(rng, obs, core, send_rate: float, as_tensor: bool) -> dict:
-    """Legal moves (any allowed candidate or STOP), random send bits and random message payloads."""
+    """Legal moves (any allowed candidate or STOP), random send bits and random message payloads;
+    with ``addressing="direct"`` random recipient masks (drawn last, so other draws are unchanged)."""
     mask = np.asarray(obs["move_mask"]).astype(bool)
     scores = rng.random(mask.shape) * mask
     move = scores.argmax(axis=-1)
@@ -52,6 +53,8 @@ def random_actions(rng, obs, core, send_rate: float, as_tensor: bool) -> dict:
     actions = {"move": move, "send": send}
     if core.config.message_source == "action":
         actions["message"] = rng.standard_normal((*move.shape, core.msg_dim)).astype(np.float32)
+    if "to" in core.action_checker.fields:
+        actions["to"] = (rng.random((*move.shape, core.num_agents)) < 0.5).astype(np.int8)
     if as_tensor:
         return {k: torch.as_tensor(v) for k, v in actions.items()}
     return actions
@@ -95,6 +98,12 @@ VARIANTS = [
     dict(include_panorama=True, feature_dtype="float16", message_source="observation"),
     dict(num_agents=4, budget=None, episode_order="sequential", autoreset=False),
     dict(num_agents=1, rewards=RewardConfig(progress=0.5, success=1.25, failure=0.0, message_cost=0.1)),
+    dict(talk_rounds=1, instruction_access="leader"),
+    dict(talk_rounds=3, budget=None, finished_can_send=True, obs_mode="indices", max_steps=6),
+    dict(talk_rounds=2, budget=2, rewards=RewardConfig(message_cost=0.5), autoreset=False),
+    dict(addressing="direct", num_agents=3, budget=2),
+    dict(addressing="direct", num_agents=2, budget=None),
+    dict(addressing="direct", num_agents=4, talk_rounds=1, message_source="observation"),
 ]
 
 
@@ -153,6 +162,38 @@ def test_equal_to_numpy_for_any_options(tiny_world) -> None:
             autoreset=autoreset,
             max_steps=max_steps,
             msg_dim=msg_dim,
+        )
+        run_pair(tiny_world, config, num_envs=4, steps=20, seed=seed, send_rate=send_rate)
+
+    check()
+
+
+def test_equal_to_numpy_with_talk_rounds_and_addressing(tiny_world) -> None:
+    @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(
+        num_agents=st.integers(1, 5),
+        budget=st.one_of(st.none(), st.integers(0, 4)),
+        talk_rounds=st.integers(0, 3),
+        addressing=st.sampled_from(["broadcast", "direct"]),
+        finished_can_send=st.booleans(),
+        autoreset=st.booleans(),
+        max_steps=st.integers(1, 8),
+        send_rate=st.floats(0.0, 1.0),
+        seed=st.integers(0, 2**16),
+    )
+    def check(
+        num_agents, budget, talk_rounds, addressing, finished_can_send, autoreset, max_steps, send_rate, seed
+    ):
+        config = EnvConfig(
+            split="train",
+            num_agents=num_agents,
+            budget=budget,
+            talk_rounds=talk_rounds,
+            addressing=addressing,
+            finished_can_send=finished_can_send,
+            autoreset=autoreset,
+            max_steps=max_steps,
+            msg_dim=8,
         )
         run_pair(tiny_world, config, num_envs=4, steps=20, seed=seed, send_rate=send_rate)
 
@@ -280,6 +321,50 @@ def test_bad_actions_give_the_numpy_core_error(tiny_world) -> None:
         assert _outcome(dev, actions) == want  # numpy input goes through the same checker
     assert errors == len(_bad_actions(ref)) - 1
     assert _outcome(dev, "move") == _outcome(ref, "move")
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")
+def test_bad_recipient_masks_give_the_numpy_core_error(tiny_world) -> None:
+    cfg = EnvConfig(split="train", msg_dim=8, num_agents=3, addressing="direct")
+    ref = VectorCoopVLN(tiny_world, num_envs=2, config=cfg, seed=0)
+    dev = TorchVectorCoopVLN(tiny_world, num_envs=2, config=cfg, seed=0)
+    ref.reset(seed=0)
+    dev.reset(seed=0)
+    ok = {
+        "move": np.zeros((2, 3), np.int64),
+        "send": np.ones((2, 3), np.int64),
+        "message": np.zeros((2, 3, 8), np.float32),
+        "to": np.ones((2, 3, 3), np.int8),
+    }
+    two = ok["to"].copy()
+    two[1, 2, 0] = 2
+    half = ok["to"].astype(np.float64)
+    half[0, 1, 1] = 0.5
+    cases = [{**ok, "to": two}, {**ok, "to": half}, {**ok, "to": ok["to"][:, :, :2]}, {**ok, "to": -ok["to"]}]
+    cases += [{**ok, "to": ok["to"].astype(bool)}, {**ok, "to": ok["to"].astype(np.float32)}]  # both legal
+    outcomes = []
+    for actions in cases:
+        want = _outcome(ref, actions)
+        outcomes.append(want)
+        assert _outcome(dev, {k: torch.as_tensor(v) for k, v in actions.items()}) == want
+        assert _outcome(dev, actions) == want
+    assert outcomes[0][1] == "agent_2 (env 1): action field 'to' is outside [0, 1]"
+    assert "agent_1 (env 0): action field 'to' must be an integer" in outcomes[1][1]
+    assert outcomes[-2:] == [None, None]
+
+
+def test_a_move_in_a_talk_round_raises_the_same_error_under_illegal_move_raise(tiny_world) -> None:
+    cfg = EnvConfig(split="train", msg_dim=8, talk_rounds=1, illegal_move="raise")
+    ref = VectorCoopVLN(tiny_world, num_envs=2, config=cfg, seed=0)
+    dev = TorchVectorCoopVLN(tiny_world, num_envs=2, config=cfg, seed=0)
+    ref.reset(seed=0)
+    dev.reset(seed=0)
+    move = np.full((2, 2), ref.STOP)
+    move[1, 0] = 0
+    actions = {"move": move, "send": np.zeros((2, 2), np.int64), "message": np.zeros((2, 2, 8), np.float32)}
+    want = _outcome(ref, actions)
+    assert want is not None and want[1].startswith("agent_0 (env 1): action field 'move' must be")
+    assert _outcome(dev, {k: torch.as_tensor(v) for k, v in actions.items()}) == want
 
 
 def test_a_masked_move_raises_the_same_error_under_illegal_move_raise(corridor_world) -> None:

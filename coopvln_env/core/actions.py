@@ -16,8 +16,9 @@ from coopvln_env.errors import ActionError, ConfigError
 
 SMALL_MESSAGE_BATCH = 1 << 14  # message entries below which an elementwise finiteness test is cheapest
 
-Validated = tuple[np.ndarray, np.ndarray, np.ndarray | None]
-"""Flat (B,) int64 move and send, and the (E, N, M) float32 message (None without a message field)."""
+Validated = tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]
+"""Flat (B,) int64 move and send, the (E, N, M) float32 message (None without a message field) and
+the (E, N, N) bool recipient mask ``to`` (None without one: broadcast)."""
 
 
 def require_fields(action: object, fields: frozenset[str], subject: str) -> Mapping:
@@ -41,17 +42,26 @@ class ActionChecker:
         max_candidates: K; moves lie in [0, K], K being STOP.
         msg_dim: M, the width of the ``message`` field.
         with_message: whether the action space has a ``message`` field.
+        with_recipients: whether the action space has a ``to`` field (``addressing="direct"``):
+            one 0/1 flag per agent, the sender's own flag included (and ignored by the core).
     """
 
     def __init__(
-        self, agents: Sequence[str], num_envs: int, max_candidates: int, msg_dim: int, with_message: bool
+        self,
+        agents: Sequence[str],
+        num_envs: int,
+        max_candidates: int,
+        msg_dim: int,
+        with_message: bool,
+        with_recipients: bool = False,
     ) -> None:
         self.agents = list(agents)
         self.num_envs = num_envs
         self.max_candidates = max_candidates
         self.msg_dim = msg_dim
-        self.fields = frozenset(("move", "send", "message") if with_message else ("move", "send"))
-        self._item_shape = {"move": (), "send": (), "message": (msg_dim,)}
+        fields = ["move", "send"] + ["message"] * with_message + ["to"] * with_recipients
+        self.fields = frozenset(fields)
+        self._item_shape = {"move": (), "send": (), "message": (msg_dim,), "to": (len(self.agents),)}
 
     def error(self, name: str, bad: np.ndarray, why: str) -> ActionError:
         """An ActionError about field ``name`` naming the first True entry of the (E, N) mask ``bad``."""
@@ -60,15 +70,27 @@ class ActionChecker:
         return ActionError(f"{where}: action field {name!r} {why}")
 
     def check(self, actions: object) -> Validated:
-        """Validate a batched action dict ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)]}``."""
+        """Validate a batched action dict
+        ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)][, "to": (E, N, N)]}``."""
         actions = require_fields(actions, self.fields, "the batched action")
         move = self._integers("move", actions["move"], self.max_candidates)
         send = self._integers("send", actions["send"], 1)
         msg = self._message(actions["message"]) if "message" in self.fields else None
-        return move, send, msg
+        to = self._recipients(actions["to"]) if "to" in self.fields else None
+        return move, send, msg, to
 
-    def _integers(self, name: str, value: object, high: int) -> np.ndarray:
-        shape = (self.num_envs, len(self.agents))
+    def _recipients(self, value: object) -> np.ndarray:
+        """``to`` as (E, N, N) bool: sender, then recipient; 0/1 values (whole floats, bools) only."""
+        n = len(self.agents)
+        flat = self._integers("to", value, 1, (self.num_envs, n, n))
+        return flat.reshape(self.num_envs, n, n).astype(bool)
+
+    def _integers(
+        self, name: str, value: object, high: int, shape: tuple[int, ...] | None = None
+    ) -> np.ndarray:
+        """``value`` as flat int64 in [0, ``high``], of ``shape`` (default (E, N)); errors name the
+        first offending agent (for a wider field, the agent whose row holds the bad entry)."""
+        shape = shape or (self.num_envs, len(self.agents))
         a = np.asarray(value)
         if a.shape != shape:
             raise ActionError(f"action field {name!r} must have shape {shape}, got {a.shape}")
@@ -77,7 +99,7 @@ class ActionChecker:
                 raise ActionError(f"action field {name!r} must hold integers, got dtype {a.dtype}")
             whole = np.isfinite(a) & (a == np.round(a))
             if not whole.all():
-                raise self.error(name, ~whole, f"must be an integer, got {a[~whole][0]!r}")
+                raise self.error(name, self._by_agent(~whole), f"must be an integer, got {a[~whole][0]!r}")
             a = a.astype(np.int64)
         a = a.reshape(-1)
         if a.dtype != np.int64:
@@ -85,8 +107,12 @@ class ActionChecker:
         # One comparison catches both ends: negative values are huge as unsigned.
         outside = a.view(np.uint64) > high
         if np.count_nonzero(outside):
-            raise self.error(name, outside, f"is outside [0, {high}]")
+            raise self.error(name, self._by_agent(outside.reshape(shape)), f"is outside [0, {high}]")
         return a
+
+    def _by_agent(self, bad: np.ndarray) -> np.ndarray:
+        """An (E, N, ...) mask of bad entries as (E, N): whether each agent's value has one."""
+        return bad.reshape(self.num_envs, len(self.agents), -1).any(axis=-1)
 
     def _message(self, value: object) -> np.ndarray:
         shape = (self.num_envs, len(self.agents), self.msg_dim)

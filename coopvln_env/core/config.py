@@ -6,14 +6,18 @@ from dataclasses import dataclass, field
 
 from coopvln_env.config_fields import dataclass_from_mapping, exact_bool, exact_int, finite_float
 from coopvln_env.errors import ConfigError
+from coopvln_env.options import (  # noqa: F401  (the value sets' home; re-exported here)
+    ADDRESSING,
+    FEATURE_DTYPES,
+    INSTRUCTION_ACCESS,
+    MAX_BUDGET,
+    PARTNER_HEADINGS,
+)
 
 MESSAGE_SOURCES = ("action", "observation")
 OBS_MODES = ("features", "indices")
 ILLEGAL_MOVE_OPTIONS = ("stay", "raise")
 EPISODE_ORDERS = ("random", "sequential")
-FEATURE_DTYPES = ("float32", "float16")
-INSTRUCTION_ACCESS = ("all", "leader", "split", "none")
-PARTNER_HEADINGS = ("arrival", "uniform")
 
 
 @dataclass(frozen=True)
@@ -78,6 +82,15 @@ class EnvConfig:
             or ``"uniform"`` (one of the 12 horizontal headings, a fixed draw per episode and
             agent, so that the first move must come from the instruction or a message). Agent 0
             always faces the episode's heading, which its instruction is written from.
+        talk_rounds: R, rounds before the first move in which agents may only send: no move is
+            taken (``move_mask`` allows only move K, read there as "stay", a no-op), every send
+            is charged to the budget, messages arrive with the usual one-step latency, and the
+            ``talk_round`` observation (1,) int8 is 1 (the key exists only when R > 0).
+            ``max_steps``, ``infos["step"]`` and ``step_fraction`` count moves only.
+        addressing: ``"broadcast"`` (every transmission reaches every partner) or ``"direct"``
+            (the action gains ``to``, an (N,) 0/1 recipient mask, own bit ignored; a transmission
+            reaches only its recipients and costs one unit of budget whatever they are; the
+            observation gains ``messages``, (N-1, M) one inbox row per partner).
     """
 
     split: str = "train"
@@ -100,6 +113,8 @@ class EnvConfig:
     instruction_access: str = "all"
     finished_can_send: bool = False
     partner_heading: str = "arrival"
+    talk_rounds: int = 0
+    addressing: str = "broadcast"
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ConfigError:
@@ -120,8 +135,11 @@ class EnvConfig:
             "angle_feat_size",
         ):
             normalise(name, lambda v, what: exact_int(v, what, low=1))
+        normalise("talk_rounds", lambda v, what: exact_int(v, what, low=0))
         if self.budget is not None:
             normalise("budget", lambda v, what: exact_int(v, what, low=0))
+            if self.budget > MAX_BUDGET:  # larger than any episode can use: None says it
+                raise bad("budget", f"must be <= {MAX_BUDGET} (MAX_BUDGET), or None for unlimited")
         for name in ("include_panorama", "absorbing", "autoreset", "finished_can_send"):
             normalise(name, exact_bool)
         if self.instruction_len < 2:
@@ -136,6 +154,7 @@ class EnvConfig:
             ("feature_dtype", FEATURE_DTYPES),
             ("instruction_access", INSTRUCTION_ACCESS),
             ("partner_heading", PARTNER_HEADINGS),
+            ("addressing", ADDRESSING),
         ):
             if not isinstance(getattr(self, name), str) or getattr(self, name) not in options:
                 raise bad(name, f"must be one of {options}")

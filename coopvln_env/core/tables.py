@@ -252,12 +252,14 @@ class StepTables:
     goal: Any  # (P,) int64
     tokens: Any  # (P, L) int64, or (P*N, L) with per-agent instructions
     token_mask: Any  # (P, L) int8, or (P*N, L)
-    budget_left: Any  # (budget + 1, 1) float32 by transmissions used ((1, 1) without a positive budget)
+    budget_left: Any  # (min(budget, R + max_steps) + 1, 1) float32 by transmissions used ((1, 1) without a positive budget)
     step_fraction: Any  # (max_steps + 1, 1) float32 by steps taken
     send_rows: Any  # (2, 2) int8 send mask rows, indexed by "may send now"
+    talk_flag: Any  # (2, 1) int8 the talk_round observation, indexed by "in a talk round"
     inactive_mask: Any  # (K+1,) int8 move mask of a finished agent: STOP only
     partner_mask: Any  # (N, N) bool, False on the diagonal
     partner_index: Any  # (N, N-1) int64 the partners of each agent, in order
+    partner_rows: Any  # (B, N-1) int64 flat slots e*N + j of the partners of each flat slot
     agent_of_slot: Any  # (B,) int64 agent n of each flat slot e*N + n
     view_offsets: Any  # (36,) int64
     zero_rows: Any  # (B,) int64 zeros (budget_left's row without a positive budget)
@@ -279,6 +281,7 @@ def build_step_tables(
     pad_row: int,
     budget: int,
     max_steps: int,
+    talk_rounds: int = 0,
     success_reward: float,
     failure_reward: float,
 ) -> StepTables:
@@ -286,13 +289,19 @@ def build_step_tables(
     k, n = graph.max_candidates, num_agents
     feature_row = np.where(graph.feature_row < 0, 0, graph.feature_row)
     if budget > 0:
-        budget_left = ((budget - np.arange(budget + 1)) / budget).astype(np.float32)[:, None]
+        # An episode lasts at most talk_rounds + max_steps steps, one send each, so no agent uses
+        # more: a larger budget never binds, and table rows past that would never be read.
+        used = np.arange(min(budget, talk_rounds + max_steps) + 1)
+        budget_left = ((budget - used) / budget).astype(np.float32)[:, None]
     else:
         budget_left = np.full((1, 1), 1.0 if budget < 0 else 0.0, dtype=np.float32)
     inactive = np.zeros(k + 1, dtype=np.int8)
     inactive[k] = 1
     tokens, token_mask = (
         (episode.tokens, episode.token_mask) if agent_instructions is None else agent_instructions
+    )
+    partner_index = np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(
+        n, n - 1
     )
     return StepTables(
         degree=graph.degree,
@@ -315,11 +324,11 @@ def build_step_tables(
         budget_left=budget_left,
         step_fraction=(np.arange(max_steps + 1) / max_steps).astype(np.float32)[:, None],
         send_rows=np.array([[1, 0], [1, 1]], dtype=np.int8),
+        talk_flag=np.array([[0], [1]], dtype=np.int8),
         inactive_mask=inactive,
         partner_mask=~np.eye(n, dtype=bool),
-        partner_index=np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.int64).reshape(
-            n, n - 1
-        ),
+        partner_index=partner_index,
+        partner_rows=(np.arange(num_envs)[:, None, None] * n + partner_index).reshape(num_envs * n, n - 1),
         agent_of_slot=np.tile(np.arange(n), num_envs),
         view_offsets=np.arange(NUM_VIEWS),
         zero_rows=np.zeros(num_envs * n, dtype=np.int64),

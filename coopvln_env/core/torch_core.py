@@ -9,8 +9,8 @@ torch-free (``lint-imports`` and ``tests/test_torch_core.py`` check both).
 same code: the same constructor builds the same graph and episode tables, step tables
 (:class:`~coopvln_env.core.tables.StepTables`), spaces, action checker and episode generator with
 the numpy builders; the step tables are then moved to ``device`` once, and ``reset``/``step`` run
-the numpy core's ``_start``, ``_advance``, ``_may_talk``, ``_observe`` and ``_infos`` over
-:class:`TorchArrays` (its ``xp``) instead of numpy's (core/xp.py), with the same
+the numpy core's ``_start``, ``_advance``, ``_may_talk``, ``_partner_rows``, ``_observe`` and
+``_infos`` over :class:`TorchArrays` (its ``xp``) instead of numpy's (core/xp.py), with the same
 :class:`~coopvln_env.oracle.Oracle`. What this module overrides is what must differ on a device:
 the action check (below), message delivery (:meth:`TorchVectorCoopVLN._deliver`), when the
 number of finished envs is read, and no reused observation buffers. Observations, rewards,
@@ -34,7 +34,8 @@ Returned tensors are never written in place by the core (every step builds new o
 observation or info stays valid after later steps. Tensors cannot be made read-only, so the
 infos that are the core's state (``InfoField.state`` in vector_env.py: ``viewpoint``,
 ``active``, ...) are handed out as copies: writing one does not move an agent. Observations are
-not copied: treat them as read-only (``message`` and ``message_from`` are the core's inbox).
+not copied: treat them as read-only (``message``, ``message_from`` and, with
+``addressing="direct"``, ``messages`` are the core's inbox).
 """
 
 from __future__ import annotations
@@ -75,6 +76,8 @@ SUPPORTED_OPTIONS = frozenset(
         "instruction_access",
         "finished_can_send",
         "partner_heading",  # only the episode tables, built by the numpy constructor
+        "talk_rounds",
+        "addressing",
     }
 )
 """EnvConfig fields whose every value this core implements. An option added to EnvConfig later is
@@ -293,14 +296,15 @@ class TorchVectorCoopVLN(VectorCoopVLN):
     def step(self, actions: Mapping):
         """Advance every env one step; ``(obs, rewards, terminated, truncated, infos)`` as tensors.
 
-        ``actions`` is ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)]}``: tensors (moved
-        to the device if elsewhere) or anything the numpy core takes. Every rule and error message is
-        the numpy core's (:class:`~coopvln_env.core.actions.ActionChecker`).
+        ``actions`` is ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)][, "to": (E, N, N)]}``:
+        tensors (moved to the device if elsewhere) or anything the numpy core takes. Every rule and
+        error message is the numpy core's (:class:`~coopvln_env.core.actions.ActionChecker`).
         """
         return self._advance(*self._check(actions))
 
-    def _check(self, actions: object) -> tuple[Tensor, Tensor, Tensor | None]:
-        """Validated flat (B,) int64 move and send and (E, N, M) float32 message (or None), on the device.
+    def _check(self, actions: object) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
+        """Validated flat (B,) int64 move and send, (E, N, M) float32 message (or None) and
+        (E, N, N) bool recipients (or None), on the device.
 
         Shapes and dtypes are host metadata; the values are tested on the device and read back as
         one scalar. Whatever fails (and anything not a tensor) goes to the numpy checker, which
@@ -308,27 +312,36 @@ class TorchVectorCoopVLN(VectorCoopVLN):
         """
         checker = self.action_checker
         actions = require_fields(actions, checker.fields, "the batched action")
-        with_msg = "message" in checker.fields
+        with_msg, with_to = "message" in checker.fields, "to" in checker.fields
         values = [actions["move"], actions["send"]] + ([actions["message"]] if with_msg else [])
-        if all(isinstance(v, Tensor) for v in values):
-            checked = self._check_tensors(values)
+        recipients = actions["to"] if with_to else None
+        if all(isinstance(v, Tensor) for v in values) and (
+            recipients is None or isinstance(recipients, Tensor)
+        ):
+            checked = self._check_tensors(values, recipients)
             if checked is not None:
                 return checked
-        move, send, msg = checker.check({name: to_host(v) for name, v in actions.items()})
+        move, send, msg, to = checker.check({name: to_host(v) for name, v in actions.items()})
         dev = self.device
         return (
             torch.as_tensor(move, device=dev),
             torch.as_tensor(send, device=dev),
             None if msg is None else torch.as_tensor(msg, device=dev),
+            None if to is None else torch.as_tensor(to, device=dev),
         )
 
-    def _check_tensors(self, values: list[Tensor]) -> tuple[Tensor, Tensor, Tensor | None] | None:
+    def _check_tensors(
+        self, values: list[Tensor], recipients: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None] | None:
         """The tensor fast path of :meth:`_check`; None when the numpy checker must decide."""
-        shape = (self.num_envs, self.num_agents)
+        e, n = self.num_envs, self.num_agents
         dev = self.device
         bad = torch.zeros((), dtype=torch.bool, device=dev)
         out: list[Tensor] = []
-        for value, high in zip(values[:2], (self.max_candidates, 1)):
+        fields = [(values[0], self.max_candidates, (e, n)), (values[1], 1, (e, n))]
+        if recipients is not None:
+            fields.append((recipients, 1, (e, n, n)))
+        for value, high, shape in fields:
             if tuple(value.shape) != shape:
                 return None
             a = value.to(dev).reshape(-1)
@@ -341,14 +354,11 @@ class TorchVectorCoopVLN(VectorCoopVLN):
                 return None
             bad = bad | ((a < 0) | (a > high)).any()
             out.append(a)
+        to = None if recipients is None else out[2].reshape(e, n, n).bool()
         msg = None
         if len(values) == 3:
             value = values[2]
-            if (
-                tuple(value.shape) != (*shape, self.msg_dim)
-                or value.dtype == torch.bool
-                or value.is_complex()
-            ):
+            if tuple(value.shape) != (e, n, self.msg_dim) or value.dtype == torch.bool or value.is_complex():
                 return None
             msg = value.to(device=dev, dtype=torch.float32)  # the payload is float32: larger values are inf
             # One reduction: the sum is finite unless an entry is NaN or inf (or the sum overflows,
@@ -362,7 +372,7 @@ class TorchVectorCoopVLN(VectorCoopVLN):
             self._resolve_resets(count)
             if bad_flag:
                 return None
-        return out[0], out[1], msg
+        return out[0], out[1], msg, to
 
     def _resolve_resets(self, count: int | None = None) -> None:
         """Learn on the host how many envs the last step finished (autoreset draws that many)."""
@@ -376,13 +386,16 @@ class TorchVectorCoopVLN(VectorCoopVLN):
         check (one transfer), not here, where it would stall the device every step."""
         self._pending_resets = self.needs_reset.sum()
 
-    def _deliver(self, transmitted: Tensor, msg: Tensor) -> None:
-        """This step's transmissions into every receiver's inbox (the numpy core's rule).
+    def _deliver(self, transmitted: Tensor, msg: Tensor, to: Tensor | None = None) -> None:
+        """This step's transmissions into every receiver's inbox (the numpy core's rule; ``to``
+        (E, sender, recipient) routes them under ``addressing="direct"``).
 
         Separate from the numpy core's: that one branches on whether anything was sent (a host read
         here) and averages with numpy's float32 matmul, whose rounding torch's does not reproduce.
         """
         n, lut = self.num_agents, self.lut
+        if to is not None and n == 2:
+            transmitted = transmitted & torch.stack([to[:, 0, 1], to[:, 1, 0]], dim=1)
         if n == 2:
             arrived = transmitted.flip(1)[:, :, None]  # receiver r hears sender 1 - r
             self.inbox_from = arrived.to(torch.int8)
@@ -393,7 +406,10 @@ class TorchVectorCoopVLN(VectorCoopVLN):
             self.inbox = inbox
             return
         # Receivers average the messages that reached them (self excluded).
-        w = (transmitted[:, None, :] & lut.partner_mask[None]).to(torch.float32)  # (E, recv, send)
+        heard = transmitted[:, None, :] & lut.partner_mask[None]  # (E, recv, send)
+        if to is not None:
+            heard = heard & to.transpose(1, 2)
+        w = heard.to(torch.float32)
         index = lut.partner_index.expand(w.shape[0], n, n - 1)
         self.inbox_from = torch.gather(w, 2, index).to(torch.int8)
         weight = (w / torch.clamp(w.sum(dim=2, keepdim=True), min=1.0)).to(torch.float64)

@@ -201,13 +201,20 @@ class VectorCoopVLN:
         self.msg_dim = d if cfg.message_source == "observation" else cfg.msg_dim
         self.angle_feat_size = cfg.angle_feat_size
         self._budget = -1 if cfg.budget is None else cfg.budget
+        self._talk_rounds = cfg.talk_rounds
+        self._direct = cfg.addressing == "direct"
         self.single_observation_space = self._make_observation_space()
         self.single_action_space = self._make_action_space()
         # Gymnasium's vector contract: the batched spaces, (E, N, ...) like every array of step().
         self.observation_space = batch_space(batch_space(self.single_observation_space, n), num_envs)
         self.action_space = batch_space(batch_space(self.single_action_space, n), num_envs)
         self.action_checker = ActionChecker(
-            self.agents, num_envs, k, self.msg_dim, with_message=cfg.message_source == "action"
+            self.agents,
+            num_envs,
+            k,
+            self.msg_dim,
+            with_message=cfg.message_source == "action",
+            with_recipients=self._direct,
         )
         self.np_random, self._seed = seeding.np_random(seed)
         self._next_sequential = 0
@@ -252,8 +259,12 @@ class VectorCoopVLN:
         s["instruction_mask"] = spaces.Box(0, 1, (cfg.instruction_len,), np.int8)
         s["message"] = spaces.Box(-np.inf, np.inf, (self.msg_dim,), np.float32)
         s["message_from"] = spaces.Box(0, 1, (n - 1,), np.int8)
+        if self._direct:
+            s["messages"] = spaces.Box(-np.inf, np.inf, (n - 1, self.msg_dim), np.float32)
         s["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
         s["step_fraction"] = spaces.Box(0.0, 1.0, (1,), np.float32)
+        if self._talk_rounds:
+            s["talk_round"] = spaces.Box(0, 1, (1,), np.int8)
         if cfg.include_panorama:
             if cfg.obs_mode == "features":
                 s["panorama"] = spaces.Box(-np.inf, np.inf, (NUM_VIEWS, d), fdt)
@@ -269,6 +280,8 @@ class VectorCoopVLN:
         }
         if self.config.message_source == "action":
             s["message"] = spaces.Box(-np.inf, np.inf, (self.msg_dim,), np.float32)
+        if self._direct:
+            s["to"] = spaces.MultiBinary(self.num_agents)
         return spaces.Dict(s)
 
     # ------------------------------------------------------------------ state
@@ -287,6 +300,7 @@ class VectorCoopVLN:
         self.node, self.view = xp.zeros(b, xp.int64), xp.zeros(b, xp.int64)
         self.active, self.success = xp.zeros(b, xp.bool), xp.zeros(b, xp.bool)
         self.used, self.steps = xp.zeros(b, xp.int64), xp.zeros(b, xp.int64)
+        self.talks = xp.zeros(b, xp.int64)  # talk rounds held so far (moves wait for talk_rounds)
         self.goal, self.goal_local = xp.zeros(b, xp.int64), xp.zeros(b, xp.int64)
         self.dist = xp.zeros(b, xp.float64)
         self.episode_index = xp.zeros(e, xp.int64)
@@ -301,7 +315,11 @@ class VectorCoopVLN:
         self._obs_buffers = self._make_obs_buffers()
         self._silent_inbox = xp.frozen(xp.zeros((e, n, self.msg_dim), xp.float32))
         self._silent_from = xp.frozen(xp.zeros((e, n, max(n - 1, 0)), xp.int8))
+        # addressing="direct" only: the inbox as one row per partner (the mean is ``inbox``).
+        rows = (e, n, max(n - 1, 0), self.msg_dim)
+        self._silent_rows = xp.frozen(xp.zeros(rows, xp.float32)) if self._direct else None
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
+        self.inbox_rows = self._silent_rows
 
     def _step_tables(self) -> StepTables:
         """The look-up tables of the step, in numpy (both cores build them here)."""
@@ -315,6 +333,7 @@ class VectorCoopVLN:
             pad_row=self.pad_row,
             budget=self._budget,
             max_steps=cfg.max_steps,
+            talk_rounds=cfg.talk_rounds,
             success_reward=cfg.rewards.success,
             failure_reward=cfg.rewards.failure,
         )
@@ -353,6 +372,8 @@ class VectorCoopVLN:
         self.success = xp.put(self.success, ag, False)
         self.used = xp.put(self.used, ag, 0)
         self.steps = xp.put(self.steps, ag, 0)
+        if self._talk_rounds:
+            self.talks = xp.put(self.talks, ag, 0)
         self.goal_local = xp.take(lut.local, self.goal)
         start_dist = xp.take(
             lut.distances, xp.take(lut.row_base, xp.take(self.node, ag)) + xp.take(self.goal_local, ag)
@@ -384,6 +405,7 @@ class VectorCoopVLN:
             idx = check_episode_indices(idx, self.num_envs, len(self.episodes), self.config.split)
         self._start(np.arange(self.num_envs), idx)
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
+        self.inbox_rows = self._silent_rows
         xp, b = self.xp, self.num_envs * self.num_agents
         none = xp.zeros(b, xp.bool)  # fresh: the infos are handed out
         return self._observe(), self._infos(none, none, none, xp.ones(self.num_envs, xp.bool))
@@ -392,14 +414,22 @@ class VectorCoopVLN:
     def step(self, actions: Mapping):
         """Advance every env one step; returns ``(obs, rewards, terminated, truncated, infos)``.
 
-        ``actions`` is ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)]}``, checked by
-        :class:`~coopvln_env.core.actions.ActionChecker`. Every returned array is batch-first with
-        shape (E, N, ...); infos are read-only.
+        ``actions`` is ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)][, "to": (E, N, N)]}``,
+        checked by :class:`~coopvln_env.core.actions.ActionChecker`. Every returned array is
+        batch-first with shape (E, N, ...); infos are read-only.
         """
         return self._advance(*self.action_checker.check(actions))
 
-    def _advance(self, move, send, msg):
-        """``step`` after validation: flat (B,) int64 move and send, (E, N, M) float32 message or None."""
+    @property
+    def acting(self):
+        """(B,) the agents whose next step is a move: active and past the talk rounds."""
+        if not self._talk_rounds:
+            return self.active
+        return self.active & (self.talks >= self._talk_rounds)
+
+    def _advance(self, move, send, msg, to=None):
+        """``step`` after validation: flat (B,) int64 move and send, (E, N, M) float32 message or
+        None, (E, N, N) bool recipients (sender, recipient) or None (broadcast)."""
         xp, lut = self.xp, self.lut
         cfg, k, n, e = self.config, self.max_candidates, self.num_agents, self.num_envs
         self._resolve_resets()
@@ -408,11 +438,22 @@ class VectorCoopVLN:
         if self._any_reset:
             active = active & ~xp.repeat(resetting, n)  # agents of an env being reset do not act
         node = self.node
-        is_stop = (move == k) & active
+        # In a talk round an agent is active but takes no move: K is its no-op, any other move illegal.
+        talking = active & (self.talks < self._talk_rounds) if self._talk_rounds else None
+        acting = active if talking is None else active & ~talking
+        is_stop = (move == k) & acting
         going = active & ~is_stop
-        is_move = (move < xp.take(lut.degree, node)) & going
-        illegal = going ^ is_move
+        walking = going if talking is None else going & ~talking
+        is_move = (move < xp.take(lut.degree, node)) & walking
+        illegal = walking ^ is_move
+        if talking is not None:
+            talk_move = talking & (move != k)
+            illegal = illegal | talk_move
         if cfg.illegal_move == "raise" and xp.is_any(illegal):
+            if talking is not None and xp.is_any(talk_move):  # the error path: a second read is fine
+                raise self.action_checker.error(
+                    "move", xp.to_host(talk_move), f"must be {k} (the no-op) in a talk round"
+                )
             raise self.action_checker.error(
                 "move", xp.to_host(illegal), "is masked (a padded candidate slot)"
             )
@@ -424,12 +465,16 @@ class VectorCoopVLN:
             rows = xp.take(lut.feature_row, node) + self.view
             msg = xp.astype(xp.take(self._step_features, rows), xp.float32).reshape(e, n, -1)
         if n > 1:
-            self._deliver(transmitted.reshape(e, n), msg)
+            self._deliver(transmitted.reshape(e, n), msg, to)
+            if self._direct:
+                self.inbox_rows = xp.if_any(transmitted, lambda: self._partner_rows(msg), self._silent_rows)
         # Moves.
         flat = node * k + xp.minimum(move, k - 1)
         self.node = new_node = xp.where(is_move, xp.take(lut.neighbors, flat), node)
         self.view = xp.where(is_move, xp.take(lut.point_ids, flat), self.view)
-        self.steps = steps = self.steps + active
+        self.steps = steps = self.steps + acting  # moves only: a talk round is not a step
+        if talking is not None:
+            self.talks = self.talks + talking
         new_dist = xp.take(lut.distances, xp.take(lut.row_base, new_node) + self.goal_local)
         success = is_stop & (new_dist < SUCCESS_RADIUS_M)
         r = cfg.rewards
@@ -471,14 +516,18 @@ class VectorCoopVLN:
         self._reset_count = int(np.count_nonzero(self.needs_reset))
         self._any_reset = self._reset_count > 0
 
-    def _deliver(self, transmitted: np.ndarray, msg: np.ndarray) -> None:
+    def _deliver(self, transmitted: np.ndarray, msg: np.ndarray, to: np.ndarray | None = None) -> None:
         """Put this step's transmissions in every receiver's inbox for its next observation.
 
-        Separate per library: this one tests on the host whether anything was sent and copies only
-        the sent messages (under a budget most slots are silent), and averages with numpy's float32
-        matmul; a device core must not branch on the data, and torch's matmul rounds differently.
+        ``to`` (E, sender, recipient) bool routes each transmission under ``addressing="direct"``
+        (None: to every partner). Separate per library: this one tests on the host whether anything
+        was sent and copies only the sent messages (under a budget most slots are silent), and
+        averages with numpy's float32 matmul; a device core must not branch on the data, and
+        torch's matmul rounds differently.
         """
         n = self.num_agents
+        if to is not None and n == 2:
+            transmitted = transmitted & to[:, [0, 1], [1, 0]]  # whether it goes to the one partner
         if not np.count_nonzero(transmitted):
             self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
             return
@@ -492,12 +541,24 @@ class VectorCoopVLN:
             return
         # Receivers average the messages that reached them (self excluded).
         lut = self.lut
-        w = (transmitted[:, None, :] & lut.partner_mask[None]).astype(np.float32)  # (E, recv, send)
+        heard = transmitted[:, None, :] & lut.partner_mask[None]  # (E, recv, send)
+        if to is not None:
+            heard &= to.transpose(0, 2, 1)
+        w = heard.astype(np.float32)
         self.inbox_from = np.take_along_axis(
             w, np.broadcast_to(lut.partner_index, w.shape[:2] + (n - 1,)), 2
         ).astype(np.int8)
         count = w.sum(axis=2, keepdims=True)
         self.inbox = np.matmul(w / np.maximum(count, 1.0), msg.astype(np.float32, copy=False))
+
+    def _partner_rows(self, msg):
+        """(E, N, N-1, M) each receiver's inbox as one row per partner (partners in
+        ``message_from`` order; zeros where that partner's message did not reach it), for
+        ``addressing="direct"``. Written over ``xp``: a select, exact in every library."""
+        xp, e, n = self.xp, self.num_envs, self.num_agents
+        rows = xp.take(msg.reshape(e * n, -1), self.lut.partner_rows)  # (B, N-1, M)
+        heard = (self.inbox_from != 0).reshape(e * n, n - 1)
+        return xp.where(heard[:, :, None], rows, 0.0).reshape(e, n, n - 1, -1)
 
     def _may_talk(self, active):
         """(B,) agents allowed to transmit: the active ones, and with ``finished_can_send`` every
@@ -529,8 +590,9 @@ class VectorCoopVLN:
             fill(obs, "candidate_rows", lut.cand_rows, node)
         self._fill_tiled(obs, "candidate_angles", lut.cand_angles, node * NUM_HEADINGS + heading_bin)
         fill(obs, "move_mask", lut.move_mask, node)
-        # A finished agent can only STOP (a no-op).
-        mm = xp.mask_rows(obs["move_mask"].reshape(e * n, k + 1), active, lut.inactive_mask)
+        # A finished agent can only STOP (a no-op), and so can one in a talk round (a no-op there too).
+        acting = self.acting
+        mm = xp.mask_rows(obs["move_mask"].reshape(e * n, k + 1), acting, lut.inactive_mask)
         obs["move_mask"] = mm.reshape(e, n, k + 1)
         talk = self._may_talk(active)
         can_send = talk if self._budget < 0 else talk & (self.used < self._budget)
@@ -544,8 +606,12 @@ class VectorCoopVLN:
         obs["instruction_mask"] = xp.take(lut.token_mask, rows).reshape(e, n, -1)
         obs["message"] = self.inbox
         obs["message_from"] = self.inbox_from
+        if self._direct:
+            obs["messages"] = self.inbox_rows
         fill(obs, "budget_left", lut.budget_left, self.used if self._budget > 0 else lut.zero_rows)
         fill(obs, "step_fraction", lut.step_fraction, self.steps)
+        if self._talk_rounds:
+            fill(obs, "talk_round", lut.talk_flag, xp.as_index(active & ~acting))
         if cfg.include_panorama:
             if cfg.obs_mode == "features":
                 fill(obs, "panorama", self._step_features, base[:, None] + lut.view_offsets)
@@ -586,7 +652,7 @@ class VectorCoopVLN:
 
         The instruction, message and send keys are built by their own code and are not here.
         """
-        skip = ("instruction", "instruction_mask", "message", "message_from", "send_mask")
+        skip = ("instruction", "instruction_mask", "message", "message_from", "messages", "send_mask")
         return {
             name: np.empty(self._obs_shape[name], dtype=space.dtype)
             for name, space in self.single_observation_space.spaces.items()
