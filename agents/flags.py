@@ -22,7 +22,14 @@ from agents.options import (
     RECIPE_NAMES,
 )
 from coopvln_env.errors import ConfigError, CoopVLNError
-from coopvln_env.options import FEATURE_DTYPES, INSTRUCTION_ACCESS, MAX_BUDGET, PARTNER_HEADINGS, WORLD_KINDS
+from coopvln_env.options import (
+    ADDRESSING,
+    FEATURE_DTYPES,
+    INSTRUCTION_ACCESS,
+    MAX_BUDGET,
+    PARTNER_HEADINGS,
+    WORLD_KINDS,
+)
 
 UNLIMITED = ("none", "inf", "unlimited")
 """How a budget says "no limit" on the command line."""
@@ -169,6 +176,8 @@ VARIANT_FLAGS = (
     "message_head",
     "message_tokens",
     "message_memory",
+    "talk_rounds",
+    "addressing",
 )
 """The flags of :func:`add_variant_flags`, by destination: each a TrainConfig field or a model
 choice of :func:`agents.training.recipes.configure` (None when not given)."""
@@ -202,6 +211,19 @@ def add_variant_flags(p: argparse.ArgumentParser) -> None:
         default=None,
         help="who observes the instruction: all (the paper), leader (agent_0 only), split, or none "
         "(the instruction-free control)",
+    )
+    g.add_argument(
+        "--talk-rounds",
+        type=int,
+        default=None,
+        metavar="R",
+        help="send-only rounds before the first move (EnvConfig.talk_rounds; default 0)",
+    )
+    g.add_argument(
+        "--addressing",
+        choices=ADDRESSING,
+        default=None,
+        help="broadcast (default) or direct: messages carry a recipient mask (EnvConfig.addressing)",
     )
     g.add_argument(
         "--finished-can-send",

@@ -28,9 +28,17 @@ from agents.options import (  # noqa: F401  (re-exported; their home is agents.o
 from agents.training.errors import ConfigMismatchError
 from coopvln_env.config_fields import exact_int
 from coopvln_env.errors import ConfigError
-from coopvln_env.options import INSTRUCTION_ACCESS, PARTNER_HEADINGS
+from coopvln_env.options import ADDRESSING, INSTRUCTION_ACCESS, PARTNER_HEADINGS
 
-RUN_ENV_FIELDS = ("num_agents", "max_steps", "instruction_access", "finished_can_send", "partner_heading")
+RUN_ENV_FIELDS = (
+    "num_agents",
+    "max_steps",
+    "instruction_access",
+    "finished_can_send",
+    "partner_heading",
+    "talk_rounds",
+    "addressing",
+)
 """TrainConfig fields that are env options of the run: training and every evaluation of it set
 them (:meth:`TrainConfig.env_options`), since another value would be another task."""
 
@@ -42,6 +50,7 @@ _POSITIVE_INTS = (
     "checkpoint_every", "log_every",
 )  # fmt: skip
 _COUNT_INTS = (
+    "talk_rounds",
     "phase1_updates",
     "phase2_episodes",
     "phase3_updates",
@@ -133,6 +142,9 @@ class TrainConfig:
         message_grad: messages carry gradient in training: the rollout delivers the senders'
             message tensors in torch, where the env's infos say a message was transmitted, so
             the receiver's loss reaches the sender's parameters (CommNet / DIAL).
+        talk_rounds: the env's ``talk_rounds``: send-only rounds before the first move (0: none).
+        addressing: the env's ``addressing``: ``"broadcast"`` (every message to every partner) or
+            ``"direct"`` (the action's recipient mask ``to``).
         recipe: the training recipe this config was made with, ``name@version``
             (:mod:`agents.training.recipes`; set by :func:`~agents.training.recipes.configure`),
             or None: the fields as given.
@@ -180,6 +192,8 @@ class TrainConfig:
     phase1_messages: str = "off"
     label_rule: str = "paper"
     message_grad: bool = False
+    talk_rounds: int = 0
+    addressing: str = "broadcast"
     recipe: str | None = None
 
     def __post_init__(self) -> None:
@@ -206,6 +220,7 @@ class TrainConfig:
             ("phase1_messages", PHASE1_MESSAGES),
             ("label_rule", LABEL_RULES),
             ("env_backend", ENV_BACKENDS),
+            ("addressing", ADDRESSING),
         ):
             if getattr(self, name) not in options:
                 raise bad(name, f"must be one of {options}")
