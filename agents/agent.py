@@ -14,6 +14,15 @@ decide whether to send, and broadcast the context c(t). Agents that have finishe
 legal, or they chose STOP) keep their state frozen, so a finished agent's hidden state is its
 last real one.
 
+Finished agents that may still send (the env's ``finished_can_send``: its ``send_mask`` lets a
+finished agent of a running episode transmit) are handed to the gate as well, flagged
+``GateInputs.finished``: a scout at the goal can keep guiding within its budget. Its recurrent
+state stays frozen all the same (the backbone still runs on its current observation and inbox,
+so its gate input h(t) and its message c(t) are computed from that frozen state): the policy
+was never trained on states carried past a STOP, and a frozen state keeps the default path
+bit for bit. With the PettingZoo form this needs ``absorbing=True``, or finished agents leave
+``env.agents`` and are never asked to act.
+
 Every caller takes one policy step through :meth:`CoopAgent.decide` (forward, moves, sends) and
 then :meth:`CoopAgent.advance`: :meth:`CoopAgent.act`, the training rollout (gradients enabled,
 moves chosen by the caller: the teacher's, a sample, or the argmax) and the open-loop protocol.
@@ -99,11 +108,12 @@ SendRule = Callable[[StepResult, Tensor], Tensor]
 class StepRecord:
     """One step of what the analyses need, as numpy arrays with shape (E, N) unless noted.
 
-    ``slot`` (E,) counts the episodes each env has started (0 for the first), so that
-    ``(env, slot)`` names an episode within one run; ``episode_index`` (E,) is the env's own
-    episode index (``infos["episode_index"]`` via :meth:`CoopAgent.observe`), else -1.
-    ``transmitted`` is the env's ``infos["transmitted"]`` of this step once observed (None
-    until then); ``eligible`` is "active and budget left" from the observation's send mask.
+        ``slot`` (E,) counts the episodes each env has started (0 for the first), so that
+        ``(env, slot)`` names an episode within one run; ``episode_index`` (E,) is the env's own
+        episode index (``infos["episode_index"]`` via :meth:`CoopAgent.observe`), else -1.
+        ``transmitted`` is the env's ``infos["transmitted"]`` of this step once observed (None
+        until then); ``eligible`` is "may send and budget left" from the observation's send mask (the
+    active agents, and finished ones where the env's ``finished_can_send`` lets them).
     """
 
     slot: np.ndarray
@@ -116,7 +126,7 @@ class StepRecord:
     confidence: np.ndarray
     entropy: np.ndarray
     cosine: np.ndarray  # (E,) cos(h_agent0, h_agent1) after this step (nan for N = 1)
-    eligible: np.ndarray  # (E, N) bool: active with budget left before this step's send
+    eligible: np.ndarray  # (E, N) bool: may send (active, or a finished sender) with budget left
     gate_probability: np.ndarray  # (E, N) p_send of gates that have one, else nan
     hidden: np.ndarray | None = None  # (E, N, H) with record="full"
     transmitted: np.ndarray | None = None  # (E, N) the env's transmissions, once observed
@@ -412,7 +422,24 @@ class CoopAgent:
             logits=result.output.logits.detach(),
             moves=moves,
             active=result.active,
+            finished=finished_senders(result),
         )
+
+    def counterfactual(self, result: StepResult, message: Tensor, arrived: Tensor) -> StepOutput:
+        """This step's backbone pass again, from the same state, with another inbox.
+
+        The value-of-information label (``label_rule="counterfactual"``) compares a receiver's
+        move with and without a partner's message. Call it between :meth:`forward` (or
+        :meth:`decide`) and :meth:`advance`, when the agent's state is the one ``result`` was
+        computed from; nothing is carried (the agent's state is left as it is).
+
+        Args:
+            result: this step's forward pass.
+            message: (B, M) the inbox contents to use instead of the observation's.
+            arrived: (B,) bool, whether a message counts as arrived.
+        """
+        inputs = dataclasses.replace(result.inputs, message=message, message_arrived=arrived)
+        return self.backbone.step(inputs, self._state, self._memory)
 
     def advance(self, result: StepResult, moves: Tensor, sends: Tensor | None = None) -> None:
         """Carry the state to the next step after ``moves`` (B,); finished agents stay frozen."""
@@ -439,8 +466,9 @@ class CoopAgent:
         else:
             cos = np.full(e, np.nan, dtype=np.float32)
         send = np.zeros((e, n), dtype=np.int64) if sends is None else sends.cpu().numpy().reshape(e, n)
-        may_send = result.send_mask[:, 1].cpu().numpy().reshape(e, n) & active
-        p_send = gate_probability(self.gate, self._gate_inputs(result, moves))
+        gate_inputs = self._gate_inputs(result, moves)
+        may_send = gate_inputs.flat().may_send().cpu().numpy().reshape(e, n)
+        p_send = gate_probability(self.gate, gate_inputs)
         self._book.records.append(
             StepRecord(
                 slot=self._book.slot.copy(),
@@ -521,6 +549,15 @@ class CoopAgent:
                 a["message"] = actions["message"][0, i]
             out[aid] = a
         return out
+
+
+def finished_senders(result: StepResult) -> Tensor:
+    """(B,) bool: agents that no longer act but whose send mask still lets them send.
+
+    Only the env's ``finished_can_send`` makes any (otherwise a finished agent's send mask is
+    closed), so by default this is all False and the gates see exactly the active agents.
+    """
+    return ~result.active & result.send_mask[:, 1]
 
 
 def gate_probability(gate: Gate, inputs: GateInputs) -> Tensor | None:

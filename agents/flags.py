@@ -262,7 +262,8 @@ def add_variant_flags(p: argparse.ArgumentParser) -> None:
         "--label-rule",
         choices=LABEL_RULES,
         default=None,
-        help="phase-2 hindsight label: the paper's (wrong receiver) or the sender-side rule",
+        help="phase-2 hindsight label: the paper's (wrong receiver), the sender-side rule, or the "
+        "counterfactual value of information (docs/agents.md)",
     )
     g.add_argument(
         "--message-grad",

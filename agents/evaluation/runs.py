@@ -95,8 +95,8 @@ def load_run(run_dir: str | Path, world=None, device: str | torch.device = "cpu"
     backbone.eval()
     mlp = head = None
     if data.get("gate_mlp") is not None:
-        mlp = GateMLP(model_config.hidden_dim, int(data.get("gate_width", config.gate_width))).to(device)
-        mlp.load_state_dict(data["gate_mlp"])
+        width = int(data.get("gate_width", config.gate_width))
+        mlp = GateMLP.from_state_dict(data["gate_mlp"], model_config.hidden_dim, width).to(device)
         mlp.eval()
     if data.get("talk_head") is not None:
         head = TalkHead(model_config.hidden_dim).to(device)

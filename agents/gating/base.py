@@ -6,7 +6,9 @@ logits, the observation's ``send_mask``), batched over any leading shape, e.g. (
 vectorized core or (N,) for one PettingZoo env. Every gate's output goes through
 :func:`enforce_budget`, so no gate can ever ask to send when ``send_mask[..., 1] == 0`` (no
 budget left) or for an agent that is no longer active: the environment would ignore such a
-send, but the firing statistics would then count sends that never happened.
+send, but the firing statistics would then count sends that never happened. The one exception
+is a finished agent flagged in ``GateInputs.finished`` (the env's ``finished_can_send`` opened
+its send mask): a scout at the goal may keep sending within its budget.
 """
 
 from __future__ import annotations
@@ -47,6 +49,9 @@ class GateInputs:
         moves: S int: the moves actually chosen this step (K = STOP), or None (then the argmax
             of ``logits`` is used where a gate needs it).
         active: S bool: agents still navigating (None: all).
+        finished: S bool: agents that have finished but may still send (the env's
+            ``finished_can_send``; :func:`agents.agent.finished_senders`), or None (none). A
+            finished agent's hidden state is its frozen last one, run on its current observation.
     """
 
     send_mask: GateArray
@@ -56,6 +61,7 @@ class GateInputs:
     logits: GateArray | None = None
     moves: GateArray | None = None
     active: GateArray | None = None
+    finished: GateArray | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -79,13 +85,17 @@ class GateInputs:
             logits=f(self.logits, 1, torch.float32) if self.logits is not None else None,
             moves=f(self.moves, 0, torch.long),
             active=f(self.active, 0, torch.bool),
+            finished=f(self.finished, 0, torch.bool),
         )
 
     def may_send(self) -> Tensor:
-        """(B,) bool of a flat input: budget left and still active."""
+        """(B,) bool of a flat input: budget left, and still active or a finished sender."""
         ok = self.send_mask[:, 1].bool()
         if self.active is not None:
-            ok = ok & self.active.bool()
+            live = self.active.bool()
+            if self.finished is not None:
+                live = live | self.finished.bool()
+            ok = ok & live
         return ok
 
 

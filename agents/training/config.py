@@ -138,7 +138,8 @@ class TrainConfig:
             them: a policy imitated without messages learns to ignore the message input.
         label_rule: phase-2 hindsight label: ``"paper"`` (Eq. 2 on the agent's own state: it is
             wrong, a partner right) or ``"sender"`` (the agent is right and a partner will be wrong
-            when the message lands, one step later; :mod:`agents.training.labels`).
+            when the message lands, one step later) or ``"counterfactual"`` (a partner's next move is
+            right with the agent's message and wrong without it; :mod:`agents.training.labels`).
         message_grad: messages carry gradient in training: the rollout delivers the senders'
             message tensors in torch, where the env's infos say a message was transmitted, so
             the receiver's loss reaches the sender's parameters (CommNet / DIAL).

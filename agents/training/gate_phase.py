@@ -6,6 +6,12 @@ partner was right), give each labelled step the budget an ideal gate would have 
 (:func:`agents.training.labels.simulated_budget_left`) and fit the gate MLP on
 ``(h_i(t), b_rem(t)) -> y_i(t)`` with the BCE of ``TrainConfig.gate_loss``.
 
+With ``label_rule="counterfactual"`` the rollout also runs, at every step t+1 and for every
+sender j, each receiver's backbone step a second time with j's step-t message in its inbox
+(:meth:`agents.agent.CoopAgent.counterfactual`: same state, same observation), which is what
+that label compares. With ``finished_can_send`` the finished agents of a running episode are
+gate rows too, and the gate gets a third input, "finished" (``[h_i(t), b_rem(t), finished]``).
+
 REINFORCE: with the navigation policy frozen, sample talk/silent per agent-step in closed
 loop at the config's budget and train the talk head on the team's return, minus
 ``message_cost`` per message (:func:`agents.gating.reinforce.reinforce_loss`).
@@ -24,7 +30,7 @@ from agents.agent import CoopAgent
 from agents.gating import NoneGate, ReinforceGate, TalkHead, discounted_returns, reinforce_loss
 from agents.training.gate_training import train_gate
 from agents.training.labels import hindsight_labels, simulated_budget_left
-from agents.training.rollout import BatchRollout, TalkSampler, episode_batch, greedy_moves
+from agents.training.rollout import BatchRollout, Step, TalkSampler, episode_batch, greedy_moves
 from agents.training.run import STREAM_PHASE2, STREAM_REINFORCE, Run
 from coopvln_env.core import VectorCoopVLN
 
@@ -39,6 +45,7 @@ class LabelSet:
         hidden: (S, H) h_i(t). budget_left: (S,) b_rem(t). labels: (S,) y_i(t) in {0, 1}.
         groups: (S,) the rolled-out episode of each row (held-out splits keep episodes whole).
         stats: active agent-steps, labelled ones and positives.
+        finished: (S,) bool, rows of a finished agent (``finished_can_send`` only, else None).
     """
 
     hidden: np.ndarray
@@ -46,20 +53,70 @@ class LabelSet:
     labels: np.ndarray
     groups: np.ndarray
     stats: dict[str, int] = field(default_factory=dict)
+    finished: np.ndarray | None = None
 
 
 def no_message_batch(
-    core: VectorCoopVLN, agent: CoopAgent, episode_indices: np.ndarray
+    core: VectorCoopVLN, agent: CoopAgent, episode_indices: np.ndarray, counterfactual: bool = False
 ) -> dict[str, np.ndarray]:
-    """Greedy rollout of one batch: (T, E, N) predicted and teacher moves, activity, (T, E, N, H) h(t)."""
+    """Greedy rollout of one batch: (T, E, N) predicted and teacher moves, activity, (T, E, N, H) h(t).
+
+    With ``counterfactual`` also ``"heard"`` (T, E, N, N): ``heard[t, e, j, i]`` is receiver i's
+    argmax at t+1 with sender j's step-t message in its inbox (-1 where there is no t+1).
+    """
     kept: dict[str, list[np.ndarray]] = {"predicted": [], "teacher": [], "active": [], "hidden": []}
+    heard: list[np.ndarray] = []
+    sent: torch.Tensor | None = None  # (B, M) what each agent would have sent at the last step
     for step in BatchRollout(core, agent, episode_indices, greedy_moves):
         out = step.result.output
         kept["predicted"].append(step.grid(out.logits.argmax(dim=-1)))
         kept["teacher"].append(step.grid(step.teacher))
         kept["active"].append(step.grid(step.active))
         kept["hidden"].append(step.grid(out.hidden))
-    return {k: np.stack(v) for k, v in kept.items()}
+        if counterfactual:
+            if sent is not None:
+                heard.append(heard_moves(agent, step, sent))
+            sent = outgoing_message(core, step)
+    out_arrays = {k: np.stack(v) for k, v in kept.items()}
+    if counterfactual:
+        t, e, n = out_arrays["active"].shape
+        heard.append(np.full((e, n, n), -1, dtype=np.int64))  # the last step has no t+1
+        out_arrays["heard"] = np.stack(heard)
+    return out_arrays
+
+
+def outgoing_message(core: VectorCoopVLN, step: Step) -> torch.Tensor:
+    """(B, M) the message each agent would transmit at this step, as the env would deliver it."""
+    if core.config.message_source == "observation":  # the env sends the sender's own view
+        return step.result.inputs.view
+    return step.result.output.outgoing
+
+
+def heard_moves(agent: CoopAgent, step: Step, sent: torch.Tensor) -> np.ndarray:
+    """(E, N, N) ``[e, j, i]``: receiver i's argmax at this step with sender j's previous message.
+
+    One extra backbone pass per sender offset d = 1..N-1, each over the whole batch: receiver i
+    hears only sender (i + d) mod N, whose message the env would deliver exactly (one sender,
+    so no averaging). Agent j's own row (d = 0) is never filled; the labels do not read it.
+    """
+    e, n = step.num_envs, step.num_agents
+    out = np.full((e, n, n), -1, dtype=np.int64)
+    msg = sent.reshape(e, n, -1)
+    arrived = torch.ones(e * n, dtype=torch.bool, device=agent.device)
+    receivers = np.arange(n)
+    for d in range(1, n):
+        inbox = torch.roll(msg, shifts=-d, dims=1).reshape(e * n, -1)  # receiver i <- sender i + d
+        moves = step.grid(agent.counterfactual(step.result, inbox, arrived).logits.argmax(dim=-1))
+        out[:, (receivers + d) % n, receivers] = moves
+    return out
+
+
+def label_senders(active: np.ndarray, finished_can_send: bool) -> np.ndarray | None:
+    """(T, E, N) the agents that may send at each step: with ``finished_can_send`` every agent of
+    an episode that still has an active agent (the env's rule), else None (the active ones)."""
+    if not finished_can_send:
+        return None
+    return np.repeat(active.any(axis=-1, keepdims=True), active.shape[-1], axis=-1)
 
 
 def collect_labels(run: Run, episodes: int) -> LabelSet:
@@ -70,13 +127,22 @@ def collect_labels(run: Run, episodes: int) -> LabelSet:
     run.backbone.eval()
     batches = max(1, -(-episodes // core.num_envs))
     progress = run.progress(batches, "phase 2 labels", unit="batch", every=10**9)
-    hs, bs, ys, gs, stats = [], [], [], [], {"steps": 0, "positives": 0, "valid": 0}
+    counterfactual = cfg.label_rule == "counterfactual"
+    hs, bs, ys, gs, fs = [], [], [], [], []
+    stats = {"steps": 0, "positives": 0, "valid": 0}
     with torch.no_grad():
         for u in range(batches):
             idx = episode_batch(cfg.seed, STREAM_PHASE2, u, core.num_envs, len(core.episodes))
-            a = no_message_batch(core, agent, idx)
+            a = no_message_batch(core, agent, idx, counterfactual)
+            senders = label_senders(a["active"], cfg.finished_can_send)
             y, valid = hindsight_labels(
-                a["predicted"], a["teacher"], a["active"], cfg.finished_partner, cfg.label_rule
+                a["predicted"],
+                a["teacher"],
+                a["active"],
+                cfg.finished_partner,
+                cfg.label_rule,
+                heard=a.get("heard"),
+                senders=senders,
             )
             b_rem = simulated_budget_left(y, valid, cfg.budget)
             t_idx, e_idx, n_idx = np.nonzero(valid)
@@ -84,12 +150,23 @@ def collect_labels(run: Run, episodes: int) -> LabelSet:
             bs.append(b_rem[t_idx, e_idx, n_idx])
             ys.append(y[t_idx, e_idx, n_idx])
             gs.append(u * core.num_envs + e_idx)  # one group per rolled-out episode
+            if senders is not None:
+                fs.append(~a["active"][t_idx, e_idx, n_idx])
             stats["steps"] += int(a["active"].sum())
             stats["valid"] += int(valid.sum())
             stats["positives"] += int(y.sum())
             progress.update(1)
     progress.close()
-    return LabelSet(np.concatenate(hs), np.concatenate(bs), np.concatenate(ys), np.concatenate(gs), stats)
+    if fs:
+        stats["finished_valid"] = int(sum(f.sum() for f in fs))
+    return LabelSet(
+        np.concatenate(hs),
+        np.concatenate(bs),
+        np.concatenate(ys),
+        np.concatenate(gs),
+        stats,
+        np.concatenate(fs) if fs else None,
+    )
 
 
 def phase2_hindsight(run: Run) -> None:
@@ -122,6 +199,7 @@ def phase2_hindsight(run: Run) -> None:
             device=run.device,
             progress=log_epoch,
             loss=cfg.gate_loss,
+            finished=data.finished,
         )
     progress.close()
     run.gate_mlp.eval()

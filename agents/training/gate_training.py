@@ -6,6 +6,10 @@ sending; ``pos_weight = #neg / #pos`` gives both classes the same total weight. 
 the paper's unweighted BCE, kept for the ablation, since the weighting decides the firing
 rate. The held-out set is split by *episode* (all steps of one episode on the same side),
 since steps of one episode share most of their hidden state.
+
+With ``finished`` (runs with ``finished_can_send``) the MLP is built with its finished input
+(:class:`~agents.gating.learned.GateMLP`) and every sample carries the flag; without it the
+samples, the MLP and every number are the paper's.
 """
 
 from __future__ import annotations
@@ -118,13 +122,21 @@ class GateSamples:
     hidden: torch.Tensor
     budget_left: torch.Tensor
     labels: torch.Tensor
+    finished: torch.Tensor | None = None
 
     @classmethod
-    def take(cls, mask: np.ndarray, hidden, budget_left, labels, device: torch.device) -> GateSamples:
-        return cls(*(torch.as_tensor(a[mask], device=device) for a in (hidden, budget_left, labels)))
+    def take(
+        cls, mask: np.ndarray, hidden, budget_left, labels, device: torch.device, finished=None
+    ) -> GateSamples:
+        arrays = (hidden, budget_left, labels) + (() if finished is None else (finished,))
+        return cls(*(torch.as_tensor(a[mask], device=device) for a in arrays))
 
-    def logits(self, mlp: GateMLP) -> torch.Tensor:
-        return mlp(self.hidden, self.budget_left)
+    def logits(self, mlp: GateMLP, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """The MLP's send logits of every sample, or of ``rows``."""
+        if rows is None:
+            return mlp(self.hidden, self.budget_left, self.finished)
+        finished = None if self.finished is None else self.finished[rows]
+        return mlp(self.hidden[rows], self.budget_left[rows], finished)
 
 
 def split_parts(groups: np.ndarray, val_fraction: float, seed: int) -> tuple[np.ndarray, ...]:
@@ -181,7 +193,7 @@ def fit_epoch(
     total, seen = 0.0, 0
     for start in range(0, len(order), batch_size):
         idx = order[start : start + batch_size]
-        batch_loss = loss_fn(mlp(part.hidden[idx], part.budget_left[idx]), part.labels[idx])
+        batch_loss = loss_fn(part.logits(mlp, idx), part.labels[idx])
         opt.zero_grad(set_to_none=True)
         batch_loss.backward()
         opt.step()
@@ -208,6 +220,7 @@ def train_gate(
     mlp: GateMLP | None = None,
     progress: Any = None,
     loss: str = "balanced",
+    finished: np.ndarray | None = None,
 ) -> tuple[GateMLP, GateReport]:
     """Train a GateMLP with (class-balanced) BCE and measure it on held-out episodes.
 
@@ -225,6 +238,8 @@ def train_gate(
         mlp: an existing MLP to continue training.
         progress: an optional callable(epoch, train_loss, val_loss) for logging.
         loss: ``"balanced"`` (pos_weight = #neg / #pos) or ``"plain"`` (unweighted BCE).
+        finished: (S,) bool, samples of a finished agent (``finished_can_send``): the MLP gets
+            its finished input; None (default) keeps the paper's ``[h, b_rem]``.
 
     Returns:
         ``(mlp, report)``.
@@ -234,17 +249,21 @@ def train_gate(
         ConfigError: an unknown ``loss``.
     """
     hidden, budget_left, labels, groups = checked_samples(hidden, budget_left, labels, groups)
+    if finished is not None:
+        finished = np.asarray(finished, dtype=bool).reshape(-1)
+        if len(finished) != len(labels):
+            raise DataError("finished must hold one flag per sample")
     fit, hold, va = split_parts(groups, val_fraction, seed)
     dev = torch.device(device)
     if mlp is None:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            mlp = GateMLP(hidden.shape[1], width)
+            mlp = GateMLP(hidden.shape[1], width, finished_input=finished is not None)
     mlp = mlp.to(dev)
     loss_fn, pos_weight = gate_loss_fn(labels[fit], loss, dev)
     opt = torch.optim.Adam(mlp.parameters(), lr=lr)
     train_part, dev_part, val_part = (
-        GateSamples.take(mask, hidden, budget_left, labels, dev) for mask in (fit, hold, va)
+        GateSamples.take(mask, hidden, budget_left, labels, dev, finished) for mask in (fit, hold, va)
     )
     report = GateReport(pos_weight=pos_weight)
     rng = np.random.default_rng([seed, 11])

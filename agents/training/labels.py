@@ -20,6 +20,19 @@ now and a partner will be wrong when the message lands (one step of latency), al
 quantities of j's own rollout. A step of j belongs to the label set when j is active at t and
 a partner is active at t+1 (``"exclude"``), or whenever j is active (``"zero"``); the last step
 has no t+1, so no partner counts as active after it.
+
+``rule="counterfactual"`` asks whether j's message *changes* a partner's move for the better:
+``y_j(t) = OR_{i != j} [a_hat_i^{+j}(t+1) == a*_i(t+1)] and [a_hat_i(t+1) != a*_i(t+1)]``, where
+``a_hat_i^{+j}(t+1)`` is receiver i's argmax at t+1 with j's step-t message in its inbox and
+``a_hat_i(t+1)`` its argmax with the inbox of the rollout (phase 2: empty): two forward passes of
+i's policy from the same state and observation (messages land one step later). For N > 2 each
+receiver hears j alone and the label is "any receiver gains". It needs those extra passes
+(``heard``); its label set is the sender rule's.
+
+With ``senders`` (``finished_can_send``: a finished agent of a running episode may send) the
+finished agents' steps join the label set as well. The paper and sender rules read the agent's
+own move, which a finished agent does not take, so its rows are labelled 0 there (a scout stays
+silent); only the counterfactual rule, which reads the partner alone, can make it talk.
 """
 
 from __future__ import annotations
@@ -36,6 +49,8 @@ def hindsight_labels(
     active: np.ndarray,
     finished_partner: str = "exclude",
     rule: str = "paper",
+    heard: np.ndarray | None = None,
+    senders: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Labels of every (step, env, agent) of a no-message rollout.
 
@@ -44,7 +59,12 @@ def hindsight_labels(
         teacher: (T, E, N) int, the oracle's move a*_i(t) at the state reached.
         active: (T, E, N) bool, whether agent i acted at step t.
         finished_partner: ``"exclude"`` or ``"zero"`` (see the module docstring).
-        rule: ``"paper"`` (Eq. 2) or ``"sender"`` (see the module docstring).
+        rule: one of :data:`~agents.options.LABEL_RULES` (see the module docstring).
+        heard: (T, E, N, N) int, ``rule="counterfactual"`` only: ``heard[t, e, j, i]`` is receiver
+            i's argmax at step t+1 with sender j's step-t message in its inbox (the diagonal and
+            the last row are never read).
+        senders: (T, E, N) bool, the agents that may send at t (None: the active ones); a
+            superset of ``active`` (``finished_can_send`` adds finished agents).
 
     Returns:
         ``(labels, valid)``: (T, E, N) int8 in {0, 1} (0 where not valid) and (T, E, N) bool,
@@ -61,10 +81,21 @@ def hindsight_labels(
         raise ConfigError(f"finished_partner must be 'exclude' or 'zero', got {finished_partner!r}")
     if rule not in LABEL_RULES:
         raise ConfigError(f"label rule must be one of {LABEL_RULES}, got {rule!r}")
+    if senders is None:
+        senders = active
+    else:
+        senders = np.asarray(senders, dtype=bool)
+        if senders.shape != active.shape or (active & ~senders).any():
+            raise DataError(
+                f"senders must be a (T, E, N) superset of active {active.shape}; got {senders.shape}"
+            )
     right = (predicted == teacher) & active
     wrong = (predicted != teacher) & active
     n = active.shape[-1]
-    if rule == "sender":
+    if rule == "counterfactual":
+        labels = _receiver_gains(predicted, teacher, active, heard)
+        partners_active = _partners(_next_step(active))
+    elif rule == "sender":
         # The partner's side is read one step later, when a message sent at t lands.
         wrong_next, active_next = _next_step(wrong), _next_step(active)
         labels = right & (_partners(wrong_next) > 0)
@@ -73,13 +104,31 @@ def hindsight_labels(
         labels = wrong & (_partners(right) > 0)
         partners_active = _partners(active)
     if finished_partner == "exclude":
-        valid = active & (partners_active > 0)
+        valid = senders & (partners_active > 0)
     else:
-        valid = active.copy()
+        valid = senders.copy()
     if n == 1:
         valid = np.zeros_like(active)
     labels &= valid
     return labels.astype(np.int8), valid
+
+
+def _receiver_gains(
+    predicted: np.ndarray, teacher: np.ndarray, active: np.ndarray, heard: np.ndarray | None
+) -> np.ndarray:
+    """(T, E, N) bool: some receiver i != j is right at t+1 with j's step-t message, wrong without."""
+    t, e, n = active.shape
+    if heard is None:
+        raise DataError("label_rule='counterfactual' needs the receivers' moves with the message (heard)")
+    heard = np.asarray(heard)
+    if heard.shape != (t, e, n, n):
+        raise DataError(f"heard must be (T, E, N, N) = {(t, e, n, n)}; got {heard.shape}")
+    teacher_next = _next_step(teacher)[:, :, None, :]  # (T, E, 1, receiver)
+    active_next = _next_step(active)[:, :, None, :]
+    right_without = (_next_step(predicted) == _next_step(teacher))[:, :, None, :]
+    gains = (heard == teacher_next) & ~right_without & active_next  # (T, E, sender, receiver)
+    gains &= ~np.eye(n, dtype=bool)  # a sender is not its own receiver
+    return gains.any(axis=-1)
 
 
 def _partners(x: np.ndarray) -> np.ndarray:

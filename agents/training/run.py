@@ -229,8 +229,9 @@ class Run:
             )
         self.backbone.load_state_dict(data["backbone"])
         if data.get("gate_mlp") is not None:
-            self.gate_mlp = GateMLP(self.model_config.hidden_dim, self.config.gate_width).to(self.device)
-            self.gate_mlp.load_state_dict(data["gate_mlp"])
+            width = self.config.gate_width
+            self.gate_mlp = GateMLP.from_state_dict(data["gate_mlp"], self.model_config.hidden_dim, width)
+            self.gate_mlp = self.gate_mlp.to(self.device)
         if data.get("talk_head") is not None:
             self.talk_head = TalkHead(self.model_config.hidden_dim).to(self.device)
             self.talk_head.load_state_dict(data["talk_head"])
