@@ -1,5 +1,8 @@
 """PPO on coopvln with SuperSuit + Stable-Baselines3: one policy shared by every agent, masked.
 
+The one-episode path (one ParallelEnv per copy); ``examples/sb3_vector.py`` is the batched one,
+over the vectorized core, which collects much faster.
+
 ``coopvln_env.integrations.sb3.make_vec_env`` chains the flat-discrete env (one action = move x
 send, absorbing agents) through SuperSuit into an SB3 VecEnv where each agent is one env slot.
 With sb3-contrib installed the example trains ``MaskablePPO``, which reads the env's action
@@ -8,7 +11,8 @@ masks; without it, plain PPO (which ignores masks: expect illegal moves).
     pip install "coopvln[sb3]"
     python examples/sb3_supersuit.py --smoke
 
-Prints one JSON line: iterations, env_steps, illegal_moves, first and last loss.
+Prints one JSON line: iterations, env_steps, illegal_moves, first and last loss,
+seconds_per_iteration and env_steps_per_second of collection (agent slot steps).
 """
 
 from __future__ import annotations
@@ -23,19 +27,24 @@ from coopvln_env.integrations.sb3 import make_vec_env
 
 
 class LossRecorder(BaseCallback):
-    """Collects the training loss SB3 logs after each rollout's update."""
+    """Collects the training loss SB3 logs after each rollout's update, and the collection time."""
 
     def __init__(self):
         super().__init__()
         self.losses: list[float] = []
+        self.collect_seconds, self._t = 0.0, 0.0
 
     def _on_step(self) -> bool:
         return True
 
     def _on_rollout_start(self) -> None:
+        self._t = time.perf_counter()
         loss = self.model.logger.name_to_value.get("train/loss")
         if loss is not None:
             self.losses.append(float(loss))
+
+    def _on_rollout_end(self) -> None:
+        self.collect_seconds += time.perf_counter() - self._t
 
 
 def main() -> None:
@@ -67,6 +76,7 @@ def main() -> None:
         "first_loss": rec.losses[0],
         "last_loss": rec.losses[-1],
         "seconds_per_iteration": round(seconds / max(len(rec.losses), 1), 2),
+        "env_steps_per_second": round(model.num_timesteps / max(rec.collect_seconds, 1e-9), 1),
     }
     print(json.dumps(summary))
 

@@ -53,6 +53,7 @@ NEEDS = {
     "benchmarl_mappo.py": ("benchmarl", "[benchmarl] + benchmarl"),
     "rllib_ppo.py": ("ray.rllib", "[rllib]"),
     "sb3_supersuit.py": ("stable_baselines3", "[sb3]"),
+    "sb3_vector.py": ("stable_baselines3", "[sb3]"),
 }
 
 

@@ -400,7 +400,9 @@ def test_partner_heading_uniform_is_a_fixed_horizontal_draw(unseen_world):
     # position of the split faces the same way, and agents 1 and 2 of one episode draw apart.
     moved = dataclasses.replace(ep, path=ep.path, split="train")
     assert uniform_start_view(moved, 1) == uniform_start_view(ep, 1)
-    views = {uniform_start_view(dataclasses.replace(ep, instr_id=f"y_{i}"), k) for i in range(40) for k in (1, 2)}
+    views = {
+        uniform_start_view(dataclasses.replace(ep, instr_id=f"y_{i}"), k) for i in range(40) for k in (1, 2)
+    }
     assert len(views) > 6  # not a constant
     with pytest.raises(ConfigError, match="partner_heading"):
         EnvConfig(partner_heading="north")
@@ -433,11 +435,15 @@ def test_variant_flags_reach_the_train_config():
     assert split.model.message_memory == RECIPES["split"].message_memory
     assert not _cli_config("--instruction-access", "split", "--no-message-memory").model.message_memory
     # Flags win over the recipe.
-    cfg = _cli_config("--instruction-access", "leader", "--partner-heading", "arrival", "--message-tokens", "0")
+    cfg = _cli_config(
+        "--instruction-access", "leader", "--partner-heading", "arrival", "--message-tokens", "0"
+    )
     assert cfg.partner_heading == "arrival" and cfg.model == TrainConfig().model
     assert _cli_config("--instruction-access", "leader", "--no-message-grad").message_grad is False
     assert _cli_config("--instruction-access", "leader", "--message-memory").model.message_memory
-    assert _cli_config("--instruction-access", "leader", "--recipe", "none") == TrainConfig(instruction_access="leader")
+    assert _cli_config("--instruction-access", "leader", "--recipe", "none") == TrainConfig(
+        instruction_access="leader"
+    )
     # Without a guided access: the flags only, no recipe.
     assert _cli_config("--label-rule", "sender", "--phase1-messages", "random") == TrainConfig(
         label_rule="sender", phase1_messages="random"
@@ -454,7 +460,11 @@ def test_variant_flags_reach_the_train_config():
     # The CLI's config is the Python API's: configure(base, recipe, **the flags' choices).
     for argv, recipe, choices in (
         (("--quick", "--instruction-access", "leader"), "leader", {}),
-        (("--quick", "--instruction-access", "split", "--label-rule", "sender"), "split", {"label_rule": "sender"}),
+        (
+            ("--quick", "--instruction-access", "split", "--label-rule", "sender"),
+            "split",
+            {"label_rule": "sender"},
+        ),
         (("--quick", "--recipe", "leader", "--message-tokens", "2"), "leader", {"message_tokens": 2}),
     ):
         assert _cli_config(*argv) == configure(quick, recipe, **choices), argv
@@ -500,9 +510,14 @@ def test_cli_and_python_api_train_the_same_recipe(tmp_path):
     assert main([*argv, "--out", str(tmp_path / "cli")]) == 0
     cfg = configure(TrainConfig.quick(), "leader", phase1_updates=4)
     train(load_world(), cfg, tmp_path / "api", phases=(1,))
-    read = lambda d, f: (tmp_path / d / f).read_text()  # noqa: E731
+
+    def read(run: str, name: str) -> str:
+        return (tmp_path / run / name).read_text()
+
+    def strip(text: str) -> list[dict]:
+        return [{k: v for k, v in json.loads(x).items() if "time" not in k} for x in text.splitlines()]
+
     assert json.loads(read("cli", "config.json")) == json.loads(read("api", "config.json"))
-    strip = lambda text: [{k: v for k, v in json.loads(x).items() if "time" not in k and k != "elapsed"} for x in text.splitlines()]  # noqa: E731
     assert strip(read("cli", "metrics.jsonl")) == strip(read("api", "metrics.jsonl"))
 
 

@@ -29,6 +29,14 @@ def cmd_bench_env(args) -> int:
     return 0
 
 
+def cmd_bench_trainers(args) -> int:
+    from coopvln_env.bench.trainers_bench import format_rows, run_trainers_bench
+
+    rows = run_trainers_bench(trainers=tuple(args.trainer) or None, quick=args.quick)
+    emit(rows, args.json, format_rows(rows))
+    return 0
+
+
 def register(sub) -> None:
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="bench_command", required=True)
     be = bench.add_parser("env", help="environment throughput against a naive reference and memcpy")
@@ -67,3 +75,15 @@ def register(sub) -> None:
         "--r2r", default=None, metavar="DIR", help="real R2R splits (default: $COOPVLN_DATA/r2r when set)"
     )
     be.set_defaults(func=cmd_bench_env)
+
+    bt = bench.add_parser("trainers", help="collection speed per trainer: batched path against one episode")
+    bt.add_argument("--json", action="store_true", help="print a JSON list of rows")
+    bt.add_argument("--quick", action="store_true", help="short windows (smoke test)")
+    bt.add_argument(
+        "--trainer",
+        action="append",
+        choices=("torchrl", "sb3"),
+        default=[],
+        help="only these (repeatable; default: every installed one)",
+    )
+    bt.set_defaults(func=cmd_bench_trainers)

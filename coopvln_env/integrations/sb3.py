@@ -1,4 +1,13 @@
-"""SuperSuit + Stable-Baselines3: the vectorised env with parameter sharing and masks.
+"""Stable-Baselines3: parameter-shared VecEnvs with masks, batched over the core or through SuperSuit.
+
+Two paths, one layout (each agent is one SB3 env slot, one ``Discrete((K+1)*2)`` action, a flat
+Box observation, ``action_masks()`` for sb3-contrib's ``MaskablePPO``):
+
+- **Batched** (:func:`make_batched_vec_env`, the default): :class:`CoopVLNVecEnv` steps one
+  vectorized core of E episodes (``num_envs = E * N``) through the Gymnasium view
+  :class:`~coopvln_env.integrations.gym_vector.CoopVLNVectorEnv`: E*N transitions per call and no
+  per-agent dicts. How a finished agent's slot idles until its episode restarts is described there.
+- **SuperSuit** (:func:`make_vec_env`): one ParallelEnv per copy, vectorised by SuperSuit.
 
 SuperSuit needs a fixed set of agents (``absorbing=True``: its vector env refuses a varying
 number, and ``black_death_v3`` refuses Dict observations) and SB3 needs one Box observation and
@@ -68,6 +77,110 @@ def _masked_vec_env_class():
     return MaskedVecEnv
 
 
+def _batched_vec_env_class():
+    from stable_baselines3.common.vec_env import VecEnv
+
+    class CoopVLNVecEnv(VecEnv):
+        """SB3 VecEnv of E*N agent slots over one vectorized core (see the module docstring).
+
+        Each ``step_wait`` returns ``(obs (E*N, F), rewards (E*N,), dones (E*N,), infos)``: a slot is
+        done when its agent finishes and again when its idle stretch ends (the episode restarts
+        at once; ``infos[i]["terminal_observation"]`` is the slot's last observation, and
+        ``"TimeLimit.truncated"`` marks a finish by ``max_steps``). At the agent's own finish its
+        info holds ``"episode": {"r", "l"}`` (the agent's return and steps) and ``"is_success"``, so
+        SB3's ``ep_info_buffer`` logs agent-episodes and never idle stretches.
+        ``illegal_moves`` counts moves into padded slots plus sends with no budget left.
+        """
+
+        def __init__(self, venv):
+            self.venv = venv
+            self.single_observation_space = venv.single_observation_space["observation"]
+            super().__init__(venv.num_envs, self.single_observation_space, venv.single_action_space)
+            self.masks = np.ones((venv.num_envs, venv.layout.num_actions), dtype=bool)
+            self.illegal_moves = 0
+            self._actions = None
+
+        def reset(self):
+            seed = self._seeds[0]
+            options = self._options[0] or None
+            obs, self.masks = self.venv.reset_arrays(seed=seed, options=options)
+            self._reset_seeds()
+            self._reset_options()
+            return obs
+
+        def step_async(self, actions) -> None:
+            self._actions = actions
+
+        def step_wait(self):
+            s = self.venv.step_arrays(self._actions)
+            self.masks = s.action_mask
+            info = s.infos
+            self.illegal_moves += int(info["illegal_move"].sum() + info["send_blocked"].sum())
+            infos = [{} for _ in range(self.num_envs)]
+            finished, truncated = s.agent_finished, s.truncated
+            for slot, last in zip(s.final_slots.tolist(), s.final_observation):
+                entry = infos[slot]
+                entry["terminal_observation"] = last
+                entry["TimeLimit.truncated"] = bool(truncated[slot])
+                if finished[slot]:
+                    entry["episode"] = {"r": float(info["agent_return"][slot]), "l": int(info["step"][slot])}
+                    entry["is_success"] = bool(info["success"][slot])
+            return s.observation, s.reward, s.terminated | s.truncated, infos
+
+        def action_masks(self) -> np.ndarray:
+            """(E*N, A) bool masks of the last observations (sb3-contrib's MaskablePPO reads them)."""
+            return self.masks
+
+        def close(self) -> None:
+            self.venv.close()
+
+        # The slots share one core: attributes and methods are the VecEnv's, answered per slot.
+        def get_attr(self, attr_name, indices=None):
+            target = self if attr_name == "action_masks" else self.venv
+            value = getattr(target, attr_name)
+            return [value] * len(list(self._get_indices(indices)))
+
+        def set_attr(self, attr_name, value, indices=None) -> None:
+            setattr(self.venv, attr_name, value)
+
+        def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+            idx = list(self._get_indices(indices))
+            if method_name == "action_masks":
+                return list(self.masks[idx])
+            result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+            return [result] * len(idx)
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * len(list(self._get_indices(indices)))
+
+    CoopVLNVecEnv.__module__, CoopVLNVecEnv.__qualname__ = __name__, "CoopVLNVecEnv"
+    return CoopVLNVecEnv
+
+
+def __getattr__(name: str):
+    # Built on first access (it subclasses SB3's VecEnv) and cached here, so it pickles by reference.
+    if name == "CoopVLNVecEnv":
+        globals()[name] = cls = _batched_vec_env_class()
+        return cls
+    if name == "MaskedVecEnv":
+        globals()[name] = cls = _masked_vec_env_class()
+        return cls
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def make_batched_vec_env(num_episodes: int = 1, seed: int | None = None, **options):
+    """One vectorized core of ``num_episodes`` episodes as an SB3 VecEnv of ``num_episodes * N`` slots.
+
+    Args:
+        num_episodes: E, episodes stepped together in arrays.
+        seed: the core's seed (SB3's ``seed()`` before ``reset()`` re-seeds it).
+        **options: world flags and EnvConfig fields (``message_source`` defaults to ``"observation"``).
+    """
+    from coopvln_env.integrations.gym_vector import CoopVLNVectorEnv
+
+    return __getattr__("CoopVLNVecEnv")(CoopVLNVectorEnv(num_episodes, seed=seed, **options))
+
+
 def make_vec_env(num_copies: int = 1, **options):
     """``num_copies`` flat-discrete envs as one SB3 VecEnv of ``num_copies * num_agents`` agent slots.
 
@@ -82,4 +195,4 @@ def make_vec_env(num_copies: int = 1, **options):
     env = flat_discrete_env(**{**options, "absorbing": True})
     venv = ss.pettingzoo_env_to_vec_env_v1(env)
     venv = ss.concat_vec_envs_v1(venv, num_copies, num_cpus=0, base_class="stable_baselines3")
-    return _masked_vec_env_class()(venv)
+    return __getattr__("MaskedVecEnv")(venv)

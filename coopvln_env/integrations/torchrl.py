@@ -1,4 +1,9 @@
-"""TorchRL: coopvln as a ``PettingZooWrapper`` env whose one action is masked by TorchRL itself.
+"""TorchRL: the batched env over the vectorized core, and the one-episode ``PettingZooWrapper`` env.
+
+:func:`make_batched_env` (the default path of the examples and of BenchMARL's task) steps E
+episodes in arrays: :mod:`coopvln_env.integrations.torchrl_batched`, group ``"agents"``, leaves
+``[E, N, ...]``, as VMAS's TorchRL env. :func:`make_env` below is the one-episode path: the
+ParallelEnv behind TorchRL's ``PettingZooWrapper``, group ``"agent"``.
 
 What the plain ``PettingZooWrapper(coopvln_env.parallel_env(), use_mask=True)`` gets wrong, and
 how :func:`make_env` avoids it (docs/integrations.md):
@@ -26,6 +31,17 @@ GROUP = "agent"  # PettingZooWrapper groups agent_0, agent_1, ... by their name 
 OBSERVATION_KEY = (GROUP, "observation", "observation")
 MASK_KEY = (GROUP, "action_mask")
 ACTION_KEY = (GROUP, "action")
+
+
+def make_batched_env(num_envs: int = 1, seed: int | None = None, device=None, **options):
+    """The batched TorchRL env of ``num_envs`` episodes (numpy core; ``device=`` for the torch core).
+
+    See :func:`coopvln_env.integrations.torchrl_batched.make_env`; this imports that module (and
+    torch, torchrl) only when called.
+    """
+    from coopvln_env.integrations.torchrl_batched import make_env as batched
+
+    return batched(num_envs, seed=seed, device=device, **options)
 
 
 def make_env(seed: int = 0, **options):
