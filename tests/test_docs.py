@@ -379,9 +379,7 @@ OTHER_PROGRAM_FLAGS = {
 # Flags the docs may name before the code has them: (subcommand, flag) -> why. Only flags the
 # lead is adding in the same change belong here; each entry must go once its flag lands (a test
 # below fails while a landed flag is still listed).
-PENDING_FLAGS: dict[tuple[tuple[str, ...], str], str] = {
-    (("reproduce",), "--suite"): "being added with the reproduction suites (issue 18's refactor)",
-}
+PENDING_FLAGS: dict[tuple[tuple[str, ...], str], str] = {}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,6 +4,7 @@ coopvln benchmark --policies learned,random,... --budgets 0,1,3,5,none --seeds 0
                   --splits val_seen,val_unseen --out BENCH_DIR [world flags] [--quick]
                   [--workers N] [--ray [ADDRESS]] [--threads N] [--protocol closed-loop|open-loop]
 coopvln reproduce [--quick] [--out DIR] [--seeds 0-2] [world flags] [--workers N] [--threads N]
+coopvln reproduce --suite paper|leader|split|instruction-free [--tune] [--quick] [--out DIR] [world flags] ...
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import sys
 import time
 
 from agents.benchmark.spec import DEFAULT_POLICIES
+from agents.benchmark.suites import SUITE_NAMES
 from agents.flags import (
     add_execution_flags,
     add_protocol_flag,
@@ -108,16 +110,70 @@ def cmd_benchmark(args) -> int:
     return 0
 
 
+def _suite_command(args, out: str) -> str:
+    """The command line of a suite run as given (the report's header prints it)."""
+    from agents.benchmark.suite_report import suite_command
+
+    extra = []
+    for flag, value, default in (
+        ("--world", args.world, None),
+        ("--world-seed", args.world_seed, 0),
+        ("--connectivity", args.connectivity, None),
+        ("--r2r", args.r2r, None),
+        ("--features", args.features, None),
+        ("--feature-dtype", args.feature_dtype, "float32"),
+        ("--workers", args.workers, None),
+        ("--threads", args.threads, None),
+    ):
+        if value != default:
+            extra.append(f"{flag} {value}")
+    if args.ray is not None:
+        extra.append("--ray" if args.ray == "local" else f"--ray {args.ray}")
+    return suite_command(args.suite, tune=args.tune, quick=args.quick, out=out, extra=extra)
+
+
+def cmd_reproduce_suite(args) -> int:
+    """``reproduce --suite NAME``: the suite's trainings on its confirmation (or, --tune, tuning) split and seeds."""
+    from agents.benchmark.suite_report import reproduce_suite
+    from agents.benchmark.suites import suite
+
+    if args.seeds:
+        raise ConfigError(
+            "--seeds: a suite's seeds are part of it (confirmation 100-104; --tune: the tuning seeds 0-4)"
+        )
+    s = suite(args.suite)
+    execution, threads = _execution(args)
+    out = args.out or f"reproduce-{s.name}"
+    t0 = time.perf_counter()
+    path = reproduce_suite(
+        _world_spec(args),
+        out,
+        s,
+        tune=args.tune,
+        quick=args.quick,
+        execution=execution,
+        threads=threads,
+        progress=_progress_reporter(),
+        command=_suite_command(args, out),
+    )
+    print(f"report: {path} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from agents.benchmark.report import reproduce
     from agents.benchmark.spec import parse_seeds
 
+    if args.suite is not None:
+        return cmd_reproduce_suite(args)
+    if args.tune:
+        raise ConfigError("--tune needs --suite NAME (the suite's tuning split and seeds)")
     execution, threads = _execution(args)
     seeds = parse_seeds(args.seeds) if args.seeds else None
     t0 = time.perf_counter()
     path = reproduce(
         _world_spec(args),
-        args.out,
+        args.out or "reproduce",
         quick=args.quick,
         seeds=seeds,
         execution=execution,
@@ -158,7 +214,23 @@ def register(subparsers) -> None:
     r.add_argument(
         "--quick", action="store_true", help="a smaller grid (2 seeds, tiny training; about 3 minutes)"
     )
-    r.add_argument("--out", default="reproduce", metavar="DIR")
-    r.add_argument("--seeds", default=None, help="training seeds (default 0-2, --quick 0-1)")
+    r.add_argument(
+        "--out", default=None, metavar="DIR", help="output directory (default reproduce, or reproduce-SUITE)"
+    )
+    r.add_argument(
+        "--seeds", default=None, help="training seeds (default 0-2, --quick 0-1; not with --suite)"
+    )
+    r.add_argument(
+        "--suite",
+        choices=SUITE_NAMES,
+        default=None,
+        help="a frozen, versioned benchmark suite (agents.benchmark.suites): evaluated on its confirmation "
+        "split and seeds (test, 100-104)",
+    )
+    r.add_argument(
+        "--tune",
+        action="store_true",
+        help="with --suite: evaluate on the tuning split and seeds instead (val_unseen, 0-4)",
+    )
     add_execution_flags(r)
     r.set_defaults(func=cmd_reproduce)

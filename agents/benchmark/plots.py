@@ -228,7 +228,8 @@ def plot_episode(world, root: Path, spec: BenchmarkSpec, split: str, path: Path)
             world, run, "learned", budget, split, num_envs=8, seed=seed, max_episodes=8, out_dir=tmp
         )
         files = {
-            Path(f).stem.split("_", 2)[-1]: json.loads(Path(f).read_text()) for f in res["trajectory_files"]
+            Path(f).stem.removeprefix(f"{split}_"): json.loads(Path(f).read_text())
+            for f in res["trajectory_files"]
         }
     sends = res["steps"]["send"]
     i = int(np.argmax([np.asarray(s, dtype=bool).sum() for s in sends]))

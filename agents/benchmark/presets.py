@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from agents.benchmark.spec import BenchmarkSpec
+from agents.benchmark.suites import PAPER_GRIDS, PAPER_QUICK_GRIDS
 
 
 def tiny_train_config():
@@ -36,11 +37,6 @@ def benchmark_train_config(quick: bool):
     return tiny_train_config() if quick else TrainConfig.quick(eval_episodes=None)
 
 
-MAIN_POLICIES = ("learned", "random", "entropy", "always", "none", "always+shuffled", "always+noise")
-ABLATION_POLICIES = ("reinforce", "learned+plain")
-OPEN_LOOP_POLICIES = ("learned", "random", "always", "none")
-
-
 def reproduce_specs(
     world: dict[str, Any], *, quick: bool, seeds: tuple[int, ...] | None, threads: int
 ) -> list[BenchmarkSpec]:
@@ -49,6 +45,9 @@ def reproduce_specs(
     main: the paper's policies and the message controls at B = 1, 3, 5, unlimited (Tables 2-4,
     the claims); no-comm: B = 0 (Table 1's "No Comm"); ablation: REINFORCE and plain BCE
     (at B = 3 with ``--quick``, every budget otherwise); open loop: Table 1 beside the closed loop.
+    The grids are the ``paper`` suite's (:data:`agents.benchmark.suites.PAPER_GRIDS`); without
+    ``--suite`` they run on val_seen and val_unseen with seeds 0-2 (``--quick``: 0-1) and the
+    training config without a recipe tag, as ``coopvln reproduce`` always has.
     """
     train = benchmark_train_config(quick).to_dict()
     seeds = seeds or ((0, 1) if quick else (0, 1, 2))
@@ -60,11 +59,7 @@ def reproduce_specs(
         max_episodes=100 if quick else None,
         threads=threads,
     )
-    budgets = (1, 3, 5, None)
-    main = MAIN_POLICIES if quick else (*MAIN_POLICIES, "late")
+    grids = PAPER_QUICK_GRIDS if quick else PAPER_GRIDS
     return [
-        BenchmarkSpec(policies=main, budgets=budgets, **common),
-        BenchmarkSpec(policies=("learned", "none"), budgets=(0,), **common),
-        BenchmarkSpec(policies=ABLATION_POLICIES, budgets=(3,) if quick else budgets, **common),
-        BenchmarkSpec(policies=OPEN_LOOP_POLICIES, budgets=(3, None), protocols=("open-loop",), **common),
+        BenchmarkSpec(policies=g.policies, budgets=g.budgets, protocols=g.protocols, **common) for g in grids
     ]

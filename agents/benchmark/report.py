@@ -453,7 +453,8 @@ def _pct(ci: Mapping[str, float]) -> str:
     return _ci(ci, 1, 100.0)
 
 
-def table1(g: Grid) -> list[str]:
+def table1(g: Grid, seen: str = "val_seen") -> list[str]:
+    """Table 1: the paper's seen / unseen columns beside ours (``seen`` and the grid's split)."""
     rows = [
         ("Single-agent", None),
         ("No Comm (B=0)", ("learned", 0, "none", 3)),
@@ -473,11 +474,11 @@ def table1(g: Grid) -> list[str]:
         else:
             pol, b, opol, ob = sel
             ours = [
-                _pct(g.ci("SR", pol, b, split="val_seen")),
-                _pct(g.ci("SPL", pol, b, split="val_seen")),
-                _pct(g.ci("SR", pol, b, split="val_unseen")),
-                _pct(g.ci("SPL", pol, b, split="val_unseen")),
-                _pct(g.ci("SR_proxy", opol, ob, split="val_unseen", protocol="open-loop")),
+                _pct(g.ci("SR", pol, b, split=seen)),
+                _pct(g.ci("SPL", pol, b, split=seen)),
+                _pct(g.ci("SR", pol, b, split=g.split)),
+                _pct(g.ci("SPL", pol, b, split=g.split)),
+                _pct(g.ci("SR_proxy", opol, ob, split=g.split, protocol="open-loop")),
             ]
         out.append(
             f"| {name} | {p[0]} / {p[1]} | {ours[0]} | {ours[1]} | {p[2]} / {p[3]} | {ours[2]} | {ours[3]} | {ours[4]} |"
@@ -499,9 +500,9 @@ def table2(g: Grid) -> list[str]:
     return out
 
 
-def table3(g: Grid) -> list[str]:
+def table3(g: Grid, seen: str = "val_seen") -> list[str]:
     out = [
-        "| Policy | paper val_seen | ours val_seen | paper val_unseen | ours val_unseen |",
+        f"| Policy | paper val_seen | ours {seen} | paper val_unseen | ours {g.split} |",
         "|---|---|---|---|---|",
     ]
     for pol in (
@@ -516,9 +517,9 @@ def table3(g: Grid) -> list[str]:
         "learned+plain",
     ):
         p = PAPER_TABLE3.get(pol, ("—", "—"))
-        seen = _ci(g.ci("sum_delta", pol, 3, "team", split="val_seen"))
-        unseen = _ci(g.ci("sum_delta", pol, 3, "team", split="val_unseen"))
-        out.append(f"| {pol} | {p[0]} | {seen} | {p[1]} | {unseen} |")
+        ours_seen = _ci(g.ci("sum_delta", pol, 3, "team", split=seen))
+        unseen = _ci(g.ci("sum_delta", pol, 3, "team", split=g.split))
+        out.append(f"| {pol} | {p[0]} | {ours_seen} | {p[1]} | {unseen} |")
     return out
 
 
@@ -679,13 +680,26 @@ def active_agents_line(cells, split: str) -> str:
     )
 
 
-def write_report(root: Path, outputs: Mapping[str, Any], seconds: float, command: str) -> Path:
+def write_report(
+    root: Path,
+    outputs: Mapping[str, Any],
+    seconds: float,
+    command: str,
+    *,
+    split: str = "val_unseen",
+    seen: str = "val_seen",
+    header: Sequence[str] = (),
+) -> Path:
+    """report.md: the verdicts and Tables 1-4 on ``split`` (Table 1's seen columns: ``seen``).
+
+    ``header``: lines put after the first paragraph (a suite's split, seeds and recipe).
+    """
     from coopvln_env.io import atomic_write_text
 
     cells = outputs.get("cells") or {}
-    g = Grid(outputs["rows"], "val_unseen", cells=cells)
+    g = Grid(outputs["rows"], split, cells=cells)
     cl = claims(g)
-    ol = claims(Grid(outputs["rows"], "val_unseen", "open-loop", cells=cells))
+    ol = claims(Grid(outputs["rows"], split, "open-loop", cells=cells))
     lines = [
         "# Reproduction of 'Early to Share, Late to Save' (Tables 1-4 and claims)",
         "",
@@ -693,6 +707,7 @@ def write_report(root: Path, outputs: Mapping[str, Any], seconds: float, command
         "Ours: mean ± 95% t-interval half-width over training seeds (closed loop unless marked). "
         "Alignment (ΣΔ, Δ_t) is against the `baseline` evaluation (same weights, env budget 0).",
         "",
+        *((*header, "") if header else ()),
         "## Verdicts",
         "",
         DECISION_RULE,
@@ -727,30 +742,30 @@ def write_report(root: Path, outputs: Mapping[str, Any], seconds: float, command
         "",
         *robust_table(g),
     ]
-    lines += ["", "## Table 1: navigation (agent_0, SR / SPL in %)", "", *table1(g)]
-    lines += ["", "## Table 2: firing patterns (learned gate, val_unseen)", "", *table2(g)]
-    lines += ["", "## Table 3: cumulative alignment ΣΔ at B = 3", "", *table3(g)]
+    lines += ["", "## Table 1: navigation (agent_0, SR / SPL in %)", "", *table1(g, seen)]
+    lines += ["", f"## Table 2: firing patterns (learned gate, {split})", "", *table2(g)]
+    lines += ["", "## Table 3: cumulative alignment ΣΔ at B = 3", "", *table3(g, seen)]
     lines += [
         "",
-        "## Table 4: ΣΔ and per-step firing against budget (learned, val_unseen)",
+        f"## Table 4: ΣΔ and per-step firing against budget (learned, {split})",
         "",
         *table4(g, outputs["cells"]),
     ]
     lines += [
         "",
-        "## Controls and confounds (val_unseen)",
+        f"## Controls and confounds ({split})",
         "",
         *controls_table(g),
         "",
-        active_agents_line(outputs["cells"], "val_unseen"),
+        active_agents_line(outputs["cells"], split),
         "",
         degenerate_gates_line(g),
     ]
-    by_step = confidence_by_step_table(cells, "val_unseen")
+    by_step = confidence_by_step_table(cells, split)
     if by_step:
         lines += [
             "",
-            "## Confidence at send, stratified by step (learned, B = 3, val_unseen)",
+            f"## Confidence at send, stratified by step (learned, B = 3, {split})",
             "",
             "Within each step index t: the send steps against the eligible no-send steps of that t "
             "(per seed, Welch's t-test, agents.analysis.confidence_at_send); the difference's t-interval over seeds.",

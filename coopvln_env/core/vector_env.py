@@ -410,6 +410,35 @@ class VectorCoopVLN:
         none = xp.zeros(b, xp.bool)  # fresh: the infos are handed out
         return self._observe(), self._infos(none, none, none, xp.ones(self.num_envs, xp.bool))
 
+    def reset_at(self, env_indices, episode_indices=None) -> dict:
+        """Start new episodes in the envs ``env_indices`` only (VMAS's ``reset_at``); the others go on.
+
+        Their inbox is cleared (their last step may have delivered a message, which must not reach
+        the next episode). Returns the observations of every env, the restarted ones at their
+        starts. For batched trainers with ``autoreset=False``, which reset finished envs themselves.
+
+        Args:
+            env_indices: (count,) env indices (host ints, or a tensor on the torch core's device).
+            episode_indices: (count,) episodes of the split to start, else drawn from the core's
+                generator (as ``reset`` draws them).
+        """
+        xp = self.xp
+        envs = xp.asarray(env_indices, xp.int64)
+        count = int(envs.shape[0])
+        if count:
+            if episode_indices is None:
+                episode_indices = self._draw_episodes(count)
+            else:
+                episode_indices = check_episode_indices(
+                    episode_indices, count, len(self.episodes), self.config.split
+                )
+            self._start(envs, np.asarray(episode_indices, dtype=np.int64))
+            self.inbox = xp.put(self.inbox, envs, 0)
+            self.inbox_from = xp.put(self.inbox_from, envs, 0)
+            if self.inbox_rows is not None:
+                self.inbox_rows = xp.put(self.inbox_rows, envs, 0)
+        return self._observe()
+
     # ------------------------------------------------------------------- step
     def step(self, actions: Mapping):
         """Advance every env one step; returns ``(obs, rewards, terminated, truncated, infos)``.

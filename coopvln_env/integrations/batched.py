@@ -70,29 +70,10 @@ def check_core(core: VectorCoopVLN) -> None:
         raise ConfigError('the batched adapters need message_source="observation"')
 
 
-def reset_episodes(core: VectorCoopVLN, envs, episode_indices=None) -> None:
-    """Start new episodes in the envs ``envs`` of ``core`` (the others go on untouched).
-
-    The next ``core._observe()`` shows the restarted envs at their starts. The core's public
-    ``reset`` restarts every env; a subset is restarted through its ``_start`` (what its autoreset
-    does), and the inbox of those envs is cleared: their last step may have delivered a message,
-    which must not reach the next episode (``reset`` clears the whole inbox the same way).
-
-    Args:
-        core: a core with ``autoreset=False``.
-        envs: (count,) env indices, host ints (numpy, list) or a tensor on the core's device.
-        episode_indices: (count,) episodes to start, else drawn from the core's generator.
-    """
-    xp = core.xp
-    envs_x = xp.asarray(envs, xp.int64)
-    count = int(envs_x.shape[0])
-    if count == 0:
-        return
-    if episode_indices is None:
-        episode_indices = core._draw_episodes(count)
-    core._start(envs_x, np.asarray(episode_indices, dtype=np.int64))
-    core.inbox = xp.put(core.inbox, envs_x, 0)
-    core.inbox_from = xp.put(core.inbox_from, envs_x, 0)
+def reset_episodes(core: VectorCoopVLN, envs, episode_indices=None) -> dict:
+    """Start new episodes in the envs ``envs`` of ``core`` (the others go on untouched): the core's
+    :meth:`~coopvln_env.core.VectorCoopVLN.reset_at`; returns every env's observations."""
+    return core.reset_at(envs, episode_indices)
 
 
 @dataclass(frozen=True)

@@ -184,9 +184,8 @@ class CoopVLNVectorEnv(VectorEnv):
         done_envs = np.flatnonzero(env_done)
         if done_envs.size:
             self.recorder.close(core, done_envs)
-            reset_episodes(core, done_envs)
+            fresh = reset_episodes(core, done_envs)
             self.recorder.start(done_envs)
-            fresh = core._observe()
             sub = {k: v[done_envs] for k, v in fresh.items()}
             rows = (done_envs[:, None] * n + np.arange(n)).reshape(-1)
             flat[rows] = self.layout.flatten_numpy(sub).reshape(rows.size, -1)

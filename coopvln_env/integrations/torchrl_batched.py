@@ -192,19 +192,18 @@ class CoopVLNTorchEnv(EnvBase):
         core, e, n = self.core, self.num_envs, self.n_agents
         envs = self._reset_envs(tensordict)
         if envs is None:
-            core.reset(seed=self._seed)
+            obs, _ = core.reset(seed=self._seed)
             self._seed, self._started = None, True
             self._stopped.zero_()
             self._timed.zero_()
             host_envs = np.arange(e)
         else:
-            reset_episodes(core, envs.to(core.device) if self._on_device else envs.cpu().numpy())
+            obs = reset_episodes(core, envs.to(core.device) if self._on_device else envs.cpu().numpy())
             self._stopped[envs] = False
             self._timed[envs] = False
             host_envs = envs.cpu().numpy()
         self._closed[host_envs] = False
         self.recorder.start(host_envs)
-        obs = core._observe()
         zeros = torch.zeros((e, n), dtype=torch.bool, device=self.device)
         info = {k: zeros for k in ("illegal_move", "send_blocked", "transmitted")}
         info["success"] = self._tensor(core.success).reshape(e, n)
