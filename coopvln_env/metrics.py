@@ -552,7 +552,7 @@ def write_submission(path: str | os.PathLike[str], trajectories: Iterable[Mappin
     one file per agent id.
 
     Args:
-        path: Destination file; its directory must exist.
+        path: Destination file; missing parent directories are created.
         trajectories: Entries as above; headings and elevations may be numpy scalars.
 
     Returns:
