@@ -100,7 +100,7 @@ def test_variant_suites_train_the_recipe_and_the_docs_controls():
 
 
 def test_the_paper_suite_is_the_reproduce_grid_on_the_suites_split_and_seeds():
-    from agents.benchmark.presets import reproduce_specs
+    from agents.benchmark.suites import reproduce_specs
 
     world = {"world": None, "world_seed": 0}
     s = SUITES["paper"]

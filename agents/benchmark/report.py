@@ -794,7 +794,7 @@ def reproduce(
 
     from agents.benchmark.benchmark import run_benchmark
     from agents.benchmark.plots import draw_all
-    from agents.benchmark.presets import reproduce_specs
+    from agents.benchmark.suites import reproduce_specs
 
     t0 = time.perf_counter()
     execution = execution or Execution()

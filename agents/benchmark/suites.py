@@ -240,7 +240,7 @@ PAPER_GRIDS = (
     Grid(ABLATION_POLICIES, _BUDGETS),  # REINFORCE and plain BCE
     Grid(OPEN_LOOP_POLICIES, (3, None), ("open-loop",)),  # Table 1 beside the closed loop
 )
-"""The grids of ``coopvln reproduce`` (:func:`agents.benchmark.presets.reproduce_specs`)."""
+"""The grids of ``coopvln reproduce`` (:func:`reproduce_specs`)."""
 PAPER_QUICK_GRIDS = (
     Grid(MAIN_POLICIES, _BUDGETS),
     Grid(("learned", "none"), (0,)),
@@ -397,3 +397,34 @@ def suite(name: str) -> Suite:
     if name not in SUITES:
         raise ConfigError(f"unknown suite {name!r}; choose one of {', '.join(SUITE_NAMES)}")
     return SUITES[name]
+
+
+def reproduce_specs(
+    world: dict[str, Any], *, quick: bool, seeds: tuple[int, ...] | None, threads: int
+) -> list:
+    """The grids ``reproduce`` runs into one directory (each also evaluates ``baseline``).
+
+    main: the paper's policies and the message controls at B = 1, 3, 5, unlimited (Tables 2-4,
+    the claims); no-comm: B = 0 (Table 1's "No Comm"); ablation: REINFORCE and plain BCE
+    (at B = 3 with ``--quick``, every budget otherwise); open loop: Table 1 beside the closed loop.
+    The grids are the ``paper`` suite's (:data:`agents.benchmark.suites.PAPER_GRIDS`); without
+    ``--suite`` they run on val_seen and val_unseen with seeds 0-2 (``--quick``: 0-1) and the
+    training config without a recipe tag, as ``coopvln reproduce`` always has.
+    """
+    from agents.benchmark.presets import benchmark_train_config
+    from agents.benchmark.spec import BenchmarkSpec
+
+    train = benchmark_train_config(quick).to_dict()
+    seeds = seeds or ((0, 1) if quick else (0, 1, 2))
+    common: dict[str, Any] = dict(
+        world=world,
+        train=train,
+        seeds=seeds,
+        splits=("val_seen", "val_unseen"),
+        max_episodes=100 if quick else None,
+        threads=threads,
+    )
+    grids = PAPER_QUICK_GRIDS if quick else PAPER_GRIDS
+    return [
+        BenchmarkSpec(policies=g.policies, budgets=g.budgets, protocols=g.protocols, **common) for g in grids
+    ]
