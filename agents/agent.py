@@ -31,6 +31,19 @@ Records are labelled at the source: a caller hands the env's infos to :meth:`Coo
 after every reset and step (``coopvln_env.closed_loop.evaluate_policy`` does), and each
 :class:`StepRecord` then carries the env's own ``episode_index`` and ``transmitted``.
 
+Talk rounds (the env's ``talk_rounds``: the observation's ``talk_round`` flag): a talking agent is
+active (its ``move_mask`` holds only K, as a finished agent's does; the flag alone tells them
+apart), its move is K, the no-op (never read as a STOP), its gate decides whether it sends
+(``GateInputs.talk_round`` says it is a talk round), and its GRU runs, so what it hears in a talk
+round informs its first move; the previous action it carries stays "episode start". Steps are
+numbered apart: ``StepResult.step`` / ``StepRecord.step`` count moves from 0 as without talk
+rounds, and in a talk round hold the round's index r from 0, flagged by ``talk_round``.
+
+Addressed messages (the env's ``addressing="direct"``, seen as the observation's per-partner
+``messages``): :meth:`CoopAgent.act` adds the recipient mask ``to`` (E, N, N): all ones (a
+broadcast), or the backbone's address head (``BackboneConfig.address_head``); a backbone with
+``message_aggregation="attention"`` reads the per-partner rows.
+
 Message controls (``message_control``): ``"shuffled"`` replaces every message the agent sends by
 a real message produced in an unrelated episode, ``"noise"`` by Gaussian noise with the
 per-dimension mean and standard deviation of real messages. Sends are unchanged, so the env
@@ -81,6 +94,15 @@ class StepResult:
     step: Tensor  # (B,) int64: step index t of each agent
     budget_left: Tensor  # (B,) float
     send_mask: Tensor  # (B, 2) bool
+    talk_round: Tensor | None = None  # (B,) bool: a talk-round step (None: the env has none)
+    num_agents: int = 0  # N of the batch (B = E*N)
+
+    @property
+    def talking(self) -> Tensor:
+        """(B,) bool: agents whose step is a talk round (all False without talk rounds)."""
+        if self.talk_round is None:
+            return torch.zeros_like(self.active)
+        return self.talk_round & self.active
 
 
 @dataclass
@@ -89,13 +111,18 @@ class Decision:
 
     Attributes:
         result: the forward pass (logits and hidden state with their graph, when enabled).
-        moves: (B,) the moves chosen (STOP for agents that no longer act).
+        moves: (B,) the moves chosen (STOP for agents that no longer act, the no-op K in a
+            talk round).
         sends: (B,) the sends chosen, within budget and send mask.
+        to: (B, N) the recipients of each agent's message under ``addressing="direct"`` (ones
+            without an address head; with one, hard 0/1 values whose gradient reaches the head
+            straight-through), else None.
     """
 
     result: StepResult
     moves: Tensor
     sends: Tensor
+    to: Tensor | None = None
 
 
 MoveRule = Callable[[StepResult], Tensor]
@@ -114,6 +141,9 @@ class StepRecord:
         ``transmitted`` is the env's ``infos["transmitted"]`` of this step once observed (None
         until then); ``eligible`` is "may send and budget left" from the observation's send mask (the
     active agents, and finished ones where the env's ``finished_can_send`` lets them).
+        ``step`` counts the agent's moves (0 at its first move); in a talk round (``talk_round``
+        set, only with the env's ``talk_rounds``) it is the round's index r (0 at the first), so
+        talk rounds and moves are indexed apart (``env.sends()`` numbers the same sends r - R).
     """
 
     slot: np.ndarray
@@ -130,6 +160,7 @@ class StepRecord:
     gate_probability: np.ndarray  # (E, N) p_send of gates that have one, else nan
     hidden: np.ndarray | None = None  # (E, N, H) with record="full"
     transmitted: np.ndarray | None = None  # (E, N) the env's transmissions, once observed
+    talk_round: np.ndarray | None = None  # (E, N) bool: a talk-round step (None: the env has none)
 
 
 @dataclass
@@ -195,6 +226,7 @@ class CoopAgent:
         self._needs_start = np.zeros(0, dtype=bool)
         self._done = np.zeros((0, 0), dtype=bool)
         self._step = np.zeros((0, 0), dtype=np.int64)
+        self._talks = np.zeros((0, 0), dtype=np.int64)
         self._env_step = np.zeros(0, dtype=np.int64)
         self._started = np.zeros(0, dtype=bool)
         self._book: _Book | None = None
@@ -256,6 +288,7 @@ class CoopAgent:
         self._started = np.zeros(e, dtype=bool)
         self._done = np.zeros((e, n), dtype=bool)
         self._step = np.zeros((e, n), dtype=np.int64)
+        self._talks = np.zeros((e, n), dtype=np.int64)
         self._env_step = np.zeros(e, dtype=np.int64)
         if self._episode_index.shape != (e,):
             self._episode_index = np.full(e, -1, dtype=np.int64)
@@ -290,7 +323,7 @@ class CoopAgent:
             arrived = message_from.reshape(b, message_from.shape[-1]).bool().any(dim=1).to(dev)
         else:
             arrived = torch.as_tensor(np.asarray(message_from).reshape(b, -1).any(axis=1)).to(dev)
-        return StepInputs(
+        inputs = StepInputs(
             view=view,
             candidates=cand,
             candidate_angles=t("candidate_angles").reshape(b, k, -1),
@@ -298,6 +331,17 @@ class CoopAgent:
             message=t("message").reshape(b, -1),
             message_arrived=arrived,
         )
+        if self.backbone.config.message_aggregation == "attention":
+            if "messages" not in obs:
+                if message_from.shape[-1] > 1:
+                    raise ConfigError(
+                        "message_aggregation='attention' reads the per-partner inbox of "
+                        "addressing='direct' (the observation has no 'messages')"
+                    )
+                return inputs  # one partner: its row is the message
+            inputs.messages = t("messages").reshape(b, message_from.shape[-1], -1)
+            inputs.messages_from = t("message_from", torch.bool).reshape(b, -1)
+        return inputs
 
     def _start_episodes(self, obs: Mapping[str, np.ndarray]) -> None:
         """h(0) and a fresh instruction encoding for the agents of envs that start now."""
@@ -333,15 +377,22 @@ class CoopAgent:
         self._started[envs] = True
         self._done[envs] = False
         self._step[envs] = 0
+        self._talks[envs] = 0
         self._env_step[envs] = 0
 
     # ------------------------------------------------------------ one step
-    def forward(self, obs: Mapping[str, np.ndarray], message: Tensor | None = None) -> StepResult:
+    def forward(
+        self,
+        obs: Mapping[str, np.ndarray],
+        message: Tensor | None = None,
+        messages: Tensor | None = None,
+    ) -> StepResult:
         """Run the backbone on a batched observation (E, N, ...); gradients follow torch's mode.
 
         ``message`` (B, M) replaces the observation's message contents (not whether one arrived,
         which stays the env's ``message_from``): the training rollout passes the senders' own
-        tensors there, so that messages carry gradient (``TrainConfig.message_grad``).
+        tensors there, so that messages carry gradient (``TrainConfig.message_grad``);
+        ``messages`` (B, N-1, M) replaces the per-partner rows the same way (attention only).
         """
         mm = obs["move_mask"]
         if not isinstance(mm, Tensor):  # a device-resident core hands out tensors
@@ -355,21 +406,37 @@ class CoopAgent:
         inputs = self._to_inputs(obs, b)
         if message is not None:
             inputs = dataclasses.replace(inputs, message=message)
+        if messages is not None and inputs.messages is not None:
+            inputs = dataclasses.replace(inputs, messages=messages)
+        talk = None
+        if "talk_round" in obs:  # only with the env's talk_rounds: default inputs are unchanged
+            talk = _as_tensor(obs["talk_round"], self.device, torch.bool).reshape(b)
         self.input_seconds += time.perf_counter() - t0
         out = self.backbone.step(inputs, self._state, self._memory)
         if isinstance(mm, Tensor):
             can_move = mm[..., :-1].bool().any(dim=-1).reshape(b).to(self.device)
+            if talk is not None:  # a talk round's mask holds only K, yet the agent is not finished
+                can_move = can_move | talk
             active = can_move & ~torch.as_tensor(self._done.reshape(b), device=self.device)
         else:
             can_move = mm[..., :-1].any(axis=-1)
+            if talk is not None:
+                can_move = can_move | talk.cpu().numpy().reshape(can_move.shape)
             active = torch.as_tensor((can_move & ~self._done).reshape(b), device=self.device)
+        step = self._step
+        if talk is not None:
+            step = np.where(talk.cpu().numpy().reshape(e, n), self._talks, self._step)
+        if self.backbone.recipient is not None and "messages" in obs:
+            out.address = self.backbone.address(out.hidden, n)
         return StepResult(
             inputs=inputs,
             output=out,
             active=active,
-            step=torch.as_tensor(self._step.reshape(b), device=self.device),
+            step=torch.as_tensor(step.reshape(b), device=self.device),
             budget_left=_as_tensor(obs["budget_left"], self.device, torch.float32).reshape(b),
             send_mask=_as_tensor(obs["send_mask"], self.device, torch.bool).reshape(b, 2),
+            talk_round=talk,
+            num_agents=n,
         )
 
     def choose_moves(self, result: StepResult, greedy: bool | None = None) -> Tensor:
@@ -384,6 +451,7 @@ class CoopAgent:
         obs: Mapping[str, Any],
         *,
         message: Tensor | None = None,
+        messages: Tensor | None = None,
         choose_move: MoveRule | None = None,
         choose_send: SendRule | None = None,
     ) -> Decision:
@@ -398,15 +466,32 @@ class CoopAgent:
         Args:
             obs: the batched observation (E, N, ...).
             message: replaces the observation's message contents (see :meth:`forward`).
+            messages: replaces the observation's per-partner rows (see :meth:`forward`).
             choose_move: ``result -> moves`` (default: :meth:`choose_moves`).
             choose_send: ``(result, moves) -> sends`` (default: :meth:`decide_send`).
         """
-        result = self.forward(obs, message)
+        result = self.forward(obs, message, messages)
         moves = self.choose_moves(result) if choose_move is None else choose_move(result)
         stop = result.inputs.move_mask.shape[1] - 1
-        moves = torch.where(result.active, moves, torch.full_like(moves, stop))
+        moving = result.active if result.talk_round is None else result.active & ~result.talk_round
+        moves = torch.where(moving, moves, torch.full_like(moves, stop))  # K: STOP, or a talk no-op
         sends = self.decide_send(result, moves) if choose_send is None else choose_send(result, moves)
-        return Decision(result, moves, sends)
+        to = self.recipients(result) if "messages" in obs else None
+        return Decision(result, moves, sends, to)
+
+    def recipients(self, result: StepResult) -> Tensor:
+        """(B, N) the ``to`` mask of each agent's message under ``addressing="direct"``.
+
+        All ones (a broadcast) without an address head; with one, ``p_k > 0.5`` as float 0/1
+        whose gradient is ``p_k``'s (straight-through), so a receiver's loss trains the head when
+        the rollout delivers in torch (``agents.training.rollout.deliver_messages``).
+        """
+        p = result.output.address
+        if p is None:
+            n = result.num_agents
+            return torch.ones(result.active.shape[0], n, device=result.active.device)
+        hard = (p > 0.5).to(p.dtype)
+        return hard + p - p.detach()
 
     def decide_send(self, result: StepResult, moves: Tensor) -> Tensor:
         """(B,) sends from the gate, within budget and send mask."""
@@ -423,6 +508,7 @@ class CoopAgent:
             moves=moves,
             active=result.active,
             finished=finished_senders(result),
+            talk_round=result.talk_round,
         )
 
     def counterfactual(self, result: StepResult, message: Tensor, arrived: Tensor) -> StepOutput:
@@ -438,20 +524,41 @@ class CoopAgent:
             message: (B, M) the inbox contents to use instead of the observation's.
             arrived: (B,) bool, whether a message counts as arrived.
         """
-        inputs = dataclasses.replace(result.inputs, message=message, message_arrived=arrived)
+        # The inbox given here is the whole inbox (one sender's message, as the label asks): no
+        # per-partner rows, so an attention backbone reads it as it is (one row's weight is 1).
+        inputs = dataclasses.replace(
+            result.inputs, message=message, message_arrived=arrived, messages=None, messages_from=None
+        )
         return self.backbone.step(inputs, self._state, self._memory)
 
     def advance(self, result: StepResult, moves: Tensor, sends: Tensor | None = None) -> None:
-        """Carry the state to the next step after ``moves`` (B,); finished agents stay frozen."""
+        """Carry the state to the next step after ``moves`` (B,); finished agents stay frozen.
+
+        In a talk round the hidden state (and the message memory) is carried, the previous
+        action is not (the no-op K is no STOP: the first move still follows "episode start"),
+        and neither the move counter nor ``done`` changes.
+        """
         e, n = self._shape
         new = self.backbone.next_state(result.inputs, result.output, moves)
+        talk = None
+        if result.talk_round is not None:
+            talk = result.talking
+            old = self._state
+            new = dataclasses.replace(
+                new,
+                prev_action=torch.where(talk[:, None], old.prev_action, new.prev_action),
+                prev_kind=torch.where(talk, old.prev_kind, new.prev_kind),
+            )
         self._state = merge_state(result.active, new, self._state)
         active = result.active.cpu().numpy().reshape(e, n)
-        stop = (moves.cpu().numpy().reshape(e, n) >= result.inputs.move_mask.shape[1] - 1) & active
+        moved = active if talk is None else active & ~talk.cpu().numpy().reshape(e, n)
+        stop = (moves.cpu().numpy().reshape(e, n) >= result.inputs.move_mask.shape[1] - 1) & moved
         if self._book is not None:
             self._record(result, moves, sends, active)
             self._awaiting_env = True
-        self._step += active
+        self._step += moved
+        if talk is not None:
+            self._talks += active & ~moved
         self._env_step += 1
         self._done |= stop
 
@@ -488,6 +595,9 @@ class CoopAgent:
                 hidden=h.cpu().numpy().reshape(e, n, -1).astype(np.float32)
                 if self.record == "full"
                 else None,
+                talk_round=None
+                if result.talk_round is None
+                else result.talking.cpu().numpy().reshape(e, n).copy(),
             )
         )
 
@@ -506,6 +616,8 @@ class CoopAgent:
         }
         if self.message_field:
             actions["message"] = self.messages(step.result, actions["send"])
+        if step.to is not None:
+            actions["to"] = (step.to.detach() > 0.5).cpu().numpy().reshape(e, n, n).astype(np.int8)
         return actions
 
     def messages(self, result: StepResult, sends: np.ndarray) -> np.ndarray:
@@ -547,6 +659,8 @@ class CoopAgent:
             a = {"move": int(actions["move"][0, i]), "send": int(actions["send"][0, i])}
             if "message" in actions:
                 a["message"] = actions["message"][0, i]
+            if "to" in actions:
+                a["to"] = actions["to"][0, i]
             out[aid] = a
         return out
 

@@ -7,6 +7,13 @@ names its test under ``"test"``.
 
 Step indices are 0-based (step t is the agent's t-th action) except ``Gate@t``, which is
 1-based as in the paper's Table 4 (Gate@1 is the firing rate at the first action, t = 0).
+With the env's ``talk_rounds`` the steps index moves as without them (t = 0 is the first move)
+and the talk rounds are apart (``talk_send`` / ``talk_eligible`` (P, R, N), and the ``talk_*``
+entries of :func:`firing_patterns`).
+
+An agent "may send" at a step when it is active or eligible (:func:`may_send`): with the env's
+``finished_can_send`` a finished scout with budget left is eligible, so its sends count in the
+firing statistics; by default eligible agents are active ones and nothing changes.
 
 Hidden-state alignment (Section 5.4): at every step t of an episode, the cosine similarity of
 agent_0's and agent_1's GRU hidden states h(t) (a finished agent's state stays frozen at its
@@ -29,6 +36,8 @@ from coopvln_env.errors import MetricsInputError
 
 STEP_FLOAT_KEYS = ("cosine", "confidence", "entropy", "gate_probability")
 STEP_BOOL_KEYS = ("running", "active", "send", "eligible")
+TALK_FLOAT_KEYS = ("talk_gate_probability",)
+TALK_BOOL_KEYS = ("talk_send", "talk_eligible")
 EARLY, MID = (0, 2), (3, 6)
 PAIRED_T = "paired t-test (scipy.stats.ttest_rel)"
 WELCH_T = "Welch's t-test (scipy.stats.ttest_ind, equal_var=False)"
@@ -39,9 +48,9 @@ def load_steps(steps: Mapping[str, Any]) -> dict[str, Any]:
     """The arrays of a ``"steps"`` dict (as returned, or read back from JSON)."""
     out: dict[str, Any] = {}
     for key, value in steps.items():
-        if key in STEP_FLOAT_KEYS or key == "hidden":
+        if key in STEP_FLOAT_KEYS or key in TALK_FLOAT_KEYS or key == "hidden":
             out[key] = np.array(value, dtype=np.float64)
-        elif key in STEP_BOOL_KEYS:
+        elif key in STEP_BOOL_KEYS or key in TALK_BOOL_KEYS:
             out[key] = np.array(value, dtype=bool)
         elif key == "episode_index":
             out[key] = np.array(value, dtype=np.int64)
@@ -116,6 +125,11 @@ def _mean(x: np.ndarray) -> float | None:
 
 
 # ------------------------------------------------------------------ firing patterns
+def may_send(steps: Mapping[str, Any]) -> np.ndarray:
+    """(P, T, N) bool: the agent-steps that may send: active, or eligible (a finished scout)."""
+    return np.asarray(steps["active"], dtype=bool) | np.asarray(steps["eligible"], dtype=bool)
+
+
 def firing_rate_by_step(send: Any, active: Any, among: Any | None = None) -> np.ndarray:
     """The firing rate at each step index t (0-based): sends by active agents at t / agent-steps at t.
 
@@ -154,22 +168,33 @@ def firing_patterns(result: Mapping[str, Any], max_step: int | None = None) -> d
         sends / active, and sends / eligible agent-steps); ``active_per_step``; ``firing_rate``
         and ``firing_rate_eligible``; ``messages_per_episode``; mean ``confidence`` /
         ``entropy`` at send and no-send (all active no-send steps; see
-        :func:`confidence_at_send`).
+        :func:`confidence_at_send`). Rates count the agent-steps that may send
+        (:func:`may_send`: the active ones by default).
+
+        With talk rounds the per-step entries (``rate_per_step``, ``gate_at*``,
+        ``active_per_step``, confidence, entropy) index moves, and the talk rounds are apart:
+        ``talk_sends``, ``share_talk_rounds``, ``talk_rate_per_round`` and
+        ``talk_rate_eligible_per_round`` (per round r, 0-based); the totals (``sends``, the
+        shares' denominator, ``firing_rate*``, ``messages_per_episode``) count both.
     """
     s = _steps(result)
     t_max = s["active"].shape[1] if max_step is None else min(s["active"].shape[1], max_step + 1)
-    act, elig = s["active"][:, :t_max], s["eligible"][:, :t_max]
+    act, elig = may_send(s)[:, :t_max], s["eligible"][:, :t_max]
     snd = s["send"][:, :t_max] & act
-    total = int(snd.sum())
+    talk = _talk_patterns(s) if "talk_send" in s else {}
+    talk_steps, talk_eligible = (s["talk_send"].size, int(s["talk_eligible"].sum())) if talk else (0, 0)
+    total = int(snd.sum()) + talk.get("talk_sends", 0)
     per_t = snd.sum(axis=(0, 2))
 
     def share(lo: int, hi: int | None) -> float:
         return float(per_t[lo : (hi + 1 if hi is not None else None)].sum() / total) if total else 0.0
 
+    if talk:
+        talk["share_talk_rounds"] = talk["talk_sends"] / total if total else 0.0
     rate = firing_rate_by_step(snd, act).tolist()
     rate_eligible = firing_rate_by_step(snd, act, among=elig).tolist()
     conf, ent = s["confidence"][:, :t_max], s["entropy"][:, :t_max]
-    silent = act & ~snd
+    silent = s["active"][:, :t_max] & ~snd
     return {
         "sends": total,
         "share_steps_0_2": share(*EARLY),
@@ -178,14 +203,26 @@ def firing_patterns(result: Mapping[str, Any], max_step: int | None = None) -> d
         "rate_per_step": rate,
         "gate_at": {str(t + 1): r for t, r in enumerate(rate)},
         "gate_at_eligible": {str(t + 1): r for t, r in enumerate(rate_eligible)},
-        "active_per_step": act.sum(axis=(0, 2)).astype(int).tolist(),
-        "firing_rate": float(total / max(int(act.sum()), 1)),
-        "firing_rate_eligible": float(total / max(int(elig.sum()), 1)),
+        "active_per_step": s["active"][:, :t_max].sum(axis=(0, 2)).astype(int).tolist(),
+        "firing_rate": float(total / max(int(act.sum()) + talk_steps, 1)),
+        "firing_rate_eligible": float(total / max(int(elig.sum()) + talk_eligible, 1)),
         "messages_per_episode": float(total / max(len(act), 1)),
         "confidence_send": _mean(conf[snd]),
         "confidence_no_send": _mean(conf[silent]),
         "entropy_send": _mean(ent[snd]),
         "entropy_no_send": _mean(ent[silent]),
+        **talk,
+    }
+
+
+def _talk_patterns(s: Mapping[str, Any]) -> dict[str, Any]:
+    """The talk rounds' sends and rates per round (every agent talks in every round)."""
+    snd, elig = s["talk_send"], s["talk_eligible"]
+    every = np.ones_like(snd, dtype=bool)
+    return {
+        "talk_sends": int(snd.sum()),
+        "talk_rate_per_round": firing_rate_by_step(snd, every).tolist(),
+        "talk_rate_eligible_per_round": firing_rate_by_step(snd, every, among=elig).tolist(),
     }
 
 

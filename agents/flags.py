@@ -16,6 +16,7 @@ from pathlib import Path
 from agents.options import (
     DEFAULT_RECIPES,
     LABEL_RULES,
+    MESSAGE_AGGREGATIONS,
     PHASE1_MESSAGES,
     PHASE1_MODES,
     PROTOCOLS,
@@ -178,6 +179,8 @@ VARIANT_FLAGS = (
     "message_memory",
     "talk_rounds",
     "addressing",
+    "message_aggregation",
+    "address_head",
 )
 """The flags of :func:`add_variant_flags`, by destination: each a TrainConfig field or a model
 choice of :func:`agents.training.recipes.configure` (None when not given)."""
@@ -224,6 +227,19 @@ def add_variant_flags(p: argparse.ArgumentParser) -> None:
         choices=ADDRESSING,
         default=None,
         help="broadcast (default) or direct: messages carry a recipient mask (EnvConfig.addressing)",
+    )
+    g.add_argument(
+        "--message-aggregation",
+        choices=MESSAGE_AGGREGATIONS,
+        default=None,
+        help="how a receiver combines several partners' messages: mean (default) or TarMAC-style attention",
+    )
+    g.add_argument(
+        "--address-head",
+        action="store_const",
+        const=True,
+        default=None,
+        help="with --addressing direct: a learned sender head for the recipient mask (default: to everyone)",
     )
     g.add_argument(
         "--finished-can-send",

@@ -25,3 +25,7 @@ RECIPE_NAMES = ("paper", "leader", "split", "instruction-free")
 DEFAULT_RECIPES = {"leader": "leader", "split": "split"}
 """``instruction_access`` -> the recipe the CLI applies without ``--recipe`` (the paper setting and
 the instruction-free control train as configured: no recipe)."""
+MAX_SEED = 2**32 - 1
+"""Largest training seed: numpy's and torch's generators both take it, and seeds are saved as JSON ints."""
+MESSAGE_AGGREGATIONS = ("mean", "attention")
+"""How a receiver combines several partners' messages (``BackboneConfig.message_aggregation``)."""

@@ -218,7 +218,10 @@ def test_train_config_validation_and_roundtrip(tmp_path) -> None:
         TrainConfig(phase1_mode="sometimes")
     with pytest.raises(ValueError, match="unknown TrainConfig"):
         TrainConfig.from_dict({"learning_rate": 1})
-    assert TrainConfig.preset("default") == TrainConfig()
+    with pytest.raises(ValueError, match="seed"):
+        TrainConfig(seed=2**64)  # beyond what numpy's and torch's generators take: refused up front
+    with pytest.raises(ValueError, match="MAX_BUDGET"):
+        TrainConfig(budget=2**40)
 
 
 def test_episode_batches_are_stateless_passes() -> None:

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.flags import parse_budget
-from agents.options import MESSAGE_CONTROLS, PROTOCOLS  # noqa: F401  (re-exported)
+from agents.options import MAX_SEED, MESSAGE_CONTROLS, PROTOCOLS  # noqa: F401  (re-exported)
 from coopvln_env.errors import ConfigError, RunDirectoryError
 
 GATE_LOSS_MODIFIERS = ("plain",)
@@ -96,8 +96,6 @@ def parse_policy(name: str) -> PolicySpec:
     )
 
 
-MAX_SEED = 2**32 - 1
-"""Largest training seed: numpy's and torch's generators both take it, and seeds are saved as JSON ints."""
 MAX_SEEDS = 10_000
 """More training seeds than any grid needs; a longer range is a typo, refused before it is built."""
 

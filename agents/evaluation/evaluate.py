@@ -215,7 +215,9 @@ def _evaluate_model_free(world, policy: str, env_options: dict, **common: Any) -
 def _evaluate_closed_loop(world, agent: CoopAgent, env_options: dict, **common: Any) -> dict[str, Any]:
     result = closed_loop.evaluate_policy(world, agent, **common, **env_options)
     labels = [(r.episode_index, r.instr_id, r.sent_steps) for r in result.records]
-    steps = step_table(agent.records, labels, len(result.agents), env_options["max_steps"])
+    steps = step_table(
+        agent.records, labels, len(result.agents), env_options["max_steps"], env_options.get("talk_rounds", 0)
+    )
     return _closed_loop_summary(result, steps, env_options["max_steps"])
 
 

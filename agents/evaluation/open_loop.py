@@ -6,7 +6,10 @@ whatever the agent chose, so it observes the reference path's features, and its 
 with the executed move. The move the agent *chose* from each observation is scored against the
 gold move. One gate decision, agent_0's, is used for every agent (an agent sends when agent_0's
 gate fires and it may send itself); ``random`` is Bernoulli(:data:`OPEN_LOOP_RANDOM_RATE`).
-Messages, budget and message controls go through the env as in the closed loop.
+Messages, budget and message controls go through the env as in the closed loop. Talk rounds
+(the env's ``talk_rounds``) are run as in the closed loop (the gold move there is the no-op K)
+and are not scored: the agent has no move of its own to choose. With the env's
+``finished_can_send`` a finished scout may send too (agent_0's decision, within its own budget).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from agents.agent import CoopAgent, StepResult
+from agents.agent import CoopAgent, StepResult, finished_senders
 from agents.evaluation.records import (
     firing_statistics,
     jsonable,
@@ -63,7 +66,9 @@ def evaluate_open_loop(
     tally: list[dict[str, Any]] = []
     for idx, padded in padded_batches(total, core.num_envs):
         tally += open_loop_batch(world, core, agent, padded)[: len(idx)]
-    return open_loop_summary(tally, agent, list(core.agents), budget, split, core.config.max_steps)
+    return open_loop_summary(
+        tally, agent, list(core.agents), budget, split, core.config.max_steps, core.config.talk_rounds
+    )
 
 
 def open_loop_batch(world, core, agent: CoopAgent, indices: np.ndarray) -> list[dict[str, Any]]:
@@ -82,17 +87,22 @@ def open_loop_batch(world, core, agent: CoopAgent, indices: np.ndarray) -> list[
 
     def agent_0_decides(result: StepResult, moves: Tensor) -> Tensor:
         own = agent.decide_send(result, moves).reshape(e, n)[:, :1].expand(e, n).reshape(-1)
-        return (own & result.send_mask[:, 1] & result.active).long()
+        return (own & result.send_mask[:, 1] & (result.active | finished_senders(result))).long()
 
     while info["active"].any():
         gold = _gold_moves(core, refs, info)
+        talking = np.asarray(obs["talk_round"]).reshape(e, n).astype(bool) if "talk_round" in obs else None
+        if talking is not None:
+            gold[talking] = core.STOP  # K: the talk round's no-op
         with torch.no_grad():
             step = agent.decide(obs, choose_send=agent_0_decides)
             chosen = step.moves.cpu().numpy().reshape(e, n)
             agent.advance(step.result, torch.as_tensor(gold.reshape(-1), device=agent.device), step.sends)
         send = step.sends.cpu().numpy().reshape(e, n)
         actions = {"move": gold, "send": send, "message": agent.messages(step.result, send)}
-        active = info["active"]
+        active = info["active"] if talking is None else info["active"] & ~talking  # scored moves
+        if step.to is not None:  # addressing="direct": the agent's recipients
+            actions["to"] = (step.to.detach() > 0.5).cpu().numpy().reshape(e, n, n).astype(np.int8)
         obs, _, _, _, info = core.step(actions)
         agent.observe(info)
         hit = (chosen == gold) & active
@@ -139,7 +149,13 @@ def _reached_end(refs: list[list[int]], viewpoints: np.ndarray) -> np.ndarray:
 
 
 def open_loop_summary(
-    tally: list[dict[str, Any]], agent: CoopAgent, agents: list[str], budget, split: str, max_steps: int
+    tally: list[dict[str, Any]],
+    agent: CoopAgent,
+    agents: list[str],
+    budget,
+    split: str,
+    max_steps: int,
+    talk_rounds: int = 0,
 ) -> dict[str, Any]:
     """The open-loop output of :func:`evaluate_open_loop` from the batches' tallies."""
     n = len(agents)
@@ -168,7 +184,7 @@ def open_loop_summary(
         for k, a in enumerate(agents)
     }
     labels = [(r["episode_index"], r["instr_id"], r["sent_steps"]) for r in tally]
-    steps = step_table(agent.records, labels, n, max_steps)
+    steps = step_table(agent.records, labels, n, max_steps, talk_rounds)
     return {
         "budget": budget,
         "split": split,

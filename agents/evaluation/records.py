@@ -23,6 +23,7 @@ def step_table(
     labels: list[tuple[int, str, list[list[int]]]],
     num_agents: int,
     max_steps: int,
+    talk_rounds: int = 0,
 ) -> dict[str, np.ndarray]:
     """The agent's step records as per-episode arrays (P, T[, N]), rows in episode-index order.
 
@@ -35,6 +36,14 @@ def step_table(
     ``gate_probability`` (NaN for gates without one): (P, T, N); ``hidden`` (P, T, N, H) when
     recorded. T = max_steps + 1.
 
+    Moves are indexed from 0 whatever the env's ``talk_rounds`` R: t is the move index (the env's
+    loop step minus R). With R > 0 the talk rounds are tables apart, (P, R, N): ``talk_send``
+    (the env's transmissions), ``talk_eligible`` and ``talk_gate_probability``.
+
+    Finished agents that may still send (the env's ``finished_can_send``: their ``eligible``
+    records) count as able to send: their transmissions are in ``send`` though they are not
+    ``active`` (by default a finished agent's send mask is closed, so this adds nothing).
+
     An episode the env runs twice at once (the padding envs of a last, short batch) is recorded
     once, from the lowest env index, which is the real one.
 
@@ -44,6 +53,7 @@ def step_table(
             the sends are checked against them.
         num_agents: N.
         max_steps: the env's step cap.
+        talk_rounds: the env's ``talk_rounds`` R (0: none).
     """
     order = sorted(range(len(labels)), key=lambda i: labels[i][0])
     row = {int(labels[i][0]): r for r, i in enumerate(order)}
@@ -52,6 +62,11 @@ def step_table(
     out.update({k: np.zeros(shape + (num_agents,), dtype=bool) for k in analysis.STEP_BOOL_KEYS[1:]})
     out["cosine"] = np.full(shape, np.nan, dtype=np.float32)
     out["running"] = np.zeros(shape, dtype=bool)
+    if talk_rounds:
+        talk_shape = (len(labels), talk_rounds, num_agents)
+        out["talk_send"] = np.zeros(talk_shape, dtype=bool)
+        out["talk_eligible"] = np.zeros(talk_shape, dtype=bool)
+        out["talk_gate_probability"] = np.full(talk_shape, np.nan, dtype=np.float32)
     owner: dict[int, tuple[int, int]] = {}
     for rec in records:
         for env in range(rec.slot.shape[0]):
@@ -62,23 +77,38 @@ def step_table(
                 )
             if owner.setdefault(ep, (int(rec.slot[env]), env)) != (int(rec.slot[env]), env):
                 continue  # a padding env running the same episode again
-            t = int(rec.env_step[env])
-            if ep in row and t < shape[1] and rec.active[env].any():
+            t = int(rec.env_step[env]) - talk_rounds
+            if ep not in row or not rec.active[env].any():
+                continue
+            if t < 0:
+                _put_talk(out, row[ep], t + talk_rounds, rec, env)
+            elif t < shape[1]:
                 _put(out, row[ep], t, rec, env)
     out["episode_index"] = np.array([labels[i][0] for i in order], dtype=np.int64)
     out["instr_id"] = [labels[i][1] for i in order]
-    _check_sends(out, [labels[i][2] for i in order])
+    _check_sends(out, [labels[i][2] for i in order], talk_rounds)
     return out
+
+
+def _sent(rec: StepRecord, env: int) -> np.ndarray:
+    return rec.transmitted[env] if rec.transmitted is not None else rec.send[env].astype(bool)
+
+
+def _put_talk(out: dict[str, np.ndarray], i: int, r: int, rec: StepRecord, env: int) -> None:
+    act = rec.active[env]
+    out["talk_send"][i, r] = _sent(rec, env) & act
+    out["talk_eligible"][i, r] = rec.eligible[env] & act
+    out["talk_gate_probability"][i, r] = np.where(act, rec.gate_probability[env], np.nan)
 
 
 def _put(out: dict[str, np.ndarray], i: int, t: int, rec: StepRecord, env: int) -> None:
     act = rec.active[env]
-    sent = rec.transmitted[env] if rec.transmitted is not None else rec.send[env].astype(bool)
+    may_send = act | rec.eligible[env]  # active, or a finished scout the env lets send
     out["cosine"][i, t] = rec.cosine[env]
     out["running"][i, t] = True
     out["active"][i, t] = act
-    out["send"][i, t] = sent & act
-    out["eligible"][i, t] = rec.eligible[env] & act
+    out["send"][i, t] = _sent(rec, env) & may_send
+    out["eligible"][i, t] = rec.eligible[env] & may_send
     for key, value in (
         ("confidence", rec.confidence),
         ("entropy", rec.entropy),
@@ -92,8 +122,12 @@ def _put(out: dict[str, np.ndarray], i: int, t: int, rec: StepRecord, env: int) 
         out["hidden"][i, t] = rec.hidden[env]
 
 
-def _check_sends(steps: dict[str, np.ndarray], sent_steps: list[list[list[int]]]) -> None:
+def _check_sends(
+    steps: dict[str, np.ndarray], sent_steps: list[list[list[int]]], talk_rounds: int = 0
+) -> None:
     """Recorded sends must be exactly the env's transmissions, step by step.
+
+    ``sent_steps`` count the env's loop steps (talk rounds first); the records index moves from 0.
 
     Raises RuntimeError: a mismatch is a bug in the labelling, not a user error, so it keeps
     its traceback (the CLI maps only the package's own errors).
@@ -101,7 +135,11 @@ def _check_sends(steps: dict[str, np.ndarray], sent_steps: list[list[list[int]]]
     for i, per_agent in enumerate(sent_steps):
         for k, ts in enumerate(per_agent):
             recorded = np.flatnonzero(steps["send"][i, :, k]).tolist()
-            if recorded != [t for t in ts if t < steps["send"].shape[1]]:
+            if talk_rounds:
+                recorded = np.flatnonzero(steps["talk_send"][i, :, k]).tolist() + [
+                    t + talk_rounds for t in recorded
+                ]
+            if recorded != [t for t in ts if t < steps["send"].shape[1] + talk_rounds]:
                 raise RuntimeError(
                     f"episode {int(steps['episode_index'][i])}, agent {k}: recorded sends at {recorded}, "
                     f"the env transmitted at {ts}"
@@ -170,7 +208,9 @@ def firing_statistics(
 ) -> dict[str, Any]:
     """The gate's firing statistics: :func:`agents.analysis.firing_patterns` plus per agent.
 
-    Without per-step records (model-free baselines) only the counts are given.
+    ``sends`` and ``messages_per_episode_by_agent`` count every transmission (talk rounds too);
+    the per-step rates index moves (talk rounds: ``talk_*`` of ``firing_patterns``). Without
+    per-step records (model-free baselines) only the counts are given.
     """
     p = max(len(sent), 1)
     stats: dict[str, Any] = {
@@ -180,8 +220,8 @@ def firing_statistics(
     if steps is None:
         return stats
     stats.update(analysis.firing_patterns({"steps": steps}, max_step=max_steps))
-    act, snd = steps["active"], steps["send"]
+    live, snd = analysis.may_send(steps), steps["send"]
     stats["rate_per_step_by_agent"] = {
-        a: analysis.firing_rate_by_step(snd[:, :, k], act[:, :, k]).tolist() for k, a in enumerate(agents)
+        a: analysis.firing_rate_by_step(snd[:, :, k], live[:, :, k]).tolist() for k, a in enumerate(agents)
     }
     return stats

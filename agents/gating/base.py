@@ -42,7 +42,9 @@ class GateInputs:
         send_mask: S + (2,) int/bool: ``[1, budget left > 0]`` from the observation.
         budget_left: S float: remaining transmissions / B (1.0 unlimited, 0.0 when B = 0), the
             paper's b_rem(t) as the observation gives it (before this step's send).
-        step: S int: the step index t within the agent's episode (0 at the first action).
+        step: S int: the step index t within the agent's episode (0 at the first move); in a
+            talk round (``talk_round``) the talk round's own index r (0 at the first), so moves
+            and talk rounds are each numbered from 0.
         hidden: S + (H,) float: the agent's GRU state h(t) (after this step's update), or None
             for gates that do not read it.
         logits: S + (K+1,) float: the masked move logits of this step, or None.
@@ -52,6 +54,9 @@ class GateInputs:
         finished: S bool: agents that have finished but may still send (the env's
             ``finished_can_send``; :func:`agents.agent.finished_senders`), or None (none). A
             finished agent's hidden state is its frozen last one, run on its current observation.
+        talk_round: S bool: agents whose step is a talk round (the env's ``talk_rounds``: send
+            only, the move is the no-op K, not a STOP), or None (no talk rounds). A talking agent
+            is active; its hidden state h(t) is the GRU's update of that round.
     """
 
     send_mask: GateArray
@@ -62,6 +67,7 @@ class GateInputs:
     moves: GateArray | None = None
     active: GateArray | None = None
     finished: GateArray | None = None
+    talk_round: GateArray | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -86,6 +92,7 @@ class GateInputs:
             moves=f(self.moves, 0, torch.long),
             active=f(self.active, 0, torch.bool),
             finished=f(self.finished, 0, torch.bool),
+            talk_round=f(self.talk_round, 0, torch.bool),
         )
 
     def may_send(self) -> Tensor:

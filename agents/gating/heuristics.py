@@ -28,7 +28,8 @@ class NoneGate(Gate):
 
 
 class AlwaysGate(Gate):
-    """Communicate at every step until the budget is spent (the paper's "always")."""
+    """Communicate at every step until the budget is spent (the paper's "always"), talk rounds
+    included (they are steps in which an agent may send)."""
 
     name = "always"
 
@@ -143,7 +144,8 @@ class EntropyGate(Gate):
     the gate fires at a target rate: :meth:`calibrate` takes entropies observed at eligible
     steps (e.g. on training rollouts) and sets the threshold to their ``1 - rate`` quantile,
     so that it fires at the highest-entropy ``rate`` share of steps, matching the learned
-    gate's rate.
+    gate's rate. In a talk round the only legal move is the no-op, so the entropy is 0 and the
+    gate does not fire there.
 
     Args:
         threshold: entropy (nats, or a fraction of log(#legal moves) with ``normalized``).
@@ -195,6 +197,10 @@ class LateGate(Gate):
     ``unlimited_window``. The "about to stop" clause matters because most agents stop well
     before ``max_steps``: without it, late would almost never fire.
 
+    It never fires in a talk round (``GateInputs.talk_round``): the move there is the no-op K,
+    not a STOP, and a talk round is the episode's start, not its end; its budget is kept for the
+    last moves, which is what "late" means.
+
     Args:
         max_steps: the environment's step cap per agent.
         budget: B (None = unlimited).
@@ -232,6 +238,8 @@ class LateGate(Gate):
             else:
                 raise ConfigError("LateGate(on_stop=True) needs the moves or the logits")
             late = late | (moves == self.stop_index)
+        if x.talk_round is not None:
+            late = late & ~x.talk_round.to(late.device)
         return late.long()
 
     def spec(self) -> dict[str, Any]:

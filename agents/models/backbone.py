@@ -22,7 +22,7 @@ meaningless here, since candidate slot k is a different direction at every viewp
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor, nn
@@ -48,6 +48,9 @@ class StepInputs:
         move_mask: (B, K+1) bool, True for legal moves (STOP at index K).
         message: (B, M) mean of the partner messages that arrived (zeros if none).
         message_arrived: (B,) bool, whether any partner message arrived this step.
+        messages: (B, N-1, M) the inbox as one row per partner (``addressing="direct"``), or
+            None; read only with ``BackboneConfig.message_aggregation="attention"``.
+        messages_from: (B, N-1) bool, which of those rows arrived (with ``messages``).
     """
 
     view: Tensor
@@ -56,6 +59,8 @@ class StepInputs:
     move_mask: Tensor
     message: Tensor
     message_arrived: Tensor
+    messages: Tensor | None = None
+    messages_from: Tensor | None = None
 
 
 @dataclass
@@ -113,6 +118,8 @@ class StepOutput:
         attention: (B, heads, L') attention weights over the instruction tokens.
         message: (B, C) the learned message of ``BackboneConfig.message_head`` (else None).
         heard, heard_any: the message memory after this step (``message_memory``; else None).
+        address: (B, N) p(to_k) of ``BackboneConfig.address_head``, set by the agent under
+            ``addressing="direct"`` (:meth:`NavBackbone.address`); else None.
     """
 
     logits: Tensor
@@ -122,6 +129,7 @@ class StepOutput:
     message: Tensor | None = None
     heard: Tensor | None = None
     heard_any: Tensor | None = None
+    address: Tensor | None = None
 
     @property
     def outgoing(self) -> Tensor:
@@ -222,6 +230,16 @@ class NavBackbone(nn.Module):
         if c.message_tokens:
             self.message_queries = nn.Parameter(torch.randn(c.message_tokens, c.text_dim) * c.text_dim**-0.5)
             self.message_token_out = nn.Linear(c.text_dim + c.context_dim, c.text_dim)
+        if c.message_aggregation == "attention":  # TarMAC: receiver query, message signatures
+            self.message_query = nn.Linear(c.hidden_dim, c.msg_hidden_dim)
+            self.message_key = nn.Linear(c.msg_dim, c.msg_hidden_dim)
+        self.recipient: nn.Embedding | None = None
+        if c.address_head:
+            self.recipient = nn.Embedding(c.max_agents, c.hidden_dim)
+            self.address_net = nn.Sequential(
+                nn.Linear(2 * c.hidden_dim, c.hidden_dim), nn.ReLU(), nn.Linear(c.hidden_dim, 1)
+            )
+            nn.init.constant_(self.address_net[-1].bias, 2.0)  # starts near a broadcast (p ~ 0.88)
         if not self.encoder.trainable:
             for p in self.encoder.parameters():
                 p.requires_grad_(False)
@@ -263,6 +281,8 @@ class NavBackbone(nn.Module):
 
     def step(self, inputs: StepInputs, state: RecurrentState, memory: InstructionMemory) -> StepOutput:
         """One step for B agents: context, message, GRU update, masked candidate logits."""
+        if self.config.message_aggregation == "attention" and inputs.messages is not None:
+            inputs = replace(inputs, message=self.aggregate_messages(inputs, state.hidden))
         view = self.dropout(self.view_proj(inputs.view))
         query = torch.cat([view, state.hidden], dim=-1) if self.config.query == "view+hidden" else view
         own_tokens = memory.mask.shape[-1]
@@ -288,6 +308,42 @@ class NavBackbone(nn.Module):
             if state.heard is not None:
                 out.heard, out.heard_any = tokens, heard
         return out
+
+    def aggregate_messages(self, inputs: StepInputs, hidden: Tensor) -> Tensor:
+        """(B, M) the inbox rows averaged by attention (``message_aggregation="attention"``).
+
+        TarMAC-style: every row's signature is a key projected from its contents (the channel
+        carries the message alone, so the sender's signature is a learned function of what it
+        sent), the receiver's query is projected from its h(t-1), and the weights are a softmax
+        over the rows that arrived; rows that did not arrive get weight 0, and an empty inbox
+        gives zeros. One arrived row is returned exactly (its weight is 1).
+        """
+        rows, arrived = inputs.messages, inputs.messages_from
+        if arrived is None:
+            arrived = rows.abs().sum(dim=-1) > 0
+        rows = rows.to(hidden.dtype)
+        query = self.message_query(hidden)  # (B, d)
+        keys = self.message_key(rows)  # (B, N-1, d)
+        scores = torch.einsum("bd,bpd->bp", query, keys) / keys.shape[-1] ** 0.5
+        scores = scores.masked_fill(~arrived, MASKED_LOGIT)
+        weights = torch.softmax(scores, dim=-1) * arrived.to(hidden.dtype)
+        return torch.einsum("bp,bpm->bm", weights, rows)
+
+    def address(self, hidden: Tensor, num_agents: int) -> Tensor:
+        """(B, N) p(to_k): the address head's per-recipient sigmoid over [h(t); slot k embedding].
+
+        The sender's own slot is computed too (the env ignores that bit).
+        """
+        if self.recipient is None:
+            raise ConfigError("NavBackbone.address needs BackboneConfig.address_head=True")
+        b = hidden.shape[0]
+        slots = self.recipient(
+            torch.arange(num_agents, device=hidden.device).clamp(max=self.config.max_agents - 1)
+        )
+        pairs = torch.cat(
+            [hidden[:, None, :].expand(b, num_agents, -1), slots[None].expand(b, -1, -1)], dim=-1
+        )
+        return torch.sigmoid(self.address_net(pairs).squeeze(-1))
 
     def heard_tokens(self, inputs: StepInputs, state: RecurrentState) -> tuple[Tensor, Tensor]:
         """(B, M) message tokens a receiver attends to this step, and (B,) whether it has any:

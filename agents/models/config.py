@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from agents.options import MESSAGE_AGGREGATIONS  # noqa: F401  (re-exported)
 from coopvln_env.errors import ConfigError
 
 ENCODER_KINDS = ("gru", "transformer", "minilm")
@@ -65,6 +66,17 @@ class BackboneConfig:
             attention memory until newer ones arrive (False: only during the step they arrive).
             A message is then heard once and read at every later step, as a radio operator
             writes it down, so one transmission can inform the rest of the episode.
+        message_aggregation: how a receiver combines the messages of several partners:
+            ``"mean"`` (the env's average, CommNet; the paper) or ``"attention"`` (TarMAC-style:
+            each arrived message gets a learned signature, a key projected from its contents, the
+            receiver's query is projected from its h(t-1), and the inbox rows are averaged with
+            the softmax weights, masked where nothing arrived). Attention reads the per-partner
+            inbox ``messages`` of ``addressing="direct"``; with one partner (N = 2) both are the
+            same message.
+        address_head: a sender head for the ``to`` mask of ``addressing="direct"``: a per-partner
+            sigmoid of an MLP over [h(t); recipient slot embedding], ``to_k = p_k > 0.5`` (trained
+            end to end, straight-through, with ``TrainConfig.message_grad``). False: every
+            message goes to every partner (a broadcast).
     """
 
     feature_dim: int = 512
@@ -91,6 +103,8 @@ class BackboneConfig:
     message_head: bool = False
     message_tokens: int = 0
     message_memory: bool = False
+    message_aggregation: str = "mean"
+    address_head: bool = False
 
     def __post_init__(self) -> None:
         positive = [
@@ -117,6 +131,13 @@ class BackboneConfig:
             raise ConfigError(
                 "BackboneConfig.message_memory keeps received message tokens: set message_tokens"
             )
+        if self.message_aggregation not in MESSAGE_AGGREGATIONS:
+            raise ConfigError(
+                f"BackboneConfig.message_aggregation must be one of {MESSAGE_AGGREGATIONS}, "
+                f"got {self.message_aggregation!r}"
+            )
+        if not isinstance(self.address_head, bool):
+            raise ConfigError(f"BackboneConfig.address_head must be a bool, got {self.address_head!r}")
         if self.msg_dim != self.message_width:
             raise ConfigError(
                 f"BackboneConfig.msg_dim ({self.msg_dim}) must equal the broadcast width "

@@ -5,6 +5,11 @@ episodes, pooled over the team (the rate of the ``random@team`` gate at evaluati
 the entropy gate's threshold so that it fires at that rate; both go to ``gate_stats.json``.
 The default ``random`` gate is matched per agent on the evaluated split instead, at evaluation
 time (``agents.evaluation.matching``).
+
+The eligible steps are those the gate decides on: active agents with budget left, and with the
+env's ``finished_can_send`` also finished scouts that may still send
+(:func:`agents.agent.finished_senders`); talk rounds and scouts count for the rate, but not for the entropy
+threshold (they have one legal move, entropy 0, and the entropy gate never fires there).
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.agent import CoopAgent
+from agents.agent import CoopAgent, finished_senders
 from agents.gating import EntropyGate, Gate
 from agents.training.checkpoint import atomic_write_json
 from agents.training.progress import Progress
@@ -87,9 +92,10 @@ def calibrate(run: Run) -> dict[str, Any]:
         for u in range(batches):
             idx = episode_batch(cfg.seed, STREAM_CALIBRATION, u, core.num_envs, len(core.episodes))
             for step in BatchRollout(core, agent, idx, greedy_moves):
-                ok = step.grid(step.result.send_mask[:, 1] & step.active)
+                ok = step.grid(step.result.send_mask[:, 1] & (step.active | finished_senders(step.result)))
                 sends.append(step.grid(step.sends)[ok])
-                entropies.append(step.grid(step_entropy(step.result.output.logits))[ok])
+                moving = ok & step.grid(step.moving)  # scouts and talk rounds: entropy 0
+                entropies.append(step.grid(step_entropy(step.result.output.logits))[moving])
                 allowed += int(ok.sum())
             progress.update(1)
     progress.close()

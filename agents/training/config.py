@@ -20,6 +20,7 @@ from agents.options import (  # noqa: F401  (re-exported; their home is agents.o
     GATE_KINDS,
     GATE_LOSSES,
     LABEL_RULES,
+    MAX_SEED,
     OBS_MODES,
     PHASE1_MESSAGES,
     PHASE1_MODES,
@@ -28,7 +29,7 @@ from agents.options import (  # noqa: F401  (re-exported; their home is agents.o
 from agents.training.errors import ConfigMismatchError
 from coopvln_env.config_fields import exact_int
 from coopvln_env.errors import ConfigError
-from coopvln_env.options import ADDRESSING, INSTRUCTION_ACCESS, PARTNER_HEADINGS
+from coopvln_env.options import ADDRESSING, INSTRUCTION_ACCESS, MAX_BUDGET, PARTNER_HEADINGS
 
 RUN_ENV_FIELDS = (
     "num_agents",
@@ -201,8 +202,13 @@ class TrainConfig:
         def bad(name: str, why: str) -> ConfigError:
             return ConfigError(f"TrainConfig.{name}={getattr(self, name)!r}: {why}")
 
-        if self.budget is not None and (isinstance(self.budget, bool) or self.budget < 0):
-            raise bad("budget", "must be an int >= 0 or None (unlimited)")
+        object.__setattr__(self, "seed", exact_int(self.seed, "TrainConfig.seed", low=0))
+        if self.seed > MAX_SEED:
+            raise bad("seed", f"must be <= {MAX_SEED} (numpy's and torch's generators take it)")
+        if self.budget is not None:
+            object.__setattr__(self, "budget", exact_int(self.budget, "TrainConfig.budget", low=0))
+            if self.budget > MAX_BUDGET:
+                raise bad("budget", f"must be <= {MAX_BUDGET} (MAX_BUDGET), or None for unlimited")
         # The one integer rule of every config (numpy integers accepted and stored as int; bools,
         # floats and strings refused), so a malformed config.json is named as such.
         for low, names in ((1, _POSITIVE_INTS), (0, _COUNT_INTS)):

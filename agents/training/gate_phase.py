@@ -11,6 +11,9 @@ sender j, each receiver's backbone step a second time with j's step-t message in
 (:meth:`agents.agent.CoopAgent.counterfactual`: same state, same observation), which is what
 that label compares. With ``finished_can_send`` the finished agents of a running episode are
 gate rows too, and the gate gets a third input, "finished" (``[h_i(t), b_rem(t), finished]``).
+With the env's ``talk_rounds`` the talk-round steps are gate rows as well, labelled apart
+(:mod:`agents.training.labels`: by the sender rule on the first move, or by the counterfactual
+rule as any step), their simulated budget spent before the first move's.
 
 REINFORCE: with the navigation policy frozen, sample talk/silent per agent-step in closed
 loop at the config's budget and train the talk head on the team's return, minus
@@ -62,10 +65,12 @@ def no_message_batch(
     """Greedy rollout of one batch: (T, E, N) predicted and teacher moves, activity, (T, E, N, H) h(t).
 
     With ``counterfactual`` also ``"heard"`` (T, E, N, N): ``heard[t, e, j, i]`` is receiver i's
-    argmax at t+1 with sender j's step-t message in its inbox (-1 where there is no t+1).
+    argmax at t+1 with sender j's step-t message in its inbox (-1 where there is no t+1). With
+    the env's talk rounds also ``"talk"`` (T, E, N) bool, the talk-round steps.
     """
     kept: dict[str, list[np.ndarray]] = {"predicted": [], "teacher": [], "active": [], "hidden": []}
     heard: list[np.ndarray] = []
+    talk: list[np.ndarray] = []
     sent: torch.Tensor | None = None  # (B, M) what each agent would have sent at the last step
     for step in BatchRollout(core, agent, episode_indices, greedy_moves):
         out = step.result.output
@@ -73,11 +78,15 @@ def no_message_batch(
         kept["teacher"].append(step.grid(step.teacher))
         kept["active"].append(step.grid(step.active))
         kept["hidden"].append(step.grid(out.hidden))
+        if step.result.talk_round is not None:
+            talk.append(step.grid(step.talking))
         if counterfactual:
             if sent is not None:
                 heard.append(heard_moves(agent, step, sent))
             sent = outgoing_message(core, step)
     out_arrays = {k: np.stack(v) for k, v in kept.items()}
+    if talk:
+        out_arrays["talk"] = np.stack(talk)
     if counterfactual:
         t, e, n = out_arrays["active"].shape
         heard.append(np.full((e, n, n), -1, dtype=np.int64))  # the last step has no t+1
@@ -143,6 +152,7 @@ def collect_labels(run: Run, episodes: int) -> LabelSet:
                 cfg.label_rule,
                 heard=a.get("heard"),
                 senders=senders,
+                talk=a.get("talk"),
             )
             b_rem = simulated_budget_left(y, valid, cfg.budget)
             t_idx, e_idx, n_idx = np.nonzero(valid)

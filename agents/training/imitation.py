@@ -7,6 +7,10 @@ nobody can send; phase 3 runs at the config's budget with the gate of phase 2 de
 sends, and the messages reach the partner through the environment. A partial checkpoint
 every ``checkpoint_every`` updates holds the optimizer and both generators, so a run killed
 in the middle resumes to the same weights.
+
+Talk rounds (the env's ``talk_rounds``) are rolled like any step (the agents send, their GRU
+runs, messages land at the first move) but are not imitated: the teacher's move there is the
+no-op K, which no policy chooses (only K is legal), so the cross-entropy counts moves only.
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ def imitation_batch(
     timer: PhaseTimer,
     message_grad: bool = False,
 ) -> tuple[Tensor, np.ndarray]:
-    """Mean cross-entropy against the oracle over the active agent-steps of one batch.
+    """Mean cross-entropy against the oracle over the agent-steps that move (talk rounds excluded).
 
     With ``message_grad`` the messages reach the partners in torch, so each receiver's
     cross-entropy also trains what its partners said.
@@ -67,8 +71,9 @@ def imitation_batch(
     for step in episodes:
         with timer("forward"):
             ce = F.cross_entropy(step.result.output.logits, step.teacher, reduction="none")
-            total = total + (ce * step.active.to(ce.dtype)).sum()
-        count += int(step.active.sum())
+            moving = step.active if step.result.talk_round is None else step.moving
+            total = total + (ce * moving.to(ce.dtype)).sum()
+        count += int(moving.sum())
     return total / max(count, 1), episodes.success
 
 

@@ -33,6 +33,17 @@ With ``senders`` (``finished_can_send``: a finished agent of a running episode m
 finished agents' steps join the label set as well. The paper and sender rules read the agent's
 own move, which a finished agent does not take, so its rows are labelled 0 there (a scout stays
 silent); only the counterfactual rule, which reads the partner alone, can make it talk.
+
+Talk rounds (``talk``: the env's ``talk_rounds``, the first R rows of every episode) have no own
+move to be right or wrong about (the move is the no-op K, predicted and taught alike). Under the
+paper and sender rules, every talk-round step of agent j is labelled by the sender rule on the
+first move: ``y_j(r) = [a_hat_j(R) == a*_j(R)] and [a_hat_i(R) != a*_i(R)]`` for a partner i (j
+will be right at its first move, a partner wrong at its own, and what j says in a talk round is
+heard before that move); it belongs to the label set when a partner is active at the first move
+(``"exclude"``), or always (``"zero"``). The counterfactual rule needs no exception: a message
+sent in the last talk round lands at the receivers' first move, which is what it compares (earlier
+rounds land in a talk round, where no move can gain, so they are labelled 0). Move steps keep
+their labels; the first move is row R.
 """
 
 from __future__ import annotations
@@ -51,6 +62,7 @@ def hindsight_labels(
     rule: str = "paper",
     heard: np.ndarray | None = None,
     senders: np.ndarray | None = None,
+    talk: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Labels of every (step, env, agent) of a no-message rollout.
 
@@ -65,6 +77,8 @@ def hindsight_labels(
             the last row are never read).
         senders: (T, E, N) bool, the agents that may send at t (None: the active ones); a
             superset of ``active`` (``finished_can_send`` adds finished agents).
+        talk: (T, E, N) bool, the talk-round steps (None: no talk rounds; see the module
+            docstring for their labels).
 
     Returns:
         ``(labels, valid)``: (T, E, N) int8 in {0, 1} (0 where not valid) and (T, E, N) bool,
@@ -107,10 +121,41 @@ def hindsight_labels(
         valid = senders & (partners_active > 0)
     else:
         valid = senders.copy()
+    if talk is not None and rule != "counterfactual":
+        talk = np.asarray(talk, dtype=bool)
+        if talk.shape != active.shape:
+            raise DataError(f"talk must have the (T, E, N) shape {active.shape}; got {talk.shape}")
+        if talk.any():
+            labels, valid = _talk_round_labels(
+                labels, valid, right, wrong, active, senders, talk, finished_partner
+            )
     if n == 1:
         valid = np.zeros_like(active)
     labels &= valid
     return labels.astype(np.int8), valid
+
+
+def _talk_round_labels(
+    labels: np.ndarray,
+    valid: np.ndarray,
+    right: np.ndarray,
+    wrong: np.ndarray,
+    active: np.ndarray,
+    senders: np.ndarray,
+    talk: np.ndarray,
+    finished_partner: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``labels`` and ``valid`` with every talk-round row relabelled by the sender rule on the
+    first move (row R of each env, R its number of talk rounds; the module docstring)."""
+    t, e, _ = active.shape
+    first = np.minimum(talk.any(axis=-1).sum(axis=0), t - 1)  # (E,) the first move's row
+    envs = np.arange(e)
+    right_first, wrong_first, active_first = right[first, envs], wrong[first, envs], active[first, envs]
+    first_label = right_first & (_partners(wrong_first) > 0)  # (E, N)
+    first_valid = _partners(active_first) > 0 if finished_partner == "exclude" else np.ones_like(first_label)
+    labels = np.where(talk, first_label[None], labels)
+    valid = np.where(talk, senders & first_valid[None], valid)
+    return labels, valid
 
 
 def _receiver_gains(

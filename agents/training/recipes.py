@@ -116,6 +116,9 @@ def configure(base: TrainConfig, recipe_name: str | None = None, **choices: Any)
         tokens = r.message_tokens
     if tokens:
         model = model.replace(message_tokens=tokens, msg_dim=tokens * model.text_dim)
+    for name in ("message_aggregation", "address_head"):  # plain model options: no recipe sets them
+        if name in model_choices:
+            model = model.replace(**{name: model_choices[name]})
     memory = model_choices.get("message_memory")
     if memory is None and r is not None and model.message_tokens:
         memory = r.message_memory
@@ -126,5 +129,5 @@ def configure(base: TrainConfig, recipe_name: str | None = None, **choices: Any)
     return base.replace(**changes)
 
 
-MODEL_CHOICES = ("message_head", "message_tokens", "message_memory")
+MODEL_CHOICES = ("message_head", "message_tokens", "message_memory", "message_aggregation", "address_head")
 """The model options :func:`configure` takes beside TrainConfig's fields."""

@@ -25,6 +25,11 @@ The core is the numpy :class:`~coopvln_env.core.VectorCoopVLN` or the device-res
 latter, observations, the teacher's moves, actions, rewards and infos stay tensors on the model's
 device; only one scalar per step (whether an agent is still acting) and the end-of-batch
 outcomes come back to the host. Both give the same numbers (tests/test_torch_core.py).
+
+With the env's ``talk_rounds`` R an episode is at most R + ``max_steps`` steps, the first R of
+them talk rounds (``Step.talking``: the teacher's move and the agent's are the no-op K, and the
+imitation loss skips them); with ``addressing="direct"`` the actions carry each sender's ``to``
+(``agents.agent.Decision.to``) and :func:`deliver_messages` routes the messages by it.
 """
 
 from __future__ import annotations
@@ -143,6 +148,7 @@ class TalkSampler:
                 step=result.step,
                 hidden=result.output.hidden.detach(),
                 active=result.active,
+                talk_round=result.talk_round,
             ).flat(device=agent.device)
         )
         self.log_prob.append(sample.log_prob)
@@ -151,14 +157,38 @@ class TalkSampler:
 
 
 # ------------------------------------------------------------------ messages in torch
-def deliver_messages(context: Tensor, transmitted: np.ndarray | Tensor) -> Tensor:
+def deliver_messages(context: Tensor, transmitted: np.ndarray | Tensor, to: Tensor | None = None) -> Tensor:
     """(B, M) inbox built in torch from the senders' (B, M) ``context`` and the env's (E, N)
     ``infos["transmitted"]``, by the env's rule: a receiver gets its partners' transmitted
     messages, averaged (one partner's message exactly, at N = 2); zeros where none arrived.
 
     The env decides who transmitted (budget, send mask, latency); this only carries the
     contents with their graph, so the receiver's loss reaches the sender (CommNet / DIAL).
+
+    ``to`` (B, N) (``addressing="direct"``: each sender's recipients, 0/1 values, possibly with a
+    straight-through gradient, :meth:`agents.agent.CoopAgent.recipients`) routes each message
+    to its recipients only, as the env does; None is a broadcast.
     """
+    w, e, n = _reach(context, transmitted, to)
+    w = w / w.detach().sum(dim=2, keepdim=True).clamp(min=1.0)
+    return (w @ context.reshape(e, n, -1)).reshape(e * n, -1)
+
+
+def deliver_rows(context: Tensor, transmitted: np.ndarray | Tensor, to: Tensor | None = None) -> Tensor:
+    """(B, N-1, M) the per-partner inbox of ``addressing="direct"`` built in torch (the env's
+    ``messages``: partners in ``message_from`` order, zeros where that partner's message did not
+    reach the receiver), with the senders' graph; ``to`` as in :func:`deliver_messages`."""
+    w, e, n = _reach(context, transmitted, to)
+    partners = torch.as_tensor(
+        [[j for j in range(n) if j != i] for i in range(n)], device=context.device, dtype=torch.long
+    )  # (receiver, slot) -> sender
+    weight = torch.gather(w, 2, partners[None].expand(e, n, n - 1))  # (E, receiver, slot)
+    msg = context.reshape(e, n, -1)[:, partners]  # (E, receiver, slot, M)
+    return (weight[..., None] * msg).reshape(e * n, n - 1, -1)
+
+
+def _reach(context: Tensor, transmitted: np.ndarray | Tensor, to: Tensor | None) -> tuple[Tensor, int, int]:
+    """(E, receiver, sender) weights: 1 where a transmitted message reaches the receiver."""
     e, n = transmitted.shape
     if isinstance(transmitted, Tensor):
         sent = transmitted.to(device=context.device, dtype=torch.bool)
@@ -166,8 +196,9 @@ def deliver_messages(context: Tensor, transmitted: np.ndarray | Tensor) -> Tenso
         sent = torch.as_tensor(np.asarray(transmitted, dtype=bool), device=context.device)
     others = ~torch.eye(n, dtype=torch.bool, device=context.device)
     w = (sent[:, None, :] & others[None]).to(context.dtype)  # (E, receiver, sender)
-    w = w / w.sum(dim=2, keepdim=True).clamp(min=1.0)
-    return (w @ context.reshape(e, n, -1)).reshape(e * n, -1)
+    if to is not None:
+        w = w * to.reshape(e, n, n).transpose(1, 2).to(context.dtype)
+    return w, e, n
 
 
 # ------------------------------------------------------------------ the rollout
@@ -192,8 +223,18 @@ class Step:
 
     @property
     def active(self) -> Tensor:
-        """(B,) bool: agents that act at this step."""
+        """(B,) bool: agents that act at this step (talking agents included)."""
         return self.result.active
+
+    @property
+    def talking(self) -> Tensor:
+        """(B,) bool: agents whose step is a talk round (no own move: the no-op K)."""
+        return self.result.talking
+
+    @property
+    def moving(self) -> Tensor:
+        """(B,) bool: agents that take a move of their own at this step (active, not talking)."""
+        return self.result.active & ~self.result.talking
 
     def grid(self, values: Tensor) -> np.ndarray:
         """A (B, ...) tensor as a detached (E, N, ...) numpy array."""
@@ -252,7 +293,9 @@ class BatchRollout:
             obs, self.infos = core.reset(options={"episode_indices": self.episode_indices})
         agent.reset(None)
         inbox: Tensor | None = None
-        for _ in range(core.config.max_steps):
+        rows: Tensor | None = None
+        direct = core.config.addressing == "direct"
+        for _ in range(core.config.talk_rounds + core.config.max_steps):
             self.obs = obs
             with timer("env"):
                 teacher_env = core.oracle.teacher_moves()
@@ -262,6 +305,7 @@ class BatchRollout:
             step = agent.decide(
                 obs,
                 message=inbox,
+                messages=rows,
                 choose_move=lambda r, teacher=teacher: self.choose_move(agent, r, teacher),
                 choose_send=lambda r, m: self.choose_send(agent, r, m),
             )
@@ -278,9 +322,14 @@ class BatchRollout:
                 actions = {"move": host(moves.reshape(e, n)), "send": host(sends.reshape(e, n))}
                 if with_message:
                     actions["message"] = host(result.output.outgoing.detach().reshape(e, n, -1))
+                if direct:
+                    actions["to"] = host((step.to.detach() > 0.5).to(torch.int8).reshape(e, n, n))
                 obs, rewards, _, _, self.infos = core.step(actions)
             if self.message_grad and with_message:
-                inbox = deliver_messages(result.output.outgoing, self.infos["transmitted"])
+                to = step.to if direct else None
+                inbox = deliver_messages(result.output.outgoing, self.infos["transmitted"], to)
+                if direct and result.inputs.messages is not None:
+                    rows = deliver_rows(result.output.outgoing, self.infos["transmitted"], to)
             self._rewards.append(rewards if self.on_device else np.asarray(rewards, dtype=np.float32))
             if not bool(self.infos["active"].any()):  # one scalar from the device per step
                 break
