@@ -52,7 +52,6 @@ def test_the_design_card_examples_exist():
 NEEDS = {
     "benchmarl_mappo.py": ("benchmarl", "[benchmarl] + benchmarl"),
     "rllib_ppo.py": ("ray.rllib", "[rllib]"),
-    "sb3_supersuit.py": ("stable_baselines3", "[sb3]"),
     "sb3_vector.py": ("stable_baselines3", "[sb3]"),
 }
 
