@@ -496,35 +496,34 @@ def variant_claims(s: Suite, g: Grid) -> list[Claim]:
     ag, tuned = s.guided or "agent_0", s.tuned
     unl, p0 = ("always", None), (NO_MESSAGES, 0)
     shuf = ("always+shuffled", None)
+
+    def diff(label: str, a: tuple, b: tuple, tuned_key: str, claimed: str = "greater") -> Part:
+        """The per-seed paired SR difference a − b of the guided agent, with its robust extras."""
+        return Part(
+            f"{ag} SR {label}",
+            g.diff_values("SR", a, b, ag),
+            claimed,
+            paper=tuned.get(tuned_key),
+            extra=_paired_extra(g, a, b, ag),
+        )
+
     claims = [
         Claim(
             f"Messages (`always`, unlimited budget) beat the best model trained without messages ({ag} SR)",
-            [
-                Part(
-                    f"{ag} SR always − no-messages (B=0)",
-                    g.diff_values("SR", unl, p0, ag),
-                    paper=tuned.get("always - no-messages"),
-                    extra=_paired_extra(g, unl, p0, ag),
-                )
-            ],
+            [diff("always − no-messages (B=0)", unl, p0, "always - no-messages")],
             messages=f"always: {_msgs(g, 'always', None)}",
         ),
         Claim(
             "Shuffled contents recover nothing (below the model trained without messages, and below real messages)",
             [
-                Part(
-                    f"{ag} SR always+shuffled − no-messages (B=0), unlimited",
-                    g.diff_values("SR", shuf, p0, ag),
+                diff(
+                    "always+shuffled − no-messages (B=0), unlimited",
+                    shuf,
+                    p0,
+                    "always+shuffled - no-messages",
                     "less",
-                    paper=tuned.get("always+shuffled - no-messages"),
-                    extra=_paired_extra(g, shuf, p0, ag),
                 ),
-                Part(
-                    f"{ag} SR always − always+shuffled, unlimited",
-                    g.diff_values("SR", unl, shuf, ag),
-                    paper=tuned.get("always - always+shuffled"),
-                    extra=_paired_extra(g, unl, shuf, ag),
-                ),
+                diff("always − always+shuffled, unlimited", unl, shuf, "always - always+shuffled"),
             ],
             messages=f"always+shuffled: {_msgs(g, 'always+shuffled', None)}",
         ),
@@ -538,12 +537,7 @@ def variant_claims(s: Suite, g: Grid) -> list[Claim]:
             Claim(
                 f"learned beats `{base}` ({why}) at B = 1 or 3 ({ag} SR; holds if either budget holds)",
                 [
-                    Part(
-                        f"{ag} SR learned − {base}, B={b}",
-                        g.diff_values("SR", ("learned", b), (base, b), ag),
-                        paper=tuned.get(f"learned - {base}, B={b}"),
-                        extra=_paired_extra(g, ("learned", b), (base, b), ag),
-                    )
+                    diff(f"learned − {base}, B={b}", ("learned", b), (base, b), f"learned - {base}, B={b}")
                     for b in (1, 3)
                 ],
                 rule=combine_any,
