@@ -7,6 +7,7 @@ import math
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ import pytest
 from agents.benchmark import aggregate, report
 from agents.benchmark.spec import (
     BenchmarkSpec,
+    CellKey,
     parse_budgets,
     parse_policy,
     parse_seeds,
@@ -493,6 +495,48 @@ def test_ray_gives_the_same_rows_as_one_worker(reference, tmp_path):
     finally:
         ray.shutdown()
     assert (root / "results.csv").read_text() == (ref_root / "results.csv").read_text()
+
+
+def test_two_grids_in_one_queue_compute_each_item_once_and_write_what_one_grid_writes(
+    reference, tmp_path, monkeypatch
+):
+    """``reproduce`` and the suites run their grids as one queue (run_benchmarks): an item two
+    grids share is computed once, and the directory's results equal the one-grid run's."""
+    from agents.benchmark.benchmark import run_benchmarks
+
+    ref_root, _ = reference
+    a = _spec(policies=("learned", "none"))
+    b = _spec(policies=("always+noise", "learned+plain"))
+    assert set(a.cells()) | set(b.cells()) == set(_spec().cells())
+    assert set(a.cells()) & set(b.cells())  # the baseline cells are shared
+    root = tmp_path / "bench"
+    shutil.copytree(ref_root / "runs", root / "runs")
+    count = Counter(monkeypatch)
+    out = run_benchmarks([(a, root), (b, root)])
+    assert count.n == len(_spec().cells())
+    assert out[root]["counts"]["cells_evaluated"] == count.n
+    assert (root / "results.csv").read_bytes() == (ref_root / "results.csv").read_bytes()
+
+
+def test_the_queue_runs_each_item_after_the_run_it_reads_and_long_work_first(monkeypatch):
+    from agents.benchmark import execute
+    from agents.benchmark.runs import RunKey
+
+    spec = _spec(seeds=(0, 1), policies=("learned", "learned+plain"))
+    root = Path("/nonexistent-bench")
+    tasks, reused = execute.missing_tasks(spec, root)
+    assert reused == 0
+    ran: list = []
+    monkeypatch.setattr(execute, "run_item", lambda spec, root, item: ran.append(item))
+    labels = list(execute.run_tasks(list(reversed(tasks)), execute.Execution(), lambda t, r: None))
+    assert len(labels) == len(ran) == len(tasks)
+    assert ran[:2] == [RunKey(1, "phase1"), RunKey(0, "phase1")]  # the longest work first
+    position = {item: i for i, item in enumerate(ran)}
+    for t in tasks:
+        if t.needs is not None:
+            assert position[t.needs[1]] < position[t.item], t.item
+    cells = [i for i, item in enumerate(ran) if isinstance(item, CellKey)]
+    assert min(cells) > max(i for i, item in enumerate(ran) if isinstance(item, RunKey))
 
 
 @pytest.mark.slow

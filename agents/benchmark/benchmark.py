@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from agents.benchmark import cells as cells_mod
 from agents.benchmark import runs as runs_mod
-from agents.benchmark.execute import Execution, ProgressCallback, check_cores, compute_missing, world_of
+from agents.benchmark.execute import Execution, ProgressCallback, check_cores, compute_all, world_of
 from agents.benchmark.outputs import OUTPUT_FILES, write_outputs
 from agents.benchmark.spec import (
     SETTINGS_FILE,
@@ -114,29 +115,51 @@ def run_benchmark(
             ``DiskFullError`` when the disk fills.
         ConfigError: a bad grid, or more workers x threads than cores.
     """
-    from coopvln_env.io import check_writable_dir
-
     out_dir = Path(out_dir)
-    execution = execution or Execution()
-    if execution.ray in (None, "local"):  # a remote cluster has its own cores
-        check_cores(execution.workers, spec.threads)
-    check_out(out_dir)
-    settings_missing = check_settings(out_dir, spec)
-    work = _check_reused(spec, out_dir)
-    if work:
-        check_writable_dir(out_dir, "benchmark directory")
-    world = world_of(spec)
-    if work or settings_missing:
-        _check_run_worlds(spec, out_dir, world)
-        write_settings(out_dir, spec)
-    counts = compute_missing(spec, out_dir, execution, progress=progress, max_cells=max_cells)
-    outputs = write_outputs(out_dir, spec, world.name)
+    outputs = run_benchmarks([(spec, out_dir)], execution, progress=progress, max_cells=max_cells)[out_dir]
     if plots and max_cells is None:
         from agents.benchmark.plots import draw_all
 
-        outputs["plots"] = draw_all(out_dir, spec, outputs, world)
-    logger.info("benchmark %s: %s", out_dir, counts)
-    return {"counts": counts, **outputs}
+        outputs["plots"] = draw_all(out_dir, spec, outputs, world_of(spec))
+    return outputs
+
+
+def run_benchmarks(
+    jobs: Sequence[tuple[BenchmarkSpec, str | Path]],
+    execution: Execution | None = None,
+    *,
+    progress: ProgressCallback | None = None,
+    max_cells: int | None = None,
+) -> dict[Path, dict[str, Any]]:
+    """Several grids, into one directory or several, as one queue of work.
+
+    Every ``(spec, directory)`` is checked first (as :func:`run_benchmark` describes), then what
+    is missing anywhere runs in one queue (:func:`agents.benchmark.execute.compute_all`), and each
+    directory's outputs are written once, from all its cells, with the last grid that names it.
+    Returns each directory's outputs (with the ``counts`` of the whole queue).
+    """
+    from coopvln_env.io import check_writable_dir
+
+    execution = execution or Execution()
+    jobs = [(spec, Path(out)) for spec, out in jobs]
+    for spec, out_dir in jobs:
+        if execution.ray in (None, "local"):  # a remote cluster has its own cores
+            check_cores(execution.workers, spec.threads)
+        check_out(out_dir)
+        settings_missing = check_settings(out_dir, spec)
+        work = _check_reused(spec, out_dir)
+        if work:
+            check_writable_dir(out_dir, "benchmark directory")
+        if work or settings_missing:
+            _check_run_worlds(spec, out_dir, world_of(spec))
+            write_settings(out_dir, spec)
+    counts = compute_all(jobs, execution, progress=progress, max_cells=max_cells)
+    last = {out_dir: spec for spec, out_dir in jobs}
+    results = {}
+    for out_dir, spec in last.items():
+        results[out_dir] = {"counts": counts, **write_outputs(out_dir, spec, world_of(spec).name)}
+        logger.info("benchmark %s: %s", out_dir, counts)
+    return results
 
 
 def _check_run_worlds(spec: BenchmarkSpec, out_dir: Path, world) -> None:

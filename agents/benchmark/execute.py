@@ -1,18 +1,20 @@
 """Running what is missing: in this process, in local processes, or as Ray tasks.
 
-Work comes in three waves (phase-1 runs, forked runs, cells), each wave's items independent
-of one another. Every item is a pure function of the spec, its key and the files the earlier
-waves wrote, with torch seeded from the key, so the three execution modes give the same
-cells. A finished cell is written by the parent process as soon as it comes back.
+Work is one queue of items (phase-1 runs, forked runs, cells), each started once the run it
+reads is trained; several grids and directories share the queue (``reproduce`` and the suites).
+Every item is a pure function of the spec, its key and the files its run wrote, with torch
+seeded from the key, so the three execution modes and every worker count give the same cells.
+A finished cell is written by the parent process as soon as it comes back.
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 import logging
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -94,64 +96,129 @@ def _init_worker(threads: int) -> None:
     torch.set_num_interop_threads(1)
 
 
-def run_items(
-    spec: BenchmarkSpec,
-    root: Path,
-    items: list,
-    execution: Execution,
-    on_result: Callable[[Any, Any], None],
+@dataclass(frozen=True)
+class Task:
+    """One item of work (a :class:`RunKey` to train or a :class:`CellKey` to evaluate) of one
+    benchmark directory ``root``, with the spec it is computed under."""
+
+    spec: BenchmarkSpec
+    root: Path
+    item: Any
+
+    @property
+    def ident(self) -> tuple[str, Any]:
+        return (str(self.root), self.item)
+
+    @property
+    def rank(self) -> int:
+        """Longest work first: phase-1 runs, then forked runs, then cells."""
+        if isinstance(self.item, CellKey):
+            return 2
+        return 0 if self.item.kind == "phase1" else 1
+
+    @property
+    def needs(self) -> tuple[str, Any] | None:
+        """The run this item reads (a fork its seed's phase 1, a cell its run), if any."""
+        if isinstance(self.item, CellKey):
+            from agents.benchmark.spec import parse_policy
+
+            k = self.item
+            return (str(self.root), runs_mod.RunKey(k.seed, parse_policy(k.policy).run_kind, k.budget))
+        if self.item.kind == "phase1":
+            return None
+        return (str(self.root), runs_mod.RunKey(self.item.seed, "phase1"))
+
+
+def run_tasks(
+    tasks: list[Task], execution: Execution, on_result: Callable[[Task, Any], None]
 ) -> Iterable[str]:
-    """Run ``items``; call ``on_result(item, result)`` in this process; yield a label per item."""
-    if not items:
+    """Run ``tasks``, each once what it reads is done; call ``on_result`` here; yield a label each.
+
+    One queue for every grid and directory: an item starts as soon as its run is trained, so
+    workers do not idle in one grid's tail while the next grid waits. A free worker takes the
+    ready item of lowest :attr:`Task.rank` (then the earliest), so the long phase-1 runs start
+    first. What is computed does not depend on this order (every item is a pure function of its
+    key and the files its run wrote), which is why the worker count leaves results unchanged.
+    """
+    if not tasks:
         return
+    order = {t.ident: i for i, t in enumerate(tasks)}
+    todo = set(order)
+    blocked: dict[tuple[str, Any], list[Task]] = {}
+    ready: list[tuple[int, int, Task]] = []
+    for t in tasks:
+        dep = t.needs
+        if dep is not None and dep in todo:
+            blocked.setdefault(dep, []).append(t)
+        else:
+            heapq.heappush(ready, (t.rank, order[t.ident], t))
+
+    def finished(t: Task) -> None:
+        for waiting in blocked.pop(t.ident, []):
+            heapq.heappush(ready, (waiting.rank, order[waiting.ident], waiting))
+
     if execution.ray is not None:
-        yield from _run_ray(spec, root, items, execution, on_result)
+        yield from _run_ray(tasks, ready, finished, execution, on_result)
     elif execution.workers == 1:
-        for item in items:
-            on_result(item, run_item(spec, str(root), item))
-            yield _label(item)
+        while ready:
+            t = heapq.heappop(ready)[2]
+            on_result(t, run_item(t.spec, str(t.root), t.item))
+            finished(t)
+            yield _label(t.item)
     else:
-        yield from _run_pool(spec, root, items, execution, on_result)
+        yield from _run_pool(tasks, ready, finished, execution, on_result)
 
 
-def _run_pool(spec, root, items, execution, on_result) -> Iterable[str]:
+def _run_pool(tasks, ready, finished, execution, on_result) -> Iterable[str]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ctx = mp.get_context("spawn")  # fork after torch has started threads can deadlock
+    workers = min(execution.workers, len(tasks))
     with ProcessPoolExecutor(
-        max_workers=min(execution.workers, len(items)),
+        max_workers=workers,
         mp_context=ctx,
         initializer=_init_worker,
-        initargs=(spec.threads,),
+        initargs=(tasks[0].spec.threads,),
     ) as pool:
-        pending = {pool.submit(run_item, spec, str(root), it): it for it in items}
-        while pending:
+        pending: dict[Any, Task] = {}
+        while ready or pending:
+            # At most one item per worker in flight, so a free worker takes the best ready item
+            # (and a failure waits for the running items only, not for a queued backlog).
+            while ready and len(pending) < workers:
+                t = heapq.heappop(ready)[2]
+                pending[pool.submit(run_item, t.spec, str(t.root), t.item)] = t
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
-                item = pending.pop(fut)
-                on_result(item, fut.result())
-                yield _label(item)
+                t = pending.pop(fut)
+                on_result(t, fut.result())
+                finished(t)
+                yield _label(t.item)
 
 
-def _run_ray(spec, root, items, execution, on_result) -> Iterable[str]:
+def _run_ray(tasks, ready, finished, execution, on_result) -> Iterable[str]:
     try:
         import ray
     except ImportError:
         raise ConfigError("--ray needs the optional 'ray' package: pip install 'coopvln[ray]'") from None
+    threads = tasks[0].spec.threads
     if not ray.is_initialized():
         if execution.ray in (None, "local"):
-            ray.init(num_cpus=execution.workers * spec.threads, include_dashboard=False)
+            ray.init(num_cpus=execution.workers * threads, include_dashboard=False)
         else:
             ray.init(address=execution.ray)
-    task = ray.remote(num_cpus=spec.threads)(run_item)
-    pending = {task.remote(spec, str(root), it): it for it in items}
-    while pending:
+    remote = ray.remote(num_cpus=threads)(run_item)
+    pending: dict[Any, Task] = {}
+    while ready or pending:
+        while ready:  # Ray's scheduler places what the cluster can hold
+            t = heapq.heappop(ready)[2]
+            pending[remote.remote(t.spec, str(t.root), t.item)] = t
         done, _ = ray.wait(list(pending), num_returns=1)
         for ref in done:
-            item = pending.pop(ref)
-            on_result(item, ray.get(ref))
-            yield _label(item)
+            t = pending.pop(ref)
+            on_result(t, ray.get(ref))
+            finished(t)
+            yield _label(t.item)
 
 
 def _label(item: Any) -> str:
@@ -160,44 +227,60 @@ def _label(item: Any) -> str:
     return f"train seed={item.seed} {item.kind}" + ("" if item.kind == "phase1" else f" B={item.budget}")
 
 
-def compute_missing(
-    spec: BenchmarkSpec,
-    root: Path,
+def missing_tasks(spec: BenchmarkSpec, root: Path, max_cells: int | None = None) -> tuple[list[Task], int]:
+    """(what is left to compute for ``spec`` in ``root``, how many of its cells are already there).
+
+    ``max_cells`` keeps only the first that many missing cells (as if the process had been
+    killed there); a later call finishes the rest.
+    """
+    phase1, forks = runs_mod.needed_runs(spec)
+    runs = [k for k in (*phase1, *forks) if not runs_mod.run_finished(root, k)]
+    cells = [k for k in spec.cells() if not cells_mod.cell_path(root, k).exists()]
+    if max_cells is not None:
+        cells = cells[:max_cells]
+    reused = len(spec.cells()) - len(cells)
+    return [Task(spec, root, k) for k in (*runs, *cells)], reused
+
+
+def compute_all(
+    jobs: Sequence[tuple[BenchmarkSpec, Path]],
     execution: Execution,
     progress: ProgressCallback | None = None,
     max_cells: int | None = None,
 ) -> dict[str, int]:
-    """Train the missing runs and evaluate the missing cells; returns counts of what was done.
+    """What is missing in every ``(spec, directory)`` of ``jobs``, as one queue (:func:`run_tasks`).
 
-    ``max_cells`` stops after that many new cells (as if the process had been killed there);
-    a later call finishes the rest.
+    An item that two grids of one directory share (a phase 1, a cell) is computed once, under
+    the first grid that names it. Returns counts of the runs trained and the cells evaluated and
+    reused.
     """
-    phase1, forks = runs_mod.needed_runs(spec)
-    todo_p1 = [k for k in phase1 if not runs_mod.run_finished(root, k)]
-    todo_forks = [k for k in forks if not runs_mod.run_finished(root, k)]
-    todo_cells = [k for k in spec.cells() if not cells_mod.cell_path(root, k).exists()]
-    if max_cells is not None:
-        todo_cells = todo_cells[:max_cells]
-    total = len(todo_p1) + len(todo_forks) + len(todo_cells)
+    tasks: list[Task] = []
+    seen: set[tuple[str, Any]] = set()
+    reused: set[tuple[str, Any]] = set()
+    for spec, root in jobs:
+        todo, _ = missing_tasks(spec, Path(root), max_cells)
+        for t in todo:
+            if t.ident not in seen:
+                seen.add(t.ident)
+                tasks.append(t)
+        reused |= {(str(root), k) for k in spec.cells() if cells_mod.cell_path(Path(root), k).exists()}
+    total = len(tasks)
     t0 = time.perf_counter()
     done = 0
-    counts = {"runs_trained": 0, "cells_evaluated": 0, "cells_reused": len(spec.cells()) - len(todo_cells)}
+    counts = {"runs_trained": 0, "cells_evaluated": 0, "cells_reused": len(reused)}
 
-    def store(item, result) -> None:
-        if isinstance(item, CellKey):
-            cells_mod.save_cell(root, result)
+    def store(task: Task, result) -> None:
+        if isinstance(task.item, CellKey):
+            cells_mod.save_cell(task.root, result)
             counts["cells_evaluated"] += 1
         else:
             counts["runs_trained"] += 1
 
-    for wave in (todo_p1, todo_forks, todo_cells):
-        for label in run_items(spec, root, wave, execution, store):
-            done += 1
-            elapsed = time.perf_counter() - t0
-            remaining = elapsed / done * (total - done)
-            logger.info(
-                "[%d/%d] %s (elapsed %.0f s, about %.0f s left)", done, total, label, elapsed, remaining
-            )
-            if progress is not None:
-                progress(done, total, label, elapsed, remaining)
+    for label in run_tasks(tasks, execution, store):
+        done += 1
+        elapsed = time.perf_counter() - t0
+        remaining = elapsed / done * (total - done)
+        logger.info("[%d/%d] %s (elapsed %.0f s, about %.0f s left)", done, total, label, elapsed, remaining)
+        if progress is not None:
+            progress(done, total, label, elapsed, remaining)
     return counts

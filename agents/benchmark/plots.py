@@ -1,7 +1,8 @@
 """The benchmark's pictures (matplotlib, Agg backend, PNG), drawn from the cells.
 
 firing rate by step per budget; Delta_t by step per policy at B = 3; SR with CI bars against
-budget per policy; confidence at send vs no-send; one rendered episode with its sends.
+budget per policy; confidence at send vs no-send, overall and within each step; performance
+profiles (rliable) of agent_0's nDTW per policy at B = 3; one rendered episode with its sends.
 """
 
 from __future__ import annotations
@@ -209,6 +210,77 @@ def plot_confidence(cells, split: str, path: Path) -> Path:
     return _save(fig, path)
 
 
+def plot_confidence_by_step(cells, split: str, budget: int | None, path: Path) -> Path | None:
+    """Confidence at send vs eligible no-send within each step (learned gate), mean and 95%
+    t-CI over seeds: the paper's "fires when confident" read step by step, since a gate that
+    fires early would look confident merely because early steps are (report.md's table)."""
+    from agents.analysis import confidence_at_send
+
+    per_t: dict[int, dict[str, list[float]]] = defaultdict(lambda: {"send": [], "quiet": []})
+    for c in _select(cells, split, policy="learned", budget=budget):
+        if "confidence" not in c.steps():
+            continue
+        for e in confidence_at_send({"steps": c.steps()}).get("per_step", []):
+            if e.get("send") is not None and e.get("no_send_eligible") is not None:
+                per_t[int(e["step"])]["send"].append(float(e["send"]))
+                per_t[int(e["step"])]["quiet"].append(float(e["no_send_eligible"]))
+    if not per_t:
+        return None
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    steps = sorted(per_t)
+    for name, label, off in (("send", "send", -0.1), ("quiet", "no send (eligible)", 0.1)):
+        ci = [t_interval(per_t[t][name]) for t in steps]
+        err = [0.0 if not math.isfinite(c["half_width"]) else c["half_width"] for c in ci]
+        ax.errorbar(
+            [t + off for t in steps],
+            [c["mean"] for c in ci],
+            yerr=err,
+            marker="o",
+            ms=3,
+            capsize=3,
+            label=label,
+        )
+    ax.set_xlabel("step t (only steps where both occur, in a seed)")
+    ax.set_ylabel("confidence (max softmax of the moves)")
+    ax.set_title(f"learned gate: confidence at send by step, B = {budget_label(budget)} ({split})")
+    _legend(ax, fontsize=8)
+    return _save(fig, path)
+
+
+PROFILE_TAUS = np.linspace(0.0, 1.0, 21)
+"""The nDTW thresholds of the performance profiles."""
+
+PROFILED = ("learned", "random", "random@team", "entropy", "guide-only", "always", "none", "always+shuffled")
+"""The gating policies and the control a profile plot compares (ablations and baselines left out)."""
+
+
+def plot_performance_profiles(cells, split: str, budget: int | None, path: Path) -> Path | None:
+    """Performance profiles (rliable): the share of episodes whose agent_0 nDTW exceeds tau, per
+    policy at one budget, with bootstrap 95% bands. Runs are the episodes of every seed pooled."""
+    from agents.benchmark.statistics import performance_profiles
+
+    scores = {}
+    policies = {k.policy for k in cells if k.split == split and k.budget == budget}
+    for pol in sorted(p for p in policies if not p.startswith(BASELINE) and p in PROFILED):
+        cs = [c for c in _select(cells, split, policy=pol, budget=budget) if "ep_nDTW" in c.arrays]
+        if cs:
+            scores[pol] = np.concatenate([c.arrays["ep_nDTW"][:, 0] for c in cs])
+    profiles = performance_profiles(scores, PROFILE_TAUS)
+    if not profiles:
+        return None
+    fig = _figure()
+    ax = fig.add_subplot(1, 1, 1)
+    for pol, pr in profiles.items():
+        (line,) = ax.plot(pr["tau"], pr["profile"], lw=1.2, label=pol)
+        ax.fill_between(pr["tau"], pr["lo"], pr["hi"], color=line.get_color(), alpha=0.15, lw=0)
+    ax.set_xlabel("nDTW threshold τ")
+    ax.set_ylabel("share of episodes with agent_0 nDTW > τ")
+    ax.set_title(f"performance profiles at B = {budget_label(budget)} ({split}, episodes of all seeds)")
+    _legend(ax, fontsize=7, ncol=2)
+    return _save(fig, path)
+
+
 def plot_episode(world, root: Path, spec: BenchmarkSpec, split: str, path: Path) -> Path | None:
     """One episode of the learned gate at B = 3 (seed of the first run), sends circled."""
     import json
@@ -255,6 +327,8 @@ def draw_all(root: Path, spec: BenchmarkSpec, outputs: Mapping[str, Any], world)
         ("delta_by_step_B3.png", lambda p: plot_delta_by_step(cells, split, b3, p)),
         ("sr_vs_budget.png", lambda p: plot_sr_vs_budget(rows, split, p)),
         ("confidence_send_vs_no_send.png", lambda p: plot_confidence(cells, split, p)),
+        ("confidence_by_step_B3.png", lambda p: plot_confidence_by_step(cells, split, b3, p)),
+        ("performance_profiles_B3.png", lambda p: plot_performance_profiles(cells, split, b3, p)),
         ("episode.png", lambda p: plot_episode(world, root, spec, split, p)),
     ]
     for name, draw in jobs:

@@ -792,17 +792,15 @@ def reproduce(
     """Run the grids the paper's tables need (closed loop, then open loop) and write report.md."""
     import time
 
-    from agents.benchmark.benchmark import run_benchmark
+    from agents.benchmark.benchmark import run_benchmarks
+    from agents.benchmark.execute import world_of
     from agents.benchmark.plots import draw_all
     from agents.benchmark.suites import reproduce_specs
 
     t0 = time.perf_counter()
-    execution = execution or Execution()
     specs = reproduce_specs(world, quick=quick, seeds=seeds, threads=threads)
     out_dir = Path(out_dir)
-    for spec in specs:
-        outputs = run_benchmark(spec, out_dir, execution, progress=progress, plots=False)
-    from agents.benchmark.execute import world_of
+    outputs = run_benchmarks([(spec, out_dir) for spec in specs], execution, progress=progress)[out_dir]
 
     outputs["plots"] = draw_all(out_dir, specs[0], outputs, world_of(specs[0]))
     cmd = (

@@ -133,12 +133,11 @@ def reproduce_suite(
     ``base`` replaces the benchmark's base TrainConfig (tests use a tinier one; see
     :meth:`agents.benchmark.suites.Training.config`).
     """
-    from agents.benchmark.benchmark import run_benchmark
+    from agents.benchmark.benchmark import run_benchmarks
     from coopvln_env.io import atomic_write_text
 
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
-    execution = execution or Execution()
     check_suite_dir(out_dir, s, tune=tune, quick=quick)
     first = s.specs(s.trainings[0], world, tune=tune, quick=quick, threads=threads, base=base)[0]
     loaded = world_of(first)
@@ -148,17 +147,17 @@ def reproduce_suite(
         out_dir / SUITE_FILE,
         json.dumps({"suite": s.tag, "tune": tune, "quick": quick, "content": s.content()}, indent=1) + "\n",
     )
-    per_training: dict[str, dict[str, Any]] = {}
     configs: dict[str, Any] = {}
+    jobs: list[tuple[BenchmarkSpec, Path]] = []
     main_spec: BenchmarkSpec | None = None
     for t in s.trainings:
         specs = s.specs(t, world, tune=tune, quick=quick, threads=threads, split=split, base=base)
         configs[t.name] = t.config(quick, base)
-        for spec in specs:
-            outputs = run_benchmark(spec, training_dir(out_dir, t), execution, progress=progress, plots=False)
-        per_training[t.name] = outputs
+        jobs += [(spec, training_dir(out_dir, t)) for spec in specs]
         if not t.prefixed:
             main_spec = specs[0]
+    outputs = run_benchmarks(jobs, execution, progress=progress)  # every training in one queue
+    per_training = {t.name: outputs[training_dir(out_dir, t)] for t in s.trainings}
     keep = {*s.protocol(tune).extra_splits, split}
     rows, cells = combine_outputs(s, per_training, keep, set(s.seeds(tune, quick)))
     drawn: list[str] = []
