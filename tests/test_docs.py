@@ -29,7 +29,12 @@ from typing import Any
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOC_FILES = [
+    ROOT / "README.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+    *sorted((ROOT / "docs" / "history").glob("*.md")),
+    *sorted((ROOT / "docs" / "reports").glob("*/README.md")),
+]
 
 
 def _rel(path: Path) -> str:
@@ -673,3 +678,84 @@ def test_links_between_the_docs_resolve() -> None:
             if not page.exists() or (anchor and page.suffix == ".md" and anchor not in _anchors(page)):
                 broken.append(f"{_rel(doc)}: ({target})")
     assert not broken, f"links that lead nowhere: {broken}"
+
+
+# --------------------------------------------------------------------------- published numbers
+REPORTS = ROOT / "docs" / "reports"
+BACKED_DOCS = ("docs/variants.md", "docs/data.md")
+"""Docs whose tables may hold only numbers that a committed result file holds (issue 21)."""
+_DECIMAL = re.compile(r"(?<![\w.])[-+−]?(\d+\.\d+)")
+_REPORT_LINK = re.compile(r"\]\((?:\.\./)*(?:docs/)?reports/([\w.-]+)/")
+
+
+def report_numbers(name: str) -> set[str]:
+    """Every decimal number that the committed report ``docs/reports/<name>/`` prints (report.md,
+    summary.md, its .txt files): a doc copies a figure from the report one command made
+    (results.csv holds the same figures unrounded, so a rounded match there would prove little)."""
+    found: set[str] = set()
+    for path in (REPORTS / name).glob("*"):
+        if path.suffix in (".md", ".txt") and path.name != "README.md":
+            found |= set(_DECIMAL.findall(path.read_text(encoding="utf-8")))
+    return found
+
+
+def result_tables(doc: Path) -> Iterator[tuple[str | None, list[tuple[int, str]]]]:
+    """Each table of ``doc``: the report its section links last before it (None: no link since
+    the last heading), and the (line, number) of every decimal number in its rows (none for an
+    option table, whose header names a ``default`` column)."""
+    source: str | None = None
+    options = False
+    rows: list[tuple[int, str]] = []
+    in_table = False
+    for n, line in enumerate(doc.read_text(encoding="utf-8").splitlines(), 1):
+        if line.lstrip().startswith("|"):
+            if not in_table:
+                options = "| default |" in line.replace("`", "")  # an option table, not results
+            in_table = True
+            if not options:
+                rows += [(n, m.group(1)) for m in _DECIMAL.finditer(line)]
+            continue
+        if in_table:
+            yield source, rows
+            rows, in_table = [], False
+        if line.startswith("#"):
+            source = None
+        links = _REPORT_LINK.findall(line)
+        if links:
+            source = links[-1]
+    if in_table:
+        yield source, rows
+
+
+@pytest.mark.parametrize("doc", BACKED_DOCS)
+def test_every_number_in_the_result_tables_is_in_the_committed_report_they_cite(doc: str) -> None:
+    wrong = []
+    for source, rows in result_tables(ROOT / doc):
+        if not rows:
+            continue
+        if source is None:
+            wrong.append(
+                f"{doc}:{rows[0][0]}: a table of results that cites no docs/reports/<suite>/ above it"
+            )
+            continue
+        printed = report_numbers(source)
+        assert printed, f"{doc} cites docs/reports/{source}/, which holds no committed report"
+        wrong += [f"{doc}:{n}: {x} (not in reports/{source}/)" for n, x in rows if x not in printed]
+    assert not wrong, (
+        "numbers in the docs' tables that the committed report they cite does not print (run the "
+        f"suite's command and commit its report, or drop the number): {wrong}"
+    )
+
+
+def test_the_table_reader_finds_each_tables_report_and_numbers(tmp_path: Path) -> None:
+    doc = tmp_path / "doc.md"
+    doc.write_text(
+        "From [the report](reports/split/report.md):\n\n| a | +0.044 [+0.036, +0.051] | 2.13× | B = 3 |\n\n"
+        "prose 0.999 is not a table\n\n## Next\n\n| b | 0.5 |\n",
+        encoding="utf-8",
+    )
+    tables = list(result_tables(doc))
+    assert tables == [
+        ("split", [(3, "0.044"), (3, "0.036"), (3, "0.051"), (3, "2.13")]),
+        (None, [(9, "0.5")]),
+    ]

@@ -16,6 +16,8 @@ SUITE_CONTENT = {
     "paper@1": "e393c28dffc6",
     "leader@1": "79b294bd0fe3",
     "split@1": "f039e3bd8e88",
+    "leader-talk@1": "34b694dfc99e",
+    "split-counterfactual@1": "ec15c971ef1f",
     "instruction-free@1": "86d5a7e6e74b",
 }
 """A short hash of each suite version's choices: changing one without bumping the version fails."""
@@ -323,3 +325,50 @@ def test_the_paper_report_takes_the_suites_split_and_header(tmp_path):
     table1 = text.split("## Table 1", 1)[1].split("## Table 2", 1)[0]
     hindsight = table1.split("| Hindsight gate (B=3) |")[1].split(" | ")
     assert hindsight[1].startswith("21.0 ± ") and hindsight[4].startswith("26.0 ± ")  # seen, then test
+
+
+def test_the_leader_talk_suite_trains_talk_rounds_everywhere_and_claims_each_label(tmp_path):
+    """Issue 17's suite end to end on a tiny grid: every training has the talk round (so the
+    controls differ from the recipe in messages only), each label rule is its own training,
+    and the report judges the counterfactual gate against per-agent random and guide-only."""
+    from agents.benchmark.presets import tiny_train_config
+    from agents.benchmark.suite_report import reproduce_suite
+
+    s = SUITES["leader-talk"]
+    assert [t.name for t in s.trainings] == [
+        "recipe",
+        "no-messages",
+        "instructed",
+        "instruction-free",
+        "counterfactual-label",
+        "sender-label",
+    ]
+    small = Grid(("learned", "random", "guide-only", "always", "always+shuffled", "none"), (1, None))
+    labels = Grid(("learned", "random", "guide-only"), (1,))
+    trainings = (
+        dataclasses.replace(s.trainings[0], grids=(small,)),
+        *s.trainings[1:4],
+        dataclasses.replace(s.trainings[4], grids=(labels,)),
+    )
+    tiny = dataclasses.replace(s, trainings=trainings, quick_max_episodes=16)
+    base = tiny_train_config().replace(
+        num_envs=16,
+        phase1_updates=4,
+        phase2_episodes=32,
+        gate_epochs=2,
+        phase3_updates=2,
+        calibration_episodes=16,
+    )
+    out = tmp_path / "leader-talk"
+    reproduce_suite(
+        {"world": None, "world_seed": 0}, out, tiny, quick=True, base=base, plots=False, command="CMD"
+    )
+    for t in tiny.trainings:
+        assert t.config(True, base).talk_rounds == 1, t.name
+    assert tiny.trainings[4].config(True, base).label_rule == "counterfactual"
+    rows = (out / "results.csv").read_text()
+    assert "counterfactual-label/learned" in rows and "counterfactual-label/guide-only" in rows
+    report = (out / "report.md").read_text()
+    for base_policy in ("random", "guide-only"):
+        assert f"With the counterfactual-label, learned beats `{base_policy}`" in report
+    assert "counterfactual-label/learned − counterfactual-label/random" in report

@@ -44,7 +44,7 @@ from agents.benchmark.cells import CellResult
 from agents.benchmark.execute import Execution, ProgressCallback, world_of
 from agents.benchmark.report import Grid, degenerate_gates_line
 from agents.benchmark.spec import BenchmarkSpec, CellKey, budget_label
-from agents.benchmark.suites import Suite, Training
+from agents.benchmark.suites import LABEL_BUDGETS, LABEL_POLICIES, Suite, Training
 from agents.benchmark.verdicts import (
     DECISION_RULE,
     INCONCLUSIVE,
@@ -490,6 +490,11 @@ INSTRUCTION_FREE = "instruction-free/none"
 GATE_BASELINES = ("random", "guide-only", "random@team")
 
 
+def label_trainings(s: Suite) -> list[Training]:
+    """The suite's trainings that change only the phase-2 label rule (``<rule>-label``)."""
+    return [t for t in s.trainings if t.name.endswith("-label")]
+
+
 def variant_claims(s: Suite, g: Grid) -> list[Claim]:
     """The claims of a variant suite (leader, split) on grid ``g`` (the suite's combined rows)."""
     ag, tuned = s.guided or "agent_0", s.tuned
@@ -545,6 +550,29 @@ def variant_claims(s: Suite, g: Grid) -> list[Claim]:
                 ),
             )
         )
+    for t in label_trainings(s):
+        for base in ("random", "guide-only"):
+            learned, other = t.policy("learned"), t.policy(base)
+            claims.append(
+                Claim(
+                    f"With the {t.name}, learned beats `{base}` on the same weights at B = 1 or 3 "
+                    f"({ag} SR; when to talk, not only who)",
+                    [
+                        diff(
+                            f"{learned} − {other}, B={b}",
+                            (learned, b),
+                            (other, b),
+                            f"{t.name}: learned - {base}",
+                        )
+                        for b in LABEL_BUDGETS
+                    ],
+                    rule=combine_any,
+                    messages="; ".join(
+                        f"B={b}: learned {_msgs(g, learned, b)}, {base} {_msgs(g, other, b)}"
+                        for b in LABEL_BUDGETS
+                    ),
+                )
+            )
     always, none0 = g.per_seed("SR", *unl, ag), g.per_seed("SR", *p0, ag)
     gain = {k: always[k] - none0[k] for k in sorted(set(always) & set(none0))}
     instructed = g.per_seed("SR", INSTRUCTED, 0, ag)
@@ -634,6 +662,12 @@ def variant_report(
         for p in ("learned", *GATE_BASELINES, "entropy", "always", "always+shuffled", "none")
     ]
     entries += [(p, p, 0) for p in (NO_MESSAGES, INSTRUCTED, INSTRUCTION_FREE)]
+    entries += [
+        (t.policy(p), t.policy(p), b)
+        for t in label_trainings(s)
+        for b in LABEL_BUDGETS
+        for p in LABEL_POLICIES
+    ]
     pairs = [
         ("always", "none"),
         ("always", "always+shuffled"),
@@ -647,8 +681,14 @@ def variant_report(
         "| a − b | B | n | mean ± 95% t | bootstrap, P(a > b), seeds × episodes |",
         "|---|---|---|---|---|",
     ]
+    label_pairs = [
+        (t.policy(x), t.policy(y))
+        for t in label_trainings(s)
+        for x, y in (("learned", "random"), ("learned", "guide-only"))
+    ]
+    label_pairs += [(t.policy("learned"), "learned") for t in label_trainings(s)]
     for b in (1, 3, None):
-        for x, y in [*pairs, ("always", NO_MESSAGES)]:
+        for x, y in [*pairs, ("always", NO_MESSAGES), *(label_pairs if b in LABEL_BUDGETS else [])]:
             yb = 0 if y == NO_MESSAGES else b
             d = g.diff_values("SR", (x, b), (y, yb), ag)
             if d:

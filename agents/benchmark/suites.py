@@ -25,6 +25,7 @@ The module imports no torch: the CLI lists the suite names from it.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -286,7 +287,52 @@ INSTRUCTION_FREE = Training(
 )
 
 
-def _variant(name: str, guided: str, tuned: Mapping[str, float], about: str) -> Suite:
+LABEL_POLICIES = ("learned", "random", "guide-only")
+"""What a label-rule training is evaluated with: its gate and the two baselines that tell *when*
+from *who* (``random`` matched per agent, ``guide-only``)."""
+LABEL_BUDGETS = (1, 3)
+
+
+def _controls(extra: Mapping[str, Any]) -> tuple[Training, Training]:
+    """The instructed and instruction-free controls, with a suite's ``extra`` choices."""
+    if not extra:
+        return INSTRUCTED, INSTRUCTION_FREE
+    choices = MappingProxyType({**_CONTROL_CHOICES, **extra})
+    return (
+        dataclasses.replace(INSTRUCTED, choices=choices),
+        dataclasses.replace(INSTRUCTION_FREE, choices=choices),
+    )
+
+
+def _variant(
+    name: str,
+    guided: str,
+    tuned: Mapping[str, float],
+    about: str,
+    *,
+    recipe: str | None = None,
+    extra: Mapping[str, Any] = MappingProxyType({}),
+    label_rules: tuple[str, ...] = (),
+) -> Suite:
+    """A variant suite: the recipe, the best model trained without messages, the two controls
+    and, per rule of ``label_rules``, the recipe trained with that phase-2 label (``<rule>-label``).
+
+    ``recipe`` is the training recipe (default: the suite's name); ``extra`` choices enter every
+    training (e.g. talk rounds), so the controls differ from the recipe in messages only.
+    """
+    recipe = recipe or name
+    instructed, instruction_free = _controls(extra)
+    no_messages = {"phase1_messages": "off", **({"message_memory": False} if recipe == "split" else {})}
+    labels = tuple(
+        Training(
+            f"{rule}-label",
+            recipe,
+            MappingProxyType({**extra, "label_rule": rule}),
+            (Grid(LABEL_POLICIES, LABEL_BUDGETS),),
+            about=f"the recipe with the {rule} hindsight label (`--label-rule {rule}`)",
+        )
+        for rule in label_rules
+    )
     return Suite(
         name,
         1,
@@ -294,25 +340,25 @@ def _variant(name: str, guided: str, tuned: Mapping[str, float], about: str) -> 
         (
             Training(
                 "recipe",
-                name,
-                MappingProxyType({}),
+                recipe,
+                MappingProxyType(dict(extra)),
                 (Grid(VARIANT_POLICIES, VARIANT_BUDGETS),),
                 prefixed=False,
-                about=f"the {name} recipe (`--instruction-access {name}`)",
+                about=f"the {recipe} recipe (`--instruction-access {recipe}`)"
+                + "".join(f", {k}={v}" for k, v in extra.items()),
             ),
-            # docs/variants.md rows N and P0: `--phase1-messages off` (and under split
-            # `--no-message-memory`), `--policies none --budgets 0`.
+            # docs/history/variants-tuning.md rows N and P0: `--phase1-messages off` (and under
+            # split `--no-message-memory`), `--policies none --budgets 0`.
             Training(
                 "no-messages",
-                name,
-                MappingProxyType(
-                    {"phase1_messages": "off", **({"message_memory": False} if name == "split" else {})}
-                ),
+                recipe,
+                MappingProxyType({**extra, **no_messages}),
                 _SILENT,
                 about="the best model trained without messages: the recipe with phase 1 silent, budget 0",
             ),
-            INSTRUCTED,
-            INSTRUCTION_FREE,
+            instructed,
+            instruction_free,
+            *labels,
         ),
         TUNING,
         CONFIRMATION,
@@ -369,6 +415,27 @@ SUITES: Mapping[str, Suite] = MappingProxyType(
                 "fraction of the withheld part recovered": 0.52,
             },
             "agent_0 hears the first sentences, agent_1 the last (the goal); agent_0 must be guided",
+        ),
+        # Issue 17: talk before moving, and a label that asks who holds what the partner needs.
+        # Chosen before any measurement (one talk round; the counterfactual rule beside the
+        # paper's and the sender's), so no tuning-time value exists: the verdicts have three
+        # outcomes.
+        "leader-talk": _variant(
+            "leader-talk",
+            "agent_1",
+            {},
+            "the leader variant with one talk round before the first move, and three label rules",
+            recipe="leader",
+            extra=MappingProxyType({"talk_rounds": 1}),
+            label_rules=("counterfactual", "sender"),
+        ),
+        "split-counterfactual": _variant(
+            "split-counterfactual",
+            "agent_0",
+            {},
+            "the split variant with the counterfactual and sender labels beside the paper's",
+            recipe="split",
+            label_rules=("counterfactual", "sender"),
         ),
         "instruction-free": Suite(
             "instruction-free",
