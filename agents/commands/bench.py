@@ -82,7 +82,7 @@ def register(sub) -> None:
     bt.add_argument(
         "--trainer",
         action="append",
-        choices=("torchrl", "sb3"),
+        choices=("torchrl", "sb3", "rllib"),
         default=[],
         help="only these (repeatable; default: every installed one)",
     )

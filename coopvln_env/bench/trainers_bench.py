@@ -5,10 +5,12 @@ actions (sampled from the env's own masks, as a masked policy would) through two
 same E, side by side in one run on the same world:
 
 - **batched**: the adapter over the vectorized core (TorchRL: ``CoopVLNTorchEnv.rollout``, the
-  path BenchMARL uses too; SB3: ``CoopVLNVecEnv.step``);
+  path BenchMARL uses too; SB3: ``CoopVLNVecEnv.step``; RLlib: ``CoopVLNVectorMultiAgentEnv``,
+  through ``MultiAgentEnvRunner.sample`` (row ``rllib``) and its ``step`` alone (``rllib-env``));
 - **one episode**: the adapter over the ParallelEnv, one episode per env object (TorchRL:
   ``PettingZooWrapper`` envs in a ``SerialEnv``, as BenchMARL vectorises a non-batched task; SB3:
-  SuperSuit's ``concat_vec_envs_v1``). These step their E episodes one after the other, so their
+  SuperSuit's ``concat_vec_envs_v1``; RLlib: its ``SyncVectorMultiAgentEnv`` of
+  ``CoopVLNMultiAgentEnv`` copies). These step their E episodes one after the other, so their
   rate does not grow with E; past ``ONE_EPISODE_MAX_COPIES`` copies the row measures that many
   (the ``one_episode_copies`` column) instead of building a thousand ParallelEnvs.
 
@@ -35,16 +37,23 @@ logger = logging.getLogger(__name__)
 
 BATCHES = (1, 64, 1024)
 ONE_EPISODE_MAX_COPIES = 64
-TRAINERS = ("torchrl", "sb3")
+TRAINERS = ("torchrl", "sb3", "rllib")
 END_KEYS = tuple(
     key for name in ("reward", "done", "terminated", "truncated") for key in (name, ("agents", name))
 )
-MODULES = {"torchrl": ("torchrl", "tensordict"), "sb3": ("stable_baselines3", "supersuit")}
+MODULES = {
+    "torchrl": ("torchrl", "tensordict"),
+    "sb3": ("stable_baselines3", "supersuit"),
+    "rllib": ("ray.rllib", "torch"),
+}
 
 
 def installed(trainer: str) -> bool:
     """Whether the packages a trainer's two paths need are importable."""
-    return all(importlib.util.find_spec(m) is not None for m in MODULES[trainer])
+    try:
+        return all(importlib.util.find_spec(m) is not None for m in MODULES[trainer])
+    except ModuleNotFoundError:  # a dotted name whose parent package (ray) is absent
+        return False
 
 
 def _timed(step, min_seconds: float, min_calls: int) -> tuple[int, float]:
@@ -163,6 +172,86 @@ def sb3_rows(batches, options: dict, min_seconds: float, rollout_len: int) -> li
     return rows
 
 
+def _legal_dict_actions(obs_per_env: list[dict], rng) -> list[dict]:
+    """A random legal ``{"move", "send"}`` for every agent in RLlib's per-env observation dicts
+    (uniform over the legal moves and sends of ``action_mask``, as a masked policy samples)."""
+    keys = [(s, a) for s, obs in enumerate(obs_per_env) for a in obs]
+    if not keys:
+        return [{} for _ in obs_per_env]
+    masks = np.stack([obs_per_env[s][a]["action_mask"] for s, a in keys]) > 0
+    k1 = masks.shape[1] - 2
+    noise = rng.random(masks.shape)
+    move = np.where(masks[:, :k1], noise[:, :k1], -1.0).argmax(1).tolist()
+    send = np.where(masks[:, k1:], noise[:, k1:], -1.0).argmax(1).tolist()
+    out: list[dict] = [{} for _ in obs_per_env]
+    for (s, a), m, b in zip(keys, move, send):
+        out[s][a] = {"move": m, "send": b}
+    return out
+
+
+def rllib_rows(batches, options: dict, min_seconds: float, rollout_len: int) -> list[dict]:
+    """Two rows per E: ``rllib``, RLlib's own collection loop (``MultiAgentEnvRunner.sample`` with
+    the masked PPO module, untrained: random legal actions) over the vectorized env
+    (:class:`CoopVLNEnvRunner`, E slots) against RLlib's vectorization of the one-episode env
+    (``SyncVectorMultiAgentEnv`` of E copies); and ``rllib-env``, the two envs' ``step`` alone
+    under random legal actions. The runner counts RLlib's env steps (a slot's restart step is
+    none); the env rows count E per ``step``."""
+    from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+    from ray.rllib.env.vector.sync_vector_multi_agent_env import SyncVectorMultiAgentEnv
+
+    from coopvln_env.integrations.rllib import (
+        CoopVLNEnvRunner,
+        CoopVLNMultiAgentEnv,
+        CoopVLNVectorMultiAgentEnv,
+        ppo_config,
+    )
+
+    rng = np.random.default_rng(0)
+
+    def env_rate(env, e: int, min_calls: int) -> float:
+        state = {"obs": env.reset(seed=0)[0]}
+
+        def step():
+            for _ in range(rollout_len):
+                state["obs"] = env.step(_legal_dict_actions(state["obs"], rng))[0]
+            return rollout_len * e
+
+        steps, secs = _timed(step, min_seconds, min_calls)
+        env.close()
+        return steps / secs
+
+    def runner_rate(runner, e: int) -> float:
+        runner.sample(num_timesteps=e)  # the first reset and forward pass
+
+        def step():
+            return sum(len(ep) for ep in runner.sample(num_timesteps=rollout_len * e))
+
+        steps, secs = _timed(step, min_seconds, 1)
+        runner.stop()
+        return steps / secs
+
+    env_rows, runner_rows = [], []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium's re-registration of RLlib's env id, ...
+        for e in batches:
+            copies = min(e, ONE_EPISODE_MAX_COPIES)
+            vec = CoopVLNVectorMultiAgentEnv(e, options, seed=0)
+            n = vec.num_agents
+            batched = env_rate(vec, e, 2)
+            one = SyncVectorMultiAgentEnv([lambda: CoopVLNMultiAgentEnv(options)] * copies)
+            single = env_rate(one, copies, 1)
+            env_rows.append(_row("rllib-env", e, batched, single, copies, n))
+            logger.info("rllib env E=%d: %.0f vs %.0f env-steps/s", e, batched, single)
+
+            config = ppo_config(options, num_envs=e).env_runners(num_env_runners=0)
+            batched = runner_rate(CoopVLNEnvRunner(config=config), e)
+            config = ppo_config(options, vectorized=False, num_envs=copies).env_runners(num_env_runners=0)
+            single = runner_rate(MultiAgentEnvRunner(config=config), copies)
+            runner_rows.append(_row("rllib", e, batched, single, copies, n))
+            logger.info("rllib runner E=%d: %.0f vs %.0f env-steps/s", e, batched, single)
+    return runner_rows + env_rows
+
+
 def _row(trainer: str, e: int, batched: float, single: float, copies: int, n: int) -> dict:
     return {
         "trainer": trainer,
@@ -223,21 +312,21 @@ def _trainer_rows(trainer: str, batches, options: dict, min_seconds: float, roll
         raise ConfigError(f"unknown trainer {trainer!r}; choose from {list(TRAINERS)}")
     if not installed(trainer):
         return [{"trainer": trainer, "skipped": f"needs {', '.join(MODULES[trainer])}"}]
-    measure = torchrl_rows if trainer == "torchrl" else sb3_rows
+    measure = {"torchrl": torchrl_rows, "sb3": sb3_rows, "rllib": rllib_rows}[trainer]
     return measure(batches, options, min_seconds, rollout_len)
 
 
 def format_rows(rows: list[dict]) -> str:
     """A plain-text table of :func:`run_trainers_bench` rows."""
     lines = [
-        f"{'trainer':8} {'E':>5} {'batched env-steps/s':>20} {'one-episode env-steps/s':>24} {'ratio':>7}"
+        f"{'trainer':9} {'E':>5} {'batched env-steps/s':>20} {'one-episode env-steps/s':>24} {'ratio':>7}"
     ]
     for r in rows:
         if "skipped" in r:
-            lines.append(f"{r['trainer']:8} skipped: {r['skipped']}")
+            lines.append(f"{r['trainer']:9} skipped: {r['skipped']}")
             continue
         lines.append(
-            f"{r['trainer']:8} {r['num_envs']:>5} {r['batched_env_steps_per_second']:>20,.0f} "
+            f"{r['trainer']:9} {r['num_envs']:>5} {r['batched_env_steps_per_second']:>20,.0f} "
             f"{r['one_episode_env_steps_per_second']:>24,.0f} {r['ratio']:>7.1f}x"
         )
     return "\n".join(lines)
