@@ -34,6 +34,18 @@ class BatchedPolicy(Protocol):
         """Batched actions ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)]}``."""
 
 
+def silent_message(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The ``message`` action field of a policy that never sends, shaped after ``obs``: zeros of
+    the float inbox's shape, or token id 0 per token (``message_source="token"``); none with
+    ``message_source="observation"``."""
+    if "message" in obs:
+        return {"message": np.zeros(obs["message"].shape, dtype=np.float32)}
+    if "message_ids" in obs:  # (E, N, N-1, T): T ids per agent
+        e, n = obs["message_ids"].shape[:2]
+        return {"message": np.zeros((e, n, obs["message_ids"].shape[-1]), dtype=np.int64)}
+    return {}
+
+
 class StopPolicy:
     """Never moves: STOP at the first step (the standard lower bound)."""
 
@@ -43,8 +55,7 @@ class StopPolicy:
     def act(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         e, n, k1 = obs["move_mask"].shape
         out = {"move": np.full((e, n), k1 - 1, dtype=np.int64), "send": np.zeros((e, n), dtype=np.int64)}
-        if "message" in obs:
-            out["message"] = np.zeros(obs["message"].shape, dtype=np.float32)
+        out.update(silent_message(obs))
         return out
 
 
@@ -66,8 +77,7 @@ class RandomWalkPolicy:
         u = self.rng.random(mask.shape) * mask
         e, n = mask.shape[:2]
         out = {"move": u.argmax(axis=-1).astype(np.int64), "send": np.zeros((e, n), dtype=np.int64)}
-        if "message" in obs:
-            out["message"] = np.zeros(obs["message"].shape, dtype=np.float32)
+        out.update(silent_message(obs))
         return out
 
 

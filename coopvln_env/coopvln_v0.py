@@ -15,7 +15,7 @@ Import::
 | Manual control | no |
 | Agents | ``agents = ["agent_0", "agent_1"]`` (``num_agents=N``: ``agent_0 .. agent_{N-1}``) |
 | Action shape | ``Dict(move=Discrete(K+1), send=Discrete(2)[, message=Box(M,)])`` |
-| Action values | move 0..K-1: a candidate neighbour, K: STOP; send 0/1; message float32 (M,) |
+| Action values | move 0..K-1: a candidate neighbour, K: STOP; send 0/1; message float32 (M,) (token ids with ``message_source="token"``) |
 | Observation shape | ``Dict`` of Boxes (below) |
 | Observation values | features float32; masks int8 0/1; token ids int64 |
 
@@ -24,7 +24,8 @@ ends the agent: removed from ``env.agents`` unless ``absorbing=True``). A padded
 (``infos[agent]["illegal_move"]``) or an error with ``illegal_move="raise"``. ``send=1`` spends one
 transmission; with none left it transmits nothing (``infos[agent]["send_blocked"]``). ``message``
 (M=``msg_dim``, 512) exists only with ``message_source="action"``; with ``"observation"`` the env
-sends the sender's current view feature instead (M = D, the feature width).
+sends the sender's current view feature instead (M = D, the feature width); with ``"token"`` it is
+``MultiDiscrete([vocab_size] * message_tokens)``, T discrete ids (below).
 
 Observations (per agent; D feature width, A=4 angle width, L=80 instruction length):
 ``view`` (D,), ``candidates`` (K, D), ``candidate_angles`` (K, A), ``move_mask`` (K+1,) int8,
@@ -44,7 +45,8 @@ every ``EnvConfig`` field: ``split``, ``num_agents``, ``budget``, ``max_steps``,
 ``feature_dtype``, ``instruction_access`` ("all" | "leader" | "split" | "none": who observes the
 instruction), ``finished_can_send``, ``partner_heading`` ("arrival" | "uniform": where agents
 k >= 1 face at their start), ``talk_rounds`` (R >= 0 send-only rounds before the first move),
-``addressing`` ("broadcast" | "direct": a ``to`` recipient mask in the action);
+``addressing`` ("broadcast" | "direct": a ``to`` recipient mask in the action), ``vocab_size``
+and ``message_tokens`` (V ids, T per message, with ``message_source="token"``);
 ``render_mode`` ("human" | "rgb_array" | "ansi"). See docs/environment.md.
 
 Talk rounds (``talk_rounds=R``): each episode opens with R rounds in which agents may only send.
@@ -57,6 +59,11 @@ Addressed messages (``addressing="direct"``): the action gains ``to``, MultiBina
 ignored; all ones is a broadcast); a transmission reaches only its recipients and costs one unit
 whatever they are; the observation gains ``messages`` (N-1, M), one inbox row per partner in
 ``message_from`` order, beside ``message`` (the mean of what reached the receiver).
+
+Token messages (``message_source="token"``, V = ``vocab_size``, T = ``message_tokens``): the
+action's ``message`` is T ids in [0, V), sent under the same send bit, budget and latency rules;
+the observation replaces ``message`` (and ``messages``) by ``message_ids`` (N-1, T) int64, each
+partner's ids unchanged where its message arrived this step, V where it did not.
 
 Trainers (RLlib, TorchRL, BenchMARL, SuperSuit + SB3): ``coopvln_env.integrations`` and
 docs/integrations.md.
@@ -75,6 +82,9 @@ Version History
   ``talk_round``) and ``addressing`` (``"direct"``: action field ``to``, observation key
   ``messages``) added; their defaults (0, ``"broadcast"``) keep v0's observations, actions,
   rewards and termination unchanged.
+- v0, ``message_source="token"`` (a discrete channel: action ``message`` MultiDiscrete, observation
+  key ``message_ids``) and its options ``vocab_size``, ``message_tokens`` added; the default source
+  (``"action"``) keeps v0's observations, actions, rewards and termination unchanged.
 """
 
 from __future__ import annotations

@@ -68,8 +68,9 @@ class CoopVLNParallelEnv(ParallelEnv):
         self._instr_index = {ep.instr_id: i for i, ep in enumerate(self.core.episodes)}
         # What a finished agent "does" in the core's batch: STOP, silent (a no-op for it).
         self._idle_action = {"move": self.core.STOP, "send": 0}
-        if "message" in self.core.action_checker.fields:
-            self._idle_action["message"] = np.zeros(self.core.msg_dim, dtype=np.float32)
+        if "message" in self.core.action_checker.fields:  # a vector, or token ids
+            dtype = np.float32 if self.core.vocab_size is None else np.int64
+            self._idle_action["message"] = np.zeros(self.core.msg_dim, dtype=dtype)
         if "to" in self.core.action_checker.fields:  # addressing="direct"
             self._idle_action["to"] = np.zeros(len(self.possible_agents), dtype=np.int8)
         self.state_space = self._state_space()
@@ -297,7 +298,7 @@ class ParallelOracle:
 _FIELD_KINDS = {
     "move": ("biuf", "integers"),
     "send": ("biuf", "integers"),
-    "message": ("iuf", "numbers"),
+    "message": ("iuf", "numbers"),  # a float vector, or (message_source="token") token ids
     "to": ("biuf", "integers"),  # addressing="direct": 0/1 recipient flags
 }
 """The dtype kinds each action field accepts per agent: what the core's check accepts (whole

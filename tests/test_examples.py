@@ -31,7 +31,7 @@ def run_example(name: str, *args: str, cwd: Path) -> dict:
 
 
 # Examples with a test of their own below; every other one gets the plain smoke run.
-CHECKED_BELOW = {"vector_oracle.py", "random_rollout.py", "render_episode.py"}
+CHECKED_BELOW = {"vector_oracle.py", "random_rollout.py", "render_episode.py", "token_channel.py"}
 
 
 def test_the_design_card_examples_exist():
@@ -53,6 +53,7 @@ NEEDS = {
     "benchmarl_mappo.py": ("benchmarl", "[benchmarl] + benchmarl"),
     "rllib_ppo.py": ("ray.rllib", "[rllib]"),
     "sb3_vector.py": ("stable_baselines3", "[sb3]"),
+    "token_channel.py": ("sb3_contrib", "[sb3]"),
 }
 
 
@@ -109,3 +110,14 @@ def test_render_episode_writes_png_frames_and_a_gif(tmp_path):
     assert len(frames) == out["frames"] >= 2
     assert frames[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "frames" / "episode.gif").read_bytes()[:6] == b"GIF89a"
+
+
+@pytest.mark.slow
+def test_token_channel_trains_and_evaluates_three_ways(tmp_path):
+    require_extra("token_channel.py")
+    out = run_example("token_channel.py", cwd=tmp_path)
+    for key in ("iterations", "env_steps", "illegal_moves", "seconds_per_iteration", "env_steps_per_second"):
+        assert key in out, key
+    assert out["illegal_moves"] == 0 and out["iterations"] == 2
+    for mode in ("real", "shuffled", "random"):
+        assert len(out[mode]["success_rate"]) == 2 and len(out[mode]["return"]) == 2

@@ -17,8 +17,9 @@ from coopvln_env.errors import ActionError, ConfigError
 SMALL_MESSAGE_BATCH = 1 << 14  # message entries below which an elementwise finiteness test is cheapest
 
 Validated = tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]
-"""Flat (B,) int64 move and send, the (E, N, M) float32 message (None without a message field) and
-the (E, N, N) bool recipient mask ``to`` (None without one: broadcast)."""
+"""Flat (B,) int64 move and send, the (E, N, M) float32 message (None without a message field;
+with tokens, (E, N, T) int64 token ids) and the (E, N, N) bool recipient mask ``to`` (None
+without one: broadcast)."""
 
 
 def require_fields(action: object, fields: frozenset[str], subject: str) -> Mapping:
@@ -40,10 +41,12 @@ class ActionChecker:
         agents: agent ids, in agent order.
         num_envs: E; errors name the env too when E > 1.
         max_candidates: K; moves lie in [0, K], K being STOP.
-        msg_dim: M, the width of the ``message`` field.
+        msg_dim: M, the width of the ``message`` field (T, the tokens per message, with tokens).
         with_message: whether the action space has a ``message`` field.
         with_recipients: whether the action space has a ``to`` field (``addressing="direct"``):
             one 0/1 flag per agent, the sender's own flag included (and ignored by the core).
+        vocab_size: V for ``message_source="token"``: the ``message`` field then holds ``msg_dim``
+            token ids in [0, V) (integers, or whole floats as for ``move``); None: a float vector.
     """
 
     def __init__(
@@ -54,8 +57,10 @@ class ActionChecker:
         msg_dim: int,
         with_message: bool,
         with_recipients: bool = False,
+        vocab_size: int | None = None,
     ) -> None:
         self.agents = list(agents)
+        self.vocab_size = vocab_size
         self.num_envs = num_envs
         self.max_candidates = max_candidates
         self.msg_dim = msg_dim
@@ -71,13 +76,40 @@ class ActionChecker:
 
     def check(self, actions: object) -> Validated:
         """Validate a batched action dict
-        ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)][, "to": (E, N, N)]}``."""
+        ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)][, "to": (E, N, N)]}``
+        (with tokens, ``"message": (E, N, T)`` ids)."""
         actions = require_fields(actions, self.fields, "the batched action")
         move = self._integers("move", actions["move"], self.max_candidates)
         send = self._integers("send", actions["send"], 1)
-        msg = self._message(actions["message"]) if "message" in self.fields else None
+        msg = None
+        if "message" in self.fields:
+            value = actions["message"]
+            msg = self._message(value) if self.vocab_size is None else self._tokens(value)
         to = self._recipients(actions["to"]) if "to" in self.fields else None
         return move, send, msg, to
+
+    def _tokens(self, value: object) -> np.ndarray:
+        """Token ids as (E, N, T) int64 in [0, V); an error names the agent and the first bad id."""
+        shape = (self.num_envs, len(self.agents), self.msg_dim)
+        a = np.asarray(value)
+        if a.shape != shape:
+            raise ActionError(f"action field 'message' must have shape {shape}, got {a.shape}")
+        if a.dtype.kind not in "iuf":  # bools too: 0/1 to the other fields, a slip as a token id
+            raise ActionError(f"action field 'message' must hold integer token ids, got dtype {a.dtype}")
+        v = self.vocab_size
+        if a.dtype.kind == "f":
+            with np.errstate(invalid="ignore"):
+                bad = ~(np.isfinite(a) & (a == np.round(a)) & (a >= 0) & (a < v))
+        else:
+            bad = (a < 0) | (a >= v)
+        if np.count_nonzero(bad):
+            first = a.reshape(-1)[np.flatnonzero(bad)[0]]
+            raise self.error(
+                "message",
+                self._by_agent(bad),
+                f"holds token id {first.item()!r}, not an integer in [0, {v}) (vocab_size={v})",
+            )
+        return a.astype(np.int64, copy=False)
 
     def _recipients(self, value: object) -> np.ndarray:
         """``to`` as (E, N, N) bool: sender, then recipient; 0/1 values (whole floats, bools) only."""

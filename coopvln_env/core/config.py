@@ -14,7 +14,7 @@ from coopvln_env.options import (  # noqa: F401  (the value sets' home; re-expor
     PARTNER_HEADINGS,
 )
 
-MESSAGE_SOURCES = ("action", "observation")
+MESSAGE_SOURCES = ("action", "observation", "token")
 OBS_MODES = ("features", "indices")
 ILLEGAL_MOVE_OPTIONS = ("stay", "raise")
 EPISODE_ORDERS = ("random", "sequential")
@@ -53,9 +53,13 @@ class EnvConfig:
         max_steps: moves per agent before truncation (20, as in the paper).
         max_candidates: K, the padded number of candidate moves; STOP is move index K.
         msg_dim: M, the message payload width (512, the paper's context size). Ignored with
-            ``message_source="observation"``, where M is the feature width D.
-        message_source: ``"action"`` (agents send a vector in the ``message`` action field) or
-            ``"observation"`` (the env broadcasts the sender's current view feature; no ``message`` field).
+            ``message_source="observation"``, where M is the feature width D, and with ``"token"``.
+        message_source: ``"action"`` (agents send a vector in the ``message`` action field),
+            ``"observation"`` (the env broadcasts the sender's current view feature; no ``message``
+            field) or ``"token"`` (a learnable discrete channel, as in MPE's speaker-listener: the
+            ``message`` field is ``MultiDiscrete([vocab_size] * message_tokens)``, and the receiver
+            observes the ids unchanged in ``message_ids``, (N-1, T) int64, one row per partner,
+            ``vocab_size`` where nothing arrived; no ``message`` observation).
         obs_mode: ``"features"`` (feature vectors in observations) or ``"indices"`` (rows of
             ``feature_table``, for trainers that gather on the GPU).
         include_panorama: also observe all 36 views (``panorama``, ``panorama_angles``).
@@ -91,6 +95,11 @@ class EnvConfig:
             (the action gains ``to``, an (N,) 0/1 recipient mask, own bit ignored; a transmission
             reaches only its recipients and costs one unit of budget whatever they are; the
             observation gains ``messages``, (N-1, M) one inbox row per partner).
+        vocab_size: V, the ids a token of ``message_source="token"`` takes (0..V-1; V in an
+            observation means "no message"); ignored by the other sources.
+        message_tokens: T, tokens per transmission with ``message_source="token"``; ignored by
+            the other sources. (Not the agents' ``BackboneConfig.message_tokens``, which is how
+            many tokens a model turns a received message into.)
     """
 
     split: str = "train"
@@ -115,6 +124,8 @@ class EnvConfig:
     partner_heading: str = "arrival"
     talk_rounds: int = 0
     addressing: str = "broadcast"
+    vocab_size: int = 8
+    message_tokens: int = 1
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ConfigError:
@@ -133,8 +144,11 @@ class EnvConfig:
             "msg_dim",
             "instruction_len",
             "angle_feat_size",
+            "message_tokens",
         ):
             normalise(name, lambda v, what: exact_int(v, what, low=1))
+        # One id carries nothing the send bit does not; V itself is the observation's "none".
+        normalise("vocab_size", lambda v, what: exact_int(v, what, low=2))
         normalise("talk_rounds", lambda v, what: exact_int(v, what, low=0))
         if self.budget is not None:
             normalise("budget", lambda v, what: exact_int(v, what, low=0))

@@ -9,13 +9,14 @@ torch-free (``lint-imports`` and ``tests/test_torch_core.py`` check both).
 same code: the same constructor builds the same graph and episode tables, step tables
 (:class:`~coopvln_env.core.tables.StepTables`), spaces, action checker and episode generator with
 the numpy builders; the step tables are then moved to ``device`` once, and ``reset``/``step`` run
-the numpy core's ``_start``, ``_advance``, ``_may_talk``, ``_partner_rows``, ``_observe`` and
-``_infos`` over :class:`TorchArrays` (its ``xp``) instead of numpy's (core/xp.py), with the same
-:class:`~coopvln_env.oracle.Oracle`. What this module overrides is what must differ on a device:
-the action check (below), message delivery (:meth:`TorchVectorCoopVLN._deliver`), when the
-number of finished envs is read, and no reused observation buffers. Observations, rewards,
-terminations and infos come back as tensors on ``device`` with the numpy core's keys, shapes and
-dtypes; actions go in as tensors (on ``device`` to avoid a copy). ``tests/test_torch_core.py``
+the numpy core's ``_start``, ``_advance``, ``_may_talk``, ``_partner_rows``, ``_deliver_tokens``
+(``message_source="token"``), ``_observe`` and ``_infos`` over :class:`TorchArrays` (its ``xp``)
+instead of numpy's (core/xp.py), with the same :class:`~coopvln_env.oracle.Oracle`. What this
+module overrides is what must differ on a device: the action check (below), message delivery
+(:meth:`TorchVectorCoopVLN._deliver`), when the number of finished envs is read, and no reused
+observation buffers. Observations, rewards, terminations and infos come back as tensors on
+``device`` with the numpy core's keys, shapes and dtypes; actions go in as tensors (on ``device``
+to avoid a copy). ``tests/test_torch_core.py``
 proves it equal to the numpy core step for step on the CPU.
 
 What still crosses to the host, and why:
@@ -78,6 +79,8 @@ SUPPORTED_OPTIONS = frozenset(
         "partner_heading",  # only the episode tables, built by the numpy constructor
         "talk_rounds",
         "addressing",
+        "vocab_size",  # message_source="token"
+        "message_tokens",
     }
 )
 """EnvConfig fields whose every value this core implements. An option added to EnvConfig later is
@@ -303,8 +306,8 @@ class TorchVectorCoopVLN(VectorCoopVLN):
         return self._advance(*self._check(actions))
 
     def _check(self, actions: object) -> tuple[Tensor, Tensor, Tensor | None, Tensor | None]:
-        """Validated flat (B,) int64 move and send, (E, N, M) float32 message (or None) and
-        (E, N, N) bool recipients (or None), on the device.
+        """Validated flat (B,) int64 move and send, (E, N, M) float32 message ((E, N, T) int64
+        token ids with tokens; or None) and (E, N, N) bool recipients (or None), on the device.
 
         Shapes and dtypes are host metadata; the values are tested on the device and read back as
         one scalar. Whatever fails (and anything not a tensor) goes to the numpy checker, which
@@ -341,6 +344,11 @@ class TorchVectorCoopVLN(VectorCoopVLN):
         fields = [(values[0], self.max_candidates, (e, n)), (values[1], 1, (e, n))]
         if recipients is not None:
             fields.append((recipients, 1, (e, n, n)))
+        tokens = len(values) == 3 and self.vocab_size is not None
+        if tokens:  # token ids: an integer field like the others (bools go to the numpy checker)
+            if values[2].dtype == torch.bool:
+                return None
+            fields.append((values[2], self.vocab_size - 1, (e, n, self.msg_dim)))
         for value, high, shape in fields:
             if tuple(value.shape) != shape:
                 return None
@@ -355,8 +363,8 @@ class TorchVectorCoopVLN(VectorCoopVLN):
             bad = bad | ((a < 0) | (a > high)).any()
             out.append(a)
         to = None if recipients is None else out[2].reshape(e, n, n).bool()
-        msg = None
-        if len(values) == 3:
+        msg = out[-1].reshape(e, n, self.msg_dim) if tokens else None
+        if len(values) == 3 and not tokens:
             value = values[2]
             if tuple(value.shape) != (e, n, self.msg_dim) or value.dtype == torch.bool or value.is_complex():
                 return None

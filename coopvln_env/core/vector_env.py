@@ -198,7 +198,10 @@ class VectorCoopVLN:
         used = np.unique(np.concatenate([self.episode_tables.start_node.ravel(), self.episode_tables.goal]))
         if np.isin(used, missing).any():
             raise DataError(f"features lack viewpoints used by split {cfg.split!r}")
-        self.msg_dim = d if cfg.message_source == "observation" else cfg.msg_dim
+        self._tokens = cfg.message_source == "token"
+        # M: the message's width; with tokens, T ids (no float inbox is observed then).
+        self.msg_dim = {"observation": d, "token": cfg.message_tokens}.get(cfg.message_source, cfg.msg_dim)
+        self.vocab_size = cfg.vocab_size if self._tokens else None
         self.angle_feat_size = cfg.angle_feat_size
         self._budget = -1 if cfg.budget is None else cfg.budget
         self._talk_rounds = cfg.talk_rounds
@@ -213,8 +216,9 @@ class VectorCoopVLN:
             num_envs,
             k,
             self.msg_dim,
-            with_message=cfg.message_source == "action",
+            with_message=cfg.message_source != "observation",
             with_recipients=self._direct,
+            vocab_size=self.vocab_size,
         )
         self.np_random, self._seed = seeding.np_random(seed)
         self._next_sequential = 0
@@ -257,9 +261,13 @@ class VectorCoopVLN:
         s["send_mask"] = spaces.Box(0, 1, (2,), np.int8)
         s["instruction"] = spaces.Box(0, len(self.world.vocab) - 1, (cfg.instruction_len,), np.int64)
         s["instruction_mask"] = spaces.Box(0, 1, (cfg.instruction_len,), np.int8)
-        s["message"] = spaces.Box(-np.inf, np.inf, (self.msg_dim,), np.float32)
+        if self._tokens:
+            # One row of ids per partner; V (one past the last id) where nothing arrived.
+            s["message_ids"] = spaces.Box(0, cfg.vocab_size, (n - 1, self.msg_dim), np.int64)
+        else:
+            s["message"] = spaces.Box(-np.inf, np.inf, (self.msg_dim,), np.float32)
         s["message_from"] = spaces.Box(0, 1, (n - 1,), np.int8)
-        if self._direct:
+        if self._direct and not self._tokens:  # message_ids is per partner already
             s["messages"] = spaces.Box(-np.inf, np.inf, (n - 1, self.msg_dim), np.float32)
         s["budget_left"] = spaces.Box(0.0, 1.0, (1,), np.float32)
         s["step_fraction"] = spaces.Box(0.0, 1.0, (1,), np.float32)
@@ -280,6 +288,8 @@ class VectorCoopVLN:
         }
         if self.config.message_source == "action":
             s["message"] = spaces.Box(-np.inf, np.inf, (self.msg_dim,), np.float32)
+        elif self._tokens:
+            s["message"] = spaces.MultiDiscrete([self.config.vocab_size] * self.msg_dim)
         if self._direct:
             s["to"] = spaces.MultiBinary(self.num_agents)
         return spaces.Dict(s)
@@ -318,8 +328,16 @@ class VectorCoopVLN:
         # addressing="direct" only: the inbox as one row per partner (the mean is ``inbox``).
         rows = (e, n, max(n - 1, 0), self.msg_dim)
         self._silent_rows = xp.frozen(xp.zeros(rows, xp.float32)) if self._direct else None
+        # message_source="token" only: the ids each receiver heard, per partner (V: none).
+        ids = (e, n, max(n - 1, 0), self.msg_dim)
+        self._silent_ids = xp.frozen(self._no_ids(ids)) if self._tokens else None
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
         self.inbox_rows = self._silent_rows
+        self.inbox_ids = self._silent_ids
+
+    def _no_ids(self, shape: tuple[int, ...]):
+        """An int64 array of ``shape`` filled with V, the "no message" id of ``message_ids``."""
+        return self.xp.zeros(shape, self.xp.int64) + self.config.vocab_size
 
     def _step_tables(self) -> StepTables:
         """The look-up tables of the step, in numpy (both cores build them here)."""
@@ -406,6 +424,7 @@ class VectorCoopVLN:
         self._start(np.arange(self.num_envs), idx)
         self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
         self.inbox_rows = self._silent_rows
+        self.inbox_ids = self._silent_ids
         xp, b = self.xp, self.num_envs * self.num_agents
         none = xp.zeros(b, xp.bool)  # fresh: the infos are handed out
         return self._observe(), self._infos(none, none, none, xp.ones(self.num_envs, xp.bool))
@@ -437,15 +456,18 @@ class VectorCoopVLN:
             self.inbox_from = xp.put(self.inbox_from, envs, 0)
             if self.inbox_rows is not None:
                 self.inbox_rows = xp.put(self.inbox_rows, envs, 0)
+            if self.inbox_ids is not None:
+                self.inbox_ids = xp.put(self.inbox_ids, envs, self.config.vocab_size)
         return self._observe()
 
     # ------------------------------------------------------------------- step
     def step(self, actions: Mapping):
         """Advance every env one step; returns ``(obs, rewards, terminated, truncated, infos)``.
 
-        ``actions`` is ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)][, "to": (E, N, N)]}``,
-        checked by :class:`~coopvln_env.core.actions.ActionChecker`. Every returned array is
-        batch-first with shape (E, N, ...); infos are read-only.
+        ``actions`` is ``{"move": (E, N), "send": (E, N)[, "message": (E, N, M)][, "to": (E, N, N)]}``
+        (with ``message_source="token"``, ``"message": (E, N, T)`` token ids), checked by
+        :class:`~coopvln_env.core.actions.ActionChecker`. Every returned array is batch-first with
+        shape (E, N, ...); infos are read-only.
         """
         return self._advance(*self.action_checker.check(actions))
 
@@ -457,8 +479,9 @@ class VectorCoopVLN:
         return self.active & (self.talks >= self._talk_rounds)
 
     def _advance(self, move, send, msg, to=None):
-        """``step`` after validation: flat (B,) int64 move and send, (E, N, M) float32 message or
-        None, (E, N, N) bool recipients (sender, recipient) or None (broadcast)."""
+        """``step`` after validation: flat (B,) int64 move and send, (E, N, M) float32 message
+        ((E, N, T) int64 token ids with tokens) or None, (E, N, N) bool recipients (sender,
+        recipient) or None (broadcast)."""
         xp, lut = self.xp, self.lut
         cfg, k, n, e = self.config, self.max_candidates, self.num_agents, self.num_envs
         self._resolve_resets()
@@ -493,7 +516,9 @@ class VectorCoopVLN:
         if cfg.message_source == "observation":
             rows = xp.take(lut.feature_row, node) + self.view
             msg = xp.astype(xp.take(self._step_features, rows), xp.float32).reshape(e, n, -1)
-        if n > 1:
+        if n > 1 and self._tokens:
+            self._deliver_tokens(transmitted, msg, to)
+        elif n > 1:
             self._deliver(transmitted.reshape(e, n), msg, to)
             if self._direct:
                 self.inbox_rows = xp.if_any(transmitted, lambda: self._partner_rows(msg), self._silent_rows)
@@ -589,6 +614,21 @@ class VectorCoopVLN:
         heard = (self.inbox_from != 0).reshape(e * n, n - 1)
         return xp.where(heard[:, :, None], rows, 0.0).reshape(e, n, n - 1, -1)
 
+    def _deliver_tokens(self, transmitted, tokens, to=None) -> None:
+        """This step's token ids into each receiver's ``message_ids`` row of each partner (V where
+        nothing arrived) and ``message_from``: the float inbox's routing (``to`` (E, sender,
+        recipient) under ``addressing="direct"``), without averaging. Written over ``xp``: ids
+        are copied, never summed, so one select is exact in every library."""
+        xp, lut, e, n = self.xp, self.lut, self.num_envs, self.num_agents
+        partners = lut.partner_rows  # (B, N-1) flat slots of each receiver's partners
+        arrived = xp.take(transmitted, partners)
+        if to is not None:  # sender p reaches receiver r when to[e, p, r]
+            arrived = arrived & xp.take(to.reshape(-1), partners * n + lut.agent_of_slot[:, None])
+        self.inbox_from = xp.astype(arrived, xp.int8).reshape(e, n, n - 1)
+        ids = xp.take(tokens.reshape(e * n, -1), partners)  # (B, N-1, T)
+        ids = xp.where(arrived[:, :, None], ids, self.config.vocab_size)
+        self.inbox_ids = ids.reshape(e, n, n - 1, -1)
+
     def _may_talk(self, active):
         """(B,) agents allowed to transmit: the active ones, and with ``finished_can_send`` every
         agent of an env that still has an active agent (a stopped scout keeps guiding)."""
@@ -633,9 +673,12 @@ class VectorCoopVLN:
         )
         obs["instruction"] = xp.take(lut.tokens, rows).reshape(e, n, -1)
         obs["instruction_mask"] = xp.take(lut.token_mask, rows).reshape(e, n, -1)
-        obs["message"] = self.inbox
+        if self._tokens:
+            obs["message_ids"] = self.inbox_ids
+        else:
+            obs["message"] = self.inbox
         obs["message_from"] = self.inbox_from
-        if self._direct:
+        if self._direct and not self._tokens:
             obs["messages"] = self.inbox_rows
         fill(obs, "budget_left", lut.budget_left, self.used if self._budget > 0 else lut.zero_rows)
         fill(obs, "step_fraction", lut.step_fraction, self.steps)
@@ -681,7 +724,15 @@ class VectorCoopVLN:
 
         The instruction, message and send keys are built by their own code and are not here.
         """
-        skip = ("instruction", "instruction_mask", "message", "message_from", "messages", "send_mask")
+        skip = (
+            "instruction",
+            "instruction_mask",
+            "message",
+            "message_ids",
+            "message_from",
+            "messages",
+            "send_mask",
+        )
         return {
             name: np.empty(self._obs_shape[name], dtype=space.dtype)
             for name, space in self.single_observation_space.spaces.items()

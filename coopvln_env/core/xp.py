@@ -1,8 +1,8 @@
 """The few array operations the step is written in, for numpy (here) and for torch (in torch_core).
 
 Both cores run one transition (:class:`~coopvln_env.core.vector_env.VectorCoopVLN`'s
-``_advance``, ``_start``, ``_may_talk``, ``_partner_rows``, ``_observe``, ``_infos``) over
-``core.xp``, an object with the operations below. Where the Python array API standard has an operation, it has that name and
+``_advance``, ``_start``, ``_may_talk``, ``_partner_rows``, ``_deliver_tokens``, ``_observe``,
+``_infos``) over ``core.xp``, an object with the operations below. Where the Python array API standard has an operation, it has that name and
 meaning (``take`` along axis 0, ``where``, ``repeat``, ``astype``, ``zeros``, ``ones``, ``arange``,
 ``any``, ``minimum``); numpy implements most of the standard as is, torch under other names and
 with other promotion rules (``index_select``, ``repeat_interleave``, ``clamp``; ``torch.where``

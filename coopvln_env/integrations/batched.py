@@ -8,7 +8,9 @@ The batched adapters (:mod:`coopvln_env.integrations.torchrl_batched` for TorchR
 :func:`reset_episodes`. The action is the flat-discrete one of
 :mod:`coopvln_env.integrations.flat` (``a = 2 * move + send``, one ``Discrete((K+1)*2)`` with one
 mask), and the observation the same flat float32 vector as there, so a policy trained on one
-adapter reads the other's observations.
+adapter reads the other's observations. With ``message_source="token"`` the TorchRL adapter takes
+the flat view's joint move x send x token action, and the Gymnasium/SB3 one a ``MultiDiscrete``
+``[2(K+1), V, ..., V]`` (see :class:`FlatLayout`).
 
 This module is numpy only; the array library of a torch core is reached through ``core.xp``.
 """
@@ -22,13 +24,21 @@ import numpy as np
 from coopvln_env.core.config import EnvConfig
 from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.errors import ConfigError
-from coopvln_env.integrations.flat import flatten_space
+from coopvln_env.integrations.flat import (
+    check_joint_size,
+    flatten_space,
+    joint_mask,
+    one_hot,
+    split_joint_action,
+    token_codes,
+)
 from coopvln_env.worlds import WORLD_KEYS, World, world_from_flags
 
 
 def make_core(num_envs: int, world_obj: World | None = None, seed: int | None = None, **options):
     """A numpy :class:`VectorCoopVLN` for a batched adapter: ``autoreset=False`` and, by default,
-    ``message_source="observation"`` (a continuous message cannot be part of a Discrete action).
+    ``message_source="observation"`` (a continuous message cannot be part of a Discrete action;
+    ``"token"`` is accepted too).
 
     Args:
         num_envs: E, the episodes stepped together.
@@ -48,10 +58,10 @@ def core_config(world_obj: World | None = None, **options) -> tuple[World, EnvCo
     if options.get("autoreset", False):
         raise ConfigError("the batched adapters reset finished episodes themselves: autoreset must be False")
     cfg = EnvConfig.from_kwargs(**{**options, "autoreset": False})
-    if cfg.message_source != "observation":
+    if cfg.message_source not in DISCRETE_SOURCES:
         raise ConfigError(
-            'the batched adapters need message_source="observation": a continuous message cannot be '
-            "part of one Discrete action"
+            'the batched adapters need message_source="observation" or "token": a continuous message '
+            "cannot be part of a discrete action"
         )
     if world_obj is None:
         world_obj = world_from_flags(cfg.feature_dtype, **world_flags)
@@ -66,8 +76,12 @@ def check_core(core: VectorCoopVLN) -> None:
         raise ConfigError(
             "the batched adapters reset finished episodes themselves: build the core with autoreset=False"
         )
-    if "message" in core.action_checker.fields:
-        raise ConfigError('the batched adapters need message_source="observation"')
+    if core.config.message_source not in DISCRETE_SOURCES:
+        raise ConfigError('the batched adapters need message_source="observation" or "token"')
+
+
+DISCRETE_SOURCES = ("observation", "token")
+"""The message sources the batched adapters drive (a continuous message has no discrete action)."""
 
 
 def reset_episodes(core: VectorCoopVLN, envs, episode_indices=None) -> dict:
@@ -80,46 +94,76 @@ def reset_episodes(core: VectorCoopVLN, envs, episode_indices=None) -> dict:
 class FlatLayout:
     """Where each observation field sits in the flat vector, and the flat action's size.
 
-    ``fields`` is ``[(key, start, stop, scale)]`` in the order of :func:`flatten_space` (integer
-    fields divided by their upper bound), so the flat vector is the flat-discrete wrapper's.
+    ``fields`` is ``[(key, start, stop, scale, classes)]`` in the order of :func:`flatten_space`
+    (integer fields divided by their upper bound, received token ids one-hot over ``classes``),
+    so the flat vector is the flat-discrete wrapper's. ``num_actions`` is the joint
+    ``2(K+1) * V**T`` of that wrapper (``2(K+1)`` without tokens); ``vocab_size`` (V, or None
+    without tokens) and ``message_tokens`` (T) describe the token part.
     """
 
     size: int
     num_actions: int
-    fields: list[tuple[str, int, int, float]] = field(default_factory=list)
+    fields: list[tuple[str, int, int, float, int]] = field(default_factory=list)
+    num_moves: int = 0
+    vocab_size: int | None = None
+    message_tokens: int = 0
 
     @classmethod
-    def of(cls, core: VectorCoopVLN) -> FlatLayout:
+    def of(cls, core: VectorCoopVLN, joint: bool = True) -> FlatLayout:
+        """The layout of ``core``; ``joint=False`` skips the joint action's size check (an adapter
+        with a factored token action)."""
         flat, layout = flatten_space(core.single_observation_space)
         fields, start = [], 0
-        for key, n, scale in layout:
-            fields.append((key, start, start + n, scale))
-            start += n
-        return cls(int(flat.shape[0]), 2 * (core.max_candidates + 1), fields)
+        for f in layout:
+            fields.append((f.key, start, start + f.size, f.scale, f.classes))
+            start += f.size
+        moves = core.max_candidates + 1
+        v, t = core.vocab_size, core.msg_dim if core.vocab_size is not None else 0
+        if v is None:
+            num_actions = 2 * moves
+        elif joint:
+            num_actions = check_joint_size(moves, v, t)
+        else:
+            num_actions = 2 * moves * token_codes(v, t)
+        return cls(int(flat.shape[0]), num_actions, fields, moves, v, t)
+
+    @property
+    def codes(self) -> int:
+        """V**T token combinations per move x send (1 without tokens)."""
+        return token_codes(self.vocab_size, self.message_tokens)
 
     def flatten_numpy(self, obs: dict, out: np.ndarray | None = None) -> np.ndarray:
         """The (E, N, F) float32 observation of the core's (E, N, ...) numpy ``obs``."""
         e, n = obs["move_mask"].shape[:2]
         if out is None:
             out = np.empty((e, n, self.size), dtype=np.float32)
-        for key, a, b, scale in self.fields:
+        for key, a, b, scale, classes in self.fields:
             part = out[..., a:b]
+            if classes:
+                part[...] = one_hot(obs[key].reshape(e, n, -1), classes).reshape(e, n, b - a)
+                continue
             part[...] = obs[key].reshape(e, n, b - a)
             if scale != 1.0:
                 part *= np.float32(1.0 / scale)
         return out
 
 
-def action_mask_numpy(obs: dict) -> np.ndarray:
-    """(E, N, 2(K+1)) bool: ``mask[..., 2*move + send] = move_mask[move] & send_mask[send]``."""
+def action_mask_numpy(obs: dict, codes: int = 1) -> np.ndarray:
+    """(E, N, 2(K+1) * codes) bool: ``mask[..., (2*move + send) * codes + c] = move_mask[move] &
+    send_mask[send]`` for every token code ``c`` (``codes`` = V**T, 1 without tokens), except that
+    with no send possible only code 0 is legal (:func:`~coopvln_env.integrations.flat.joint_mask`)."""
     move, send = obs["move_mask"].view(np.bool_), obs["send_mask"].view(np.bool_)
     e, n = move.shape[:2]
-    return (move[..., :, None] & send[..., None, :]).reshape(e, n, -1)
+    mask = (move[..., :, None] & send[..., None, :]).reshape(e, n, -1)
+    return mask if codes == 1 else joint_mask(mask, send[..., 1], codes)
 
 
-def split_action(action):
-    """``(move, send)`` of flat-discrete actions (numpy arrays or tensors alike)."""
-    return action // 2, action % 2
+def split_action(action, codes: int = 1):
+    """``(move, send)`` of flat-discrete actions (numpy arrays or tensors alike); with tokens
+    (``codes`` = V**T) the joint action's ``(move, send, code)`` (:func:`split_joint_action`)."""
+    if codes == 1:
+        return action // 2, action % 2
+    return split_joint_action(action, codes)
 
 
 @dataclass

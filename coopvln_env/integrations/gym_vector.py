@@ -25,6 +25,15 @@ ignores: no illegal move, no step counted, no transmission, so the per-agent met
 ``success``, ``transmissions_used``, the episode records of :attr:`CoopVLNVectorEnv.recorder`)
 are exactly the ParallelEnv's. An agent that finishes last has an idle stretch of length 0.
 
+**Tokens** (``message_source="token"``, V ids, T per message): the action becomes
+``MultiDiscrete([2(K+1), V, ..., V])``, ``[2*move + send, token_1, ..., token_T]`` (the tokens are
+ignored when ``send`` is 0), and ``action_mask`` the concatenation of the per-dimension masks,
+``2(K+1) + T*V`` entries (the move x send mask, then for each token all ones while a send is
+possible, else id 0 only: the tokens of a message that cannot go out stay out of a masked
+sampler's log-probability), the layout
+sb3-contrib's ``MaskablePPO`` reads for a ``MultiDiscrete`` action. The observation is the flat
+view's (received ids one-hot).
+
 Example:
     >>> from coopvln_env.integrations.gym_vector import CoopVLNVectorEnv
     >>> env = CoopVLNVectorEnv(4, budget=3)
@@ -94,14 +103,15 @@ class CoopVLNVectorEnv(VectorEnv):
         num_episodes: E, the episodes stepped together (``num_envs`` is E x N).
         world_obj: a loaded world, else the world flags among ``options``.
         seed: the core's seed; ``reset(seed=...)`` re-seeds it.
-        core: an already built core (``autoreset=False``, ``message_source="observation"``)
-            instead of ``num_episodes``, ``world_obj`` and ``options``.
+        core: an already built core (``autoreset=False``, ``message_source="observation"`` or
+            ``"token"``) instead of ``num_episodes``, ``world_obj`` and ``options``.
         **options: world flags and :class:`~coopvln_env.core.EnvConfig` fields.
 
     Observations are ``{"observation": (E*N, F) float32, "action_mask": (E*N, A) int8}`` with
-    ``A = 2(K+1)``; actions ``(E*N,)`` ints ``2*move + send``. Infos are one dict of (E*N,)
-    arrays, with ``final_obs`` / ``_final_obs`` for the slots that ended (Gymnasium's
-    same-step convention).
+    ``A = 2(K+1)``; actions ``(E*N,)`` ints ``2*move + send``. With tokens, actions are
+    ``(E*N, 1+T)`` ints ``[2*move + send, token_1..token_T]`` and ``A = 2(K+1) + T*V`` (see the
+    module docstring). Infos are one dict of (E*N,) arrays, with ``final_obs`` / ``_final_obs``
+    for the slots that ended (Gymnasium's same-step convention).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
@@ -120,14 +130,23 @@ class CoopVLNVectorEnv(VectorEnv):
         self.core = core
         self.num_episodes, self.num_agents = core.num_envs, core.num_agents
         self.num_envs = core.num_envs * core.num_agents
-        self.layout = layout = FlatLayout.of(core)
+        self.layout = layout = FlatLayout.of(core, joint=False)
+        moves_sends = 2 * layout.num_moves
+        v, t = layout.vocab_size, layout.message_tokens
+        self.tokens = v is not None
+        self.mask_size = moves_sends + (t * v if self.tokens else 0)
+        """A: the width of ``action_mask`` (the sum of the action's dimension sizes)."""
         self.single_observation_space = spaces.Dict(
             {
                 "observation": spaces.Box(-np.inf, np.inf, (layout.size,), np.float32),
-                "action_mask": spaces.Box(0, 1, (layout.num_actions,), np.int8),
+                "action_mask": spaces.Box(0, 1, (self.mask_size,), np.int8),
             }
         )
-        self.single_action_space = spaces.Discrete(layout.num_actions)
+        if self.tokens:
+            self.single_action_space = spaces.MultiDiscrete([moves_sends] + [v] * t)
+            self._nvec = np.asarray(self.single_action_space.nvec, dtype=np.int64)
+        else:
+            self.single_action_space = spaces.Discrete(moves_sends)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.recorder = EpisodeRecorder(core.num_envs, core.num_agents)
@@ -144,23 +163,55 @@ class CoopVLNVectorEnv(VectorEnv):
 
     def _flat(self, obs: dict) -> tuple[np.ndarray, np.ndarray]:
         b = self.num_envs
-        return self.layout.flatten_numpy(obs).reshape(b, -1), action_mask_numpy(obs).reshape(b, -1)
+        return self.layout.flatten_numpy(obs).reshape(b, -1), self._mask(obs, b)
+
+    def _mask(self, obs: dict, b: int) -> np.ndarray:
+        """(b, A) bool action masks of the core's observations of b slots."""
+        mask = action_mask_numpy(obs).reshape(b, -1)
+        if self.tokens:  # per token: every id while a send is possible, else id 0 only
+            v, t = self.layout.vocab_size, self.layout.message_tokens
+            ids = np.ones((b, t, v), bool)
+            ids[:, :, 1:] = obs["send_mask"].reshape(b, 2)[:, 1, None, None] == 1
+            mask = np.concatenate([mask, ids.reshape(b, t * v)], axis=1)
+        return mask
+
+    def _core_action(self, actions) -> dict[str, np.ndarray]:
+        """The core's batched action of ``actions`` ((B,) ints, or (B, 1+T) with tokens)."""
+        e, n = self.num_episodes, self.num_agents
+        a = np.asarray(actions)
+        width = 1 + self.layout.message_tokens if self.tokens else 1
+        shape_ok = a.shape == (self.num_envs, width) if self.tokens else a.size == self.num_envs
+        if a.dtype.kind not in "iu" or not shape_ok:
+            what = f"{self.num_envs} x {width}" if self.tokens else f"{self.num_envs}"
+            raise ActionError(
+                f"actions must be {what} integers (one row per agent slot), got {a.dtype} of shape {a.shape}"
+            )
+        if not self.tokens:
+            a = a.reshape(e, n).astype(np.int64, copy=False)
+            if a.min() < 0 or a.max() >= 2 * self.layout.num_moves:
+                raise ActionError(
+                    f"actions must lie in [0, {2 * self.layout.num_moves}), got {a.min()}..{a.max()}"
+                )
+            return {"move": a // 2, "send": a % 2}
+        a = a.reshape(e, n, width).astype(np.int64, copy=False)
+        outside = (a < 0) | (a >= self._nvec)
+        if outside.any():
+            slot, dim = np.argwhere(outside.reshape(-1, width))[0]
+            raise ActionError(
+                f"slot {slot}: action entry {dim} is {a.reshape(-1, width)[slot, dim]}, outside "
+                f"[0, {self._nvec[dim]})"
+            )
+        return {"move": a[..., 0] // 2, "send": a[..., 0] % 2, "message": a[..., 1:]}
 
     def step_arrays(self, actions) -> SlotStep:
-        """Step every slot with ``actions`` ((B,) ints ``2*move + send``); see :class:`SlotStep`."""
+        """Step every slot with ``actions`` ((B,) ints ``2*move + send``; with tokens (B, 1+T)
+        ``[2*move + send, token_1..token_T]``); see :class:`SlotStep`."""
         if not self._started:
             raise ActionError("step() called before reset()")
         core, e, n = self.core, self.num_episodes, self.num_agents
-        a = np.asarray(actions)
-        if a.dtype.kind not in "iu" or a.size != self.num_envs:
-            raise ActionError(
-                f"actions must be {self.num_envs} integers (one per agent slot), got {a.dtype} of shape {a.shape}"
-            )
-        a = a.reshape(e, n).astype(np.int64, copy=False)
-        if a.min() < 0 or a.max() >= self.layout.num_actions:
-            raise ActionError(f"actions must lie in [0, {self.layout.num_actions}), got {a.min()}..{a.max()}")
+        action = self._core_action(actions)
         was_active = core.active.reshape(e, n)  # the core builds a new array each step
-        obs, rew, term, trunc, info = core.step({"move": a // 2, "send": a % 2})
+        obs, rew, term, trunc, info = core.step(action)
         active = info["active"]
         env_done = ~active.any(axis=1)
         agent_finished = term | trunc
@@ -189,7 +240,7 @@ class CoopVLNVectorEnv(VectorEnv):
             sub = {k: v[done_envs] for k, v in fresh.items()}
             rows = (done_envs[:, None] * n + np.arange(n)).reshape(-1)
             flat[rows] = self.layout.flatten_numpy(sub).reshape(rows.size, -1)
-            mask[rows] = action_mask_numpy(sub).reshape(rows.size, -1)
+            mask[rows] = self._mask(sub, rows.size)
         return SlotStep(
             flat,
             mask,

@@ -9,6 +9,11 @@ Box observation, ``action_masks()`` for sb3-contrib's ``MaskablePPO``):
   per-agent dicts. How a finished agent's slot idles until its episode restarts is described there.
 - **SuperSuit** (:func:`make_vec_env`): one ParallelEnv per copy, vectorised by SuperSuit.
 
+With ``message_source="token"`` the paths differ in the action only: the batched VecEnv's is
+``MultiDiscrete([2(K+1), V, ..., V])`` (move x send, then each token; ``action_masks()`` the
+concatenated per-dimension masks, as ``MaskablePPO`` reads them), SuperSuit's the flat view's joint
+``Discrete(2(K+1) * V**T)`` (:mod:`coopvln_env.integrations.flat`).
+
 SuperSuit needs a fixed set of agents (``absorbing=True``: its vector env refuses a varying
 number, and ``black_death_v3`` refuses Dict observations) and SB3 needs one Box observation and
 one Discrete action: the flat-discrete view gives both. Each agent becomes one SB3 env (one
@@ -96,7 +101,7 @@ def _batched_vec_env_class():
             self.venv = venv
             self.single_observation_space = venv.single_observation_space["observation"]
             super().__init__(venv.num_envs, self.single_observation_space, venv.single_action_space)
-            self.masks = np.ones((venv.num_envs, venv.layout.num_actions), dtype=bool)
+            self.masks = np.ones((venv.num_envs, venv.mask_size), dtype=bool)
             self.illegal_moves = 0
             self._actions = None
 
@@ -174,7 +179,9 @@ def make_batched_vec_env(num_episodes: int = 1, seed: int | None = None, **optio
     Args:
         num_episodes: E, episodes stepped together in arrays.
         seed: the core's seed (SB3's ``seed()`` before ``reset()`` re-seeds it).
-        **options: world flags and EnvConfig fields (``message_source`` defaults to ``"observation"``).
+        **options: world flags and EnvConfig fields (``message_source`` defaults to ``"observation"``;
+            ``"token"`` makes the action ``MultiDiscrete([2(K+1), V, ..., V])`` with concatenated
+            masks, see :mod:`coopvln_env.integrations.gym_vector`).
     """
     from coopvln_env.integrations.gym_vector import CoopVLNVectorEnv
 

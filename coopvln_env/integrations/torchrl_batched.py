@@ -32,7 +32,12 @@ STOP without a send, it earns 0, ``("agents", "info", "active")`` is False, and 
 wait for the episode's end (TorchRL resets what is done, and an agent cannot be restarted alone).
 Finished episodes are restarted by TorchRL's partial resets (``"_reset"`` masks, as collectors
 and ``rollout`` send them): only those envs start new episodes. ``message_source`` is
-``"observation"`` (the env broadcasts the sender's view feature).
+``"observation"`` (the env broadcasts the sender's view feature) by default. With ``"token"``
+(V ids, T per message) the action is the flat view's joint ``Categorical(2(K+1) * V**T)``,
+``(2*move + send) * V**T + c`` with ``c`` the tokens in base V, first token most significant
+(:mod:`coopvln_env.integrations.flat`: one action entry, as BenchMARL requires), its mask each
+move x send entry repeated V**T times (code 0 only while no send is possible); the received ids
+are one-hot in ``observation``.
 
 ``episodes`` (numpy core, or ``record_episodes=True``) keeps one
 :class:`~coopvln_env.integrations.batched.EpisodeRecord` per finished episode: its episode index
@@ -60,6 +65,7 @@ from coopvln_env.integrations.batched import (
     make_core,
     reset_episodes,
 )
+from coopvln_env.integrations.flat import split_joint_action, token_radix
 
 GROUP = "agents"
 OBSERVATION_KEY = (GROUP, "observation")
@@ -79,7 +85,7 @@ class CoopVLNTorchEnv(EnvBase):
 
     Args:
         core: a :class:`VectorCoopVLN` or ``TorchVectorCoopVLN`` built with ``autoreset=False``
-            and ``message_source="observation"`` (:func:`make_env` builds one).
+            and ``message_source="observation"`` or ``"token"`` (:func:`make_env` builds one).
         record_episodes: keep :attr:`episodes` (default: on for the numpy core; on a device it
             reads the finished episodes' state back to the host).
     """
@@ -94,7 +100,13 @@ class CoopVLNTorchEnv(EnvBase):
         self.num_envs, self.n_agents = e, n
         self.agent_names = list(core.agents)
         self.layout = layout = FlatLayout.of(core)
-        self._scales = [(key, 1.0 / scale) for key, _, _, scale in layout.fields]
+        self._scales = [(key, 1.0 / scale, classes) for key, _, _, scale, classes in layout.fields]
+        self._codes = layout.codes
+        if layout.vocab_size is not None:
+            self._radix = torch.as_tensor(
+                token_radix(layout.vocab_size, layout.message_tokens),
+                device=core.device if self._on_device else None,
+            )
         self.record_episodes = (not self._on_device) if record_episodes is None else record_episodes
         self.recorder = EpisodeRecorder(e, n)
         self._stopped = torch.zeros((e, n), dtype=torch.bool, device=device)
@@ -160,15 +172,27 @@ class CoopVLNTorchEnv(EnvBase):
     # ------------------------------------------------------------ observations
     def _observation(self, obs: dict, e: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(e, N, F) float32 and (e, N, A) bool tensors of the core's observation dict of e envs."""
+        codes = self._codes
         if not self._on_device:
-            return torch.from_numpy(self.layout.flatten_numpy(obs)), torch.from_numpy(action_mask_numpy(obs))
+            flat, mask = self.layout.flatten_numpy(obs), action_mask_numpy(obs, codes)
+            return torch.from_numpy(flat), torch.from_numpy(mask)
         e, n = self.num_envs if e is None else e, self.n_agents
         parts = []
-        for key, factor in self._scales:
+        for key, factor, classes in self._scales:
+            if classes:  # received token ids, one-hot (the "none" id V matches no class)
+                ids = obs[key].reshape(e, n, -1, 1)
+                classes_t = torch.arange(classes, device=ids.device)
+                parts.append((ids == classes_t).to(torch.float32).reshape(e, n, -1))
+                continue
             part = obs[key].reshape(e, n, -1).to(torch.float32)
             parts.append(part * factor if factor != 1.0 else part)
         move, send = obs["move_mask"].bool(), obs["send_mask"].bool()
-        return torch.cat(parts, -1), (move[..., :, None] & send[..., None, :]).reshape(e, n, -1)
+        mask = (move[..., :, None] & send[..., None, :]).reshape(e, n, -1)
+        if codes > 1:  # flat.joint_mask: every code while a send is possible, else code 0 only
+            mask = mask[..., None].repeat_interleave(codes, dim=-1)
+            mask[..., 1:] &= send[..., 1, None, None]
+            mask = mask.reshape(e, n, -1)
+        return torch.cat(parts, -1), mask
 
     def _agents_td(self, obs: dict, info: dict[str, torch.Tensor]) -> TensorDict:
         flat, mask = self._observation(obs)
@@ -272,7 +296,7 @@ class CoopVLNTorchEnv(EnvBase):
         action = action.long()
         if not self._on_device:
             action = action.cpu().numpy()
-        obs, rew, term, trunc, info = core.step({"move": action // 2, "send": action % 2})
+        obs, rew, term, trunc, info = core.step(self._core_action(action))
         t = {k: self._tensor(info[k]).reshape(e, n) for k in INFO_KEYS}
         term_t, trunc_t = self._tensor(term), self._tensor(trunc)
         self._stopped |= term_t
@@ -297,6 +321,14 @@ class CoopVLNTorchEnv(EnvBase):
             batch_size=(e,),
             device=dev,
         )
+
+    def _core_action(self, action) -> dict:
+        """The core's batched action of joint flat actions (numpy on the host, else tensors)."""
+        if self._codes == 1:
+            return {"move": action // 2, "send": action % 2}
+        move, send, code = split_joint_action(action, self._codes)
+        radix = self._radix if self._on_device else self._radix.numpy()
+        return {"move": move, "send": send, "message": code[..., None] // radix % self.layout.vocab_size}
 
     def _record(self, rew, term, info, env_done: torch.Tensor) -> None:
         to_host = self.core.xp.to_host
@@ -337,7 +369,7 @@ def make_env(
             device-resident torch core on it.
         record_episodes: see :class:`CoopVLNTorchEnv`.
         **options: world flags (``world_obj`` too) and EnvConfig fields; ``message_source`` is
-            ``"observation"``, ``autoreset`` False.
+            ``"observation"`` (or ``"token"``, see the module docstring), ``autoreset`` False.
     """
     if device is None:
         core = make_core(num_envs, seed=seed, **options)
