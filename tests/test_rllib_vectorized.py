@@ -199,6 +199,8 @@ def test_vector_env_refuses_what_it_cannot_step(world):
     assert all(set(o) == {"agent_0", "agent_1"} for o in obs) and not any(t["__all__"] for t in term)
     with pytest.raises(ConfigError, match="observation"):
         _vector(world, 2, message_source="action")
+    with pytest.raises(ConfigError, match="move and send actions only, not \\['message'\\]"):
+        _vector(world, 2, message_source="token")  # the discrete channel: not through RLlib yet
 
 
 def _runner(world, e: int, **env_options):
