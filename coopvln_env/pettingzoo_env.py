@@ -21,6 +21,19 @@ from coopvln_env.errors import ActionError, ConfigError, UnknownAgentError
 from coopvln_env.graph.geometry import NUM_VIEWS
 from coopvln_env.worlds import WORLD_KEYS, World, world_from_flags
 
+AGENT_INFO_KEYS = (
+    "viewpoint",
+    "step",
+    "transmitted",
+    "send_blocked",
+    "transmissions_used",
+    "illegal_move",
+    "success",
+    "distance_to_goal",
+)
+"""The core's infos that each agent's info dict carries as they are (besides ``finished``, which
+is ``not active``); the RLlib envs build the same dicts."""
+
 
 class CoopVLNParallelEnv(ParallelEnv):
     """Cooperative VLN with a per-agent transmission budget, as a PettingZoo ParallelEnv.
@@ -140,17 +153,7 @@ class CoopVLNParallelEnv(ParallelEnv):
             }
         return out
 
-    _info_keys = (
-        "viewpoint",
-        "step",
-        "transmitted",
-        "send_blocked",
-        "transmissions_used",
-        "illegal_move",
-        "success",
-        "active",
-        "distance_to_goal",
-    )
+    _info_keys = (*AGENT_INFO_KEYS, "active")
 
     def step(self, actions: Mapping[str, Mapping]):
         if not self.agents:

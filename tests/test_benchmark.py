@@ -525,7 +525,7 @@ def test_the_queue_runs_each_item_after_the_run_it_reads_and_long_work_first(mon
     spec = _spec(seeds=(0, 1), policies=("learned", "learned+plain"))
     root = Path("/nonexistent-bench")
     tasks, reused = execute.missing_tasks(spec, root)
-    assert reused == 0
+    assert reused == ()
     ran: list = []
     monkeypatch.setattr(execute, "run_item", lambda spec, root, item: ran.append(item))
     labels = list(execute.run_tasks(list(reversed(tasks)), execute.Execution(), lambda t, r: None))

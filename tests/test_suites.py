@@ -127,12 +127,11 @@ def _tiny_suite():
     return dataclasses.replace(s, trainings=trainings, quick_max_episodes=16)
 
 
-@pytest.fixture(scope="module")
-def tiny_suite_run(tmp_path_factory):
+def _tiny_base():
+    """The benchmark's tiny training config, tinier still (16 episodes, a few updates per phase)."""
     from agents.benchmark.presets import tiny_train_config
-    from agents.benchmark.suite_report import reproduce_suite
 
-    base = tiny_train_config().replace(
+    return tiny_train_config().replace(
         num_envs=16,
         phase1_updates=4,
         phase2_episodes=32,
@@ -140,6 +139,13 @@ def tiny_suite_run(tmp_path_factory):
         phase3_updates=2,
         calibration_episodes=16,
     )
+
+
+@pytest.fixture(scope="module")
+def tiny_suite_run(tmp_path_factory):
+    from agents.benchmark.suite_report import reproduce_suite
+
+    base = _tiny_base()
     out = tmp_path_factory.mktemp("suite") / "split"
     s = _tiny_suite()
     path = reproduce_suite(
@@ -331,7 +337,6 @@ def test_the_leader_talk_suite_trains_talk_rounds_everywhere_and_claims_each_lab
     """Issue 17's suite end to end on a tiny grid: every training has the talk round (so the
     controls differ from the recipe in messages only), each label rule is its own training,
     and the report judges the counterfactual gate against per-agent random and guide-only."""
-    from agents.benchmark.presets import tiny_train_config
     from agents.benchmark.suite_report import reproduce_suite
 
     s = SUITES["leader-talk"]
@@ -351,14 +356,7 @@ def test_the_leader_talk_suite_trains_talk_rounds_everywhere_and_claims_each_lab
         dataclasses.replace(s.trainings[4], grids=(labels,)),
     )
     tiny = dataclasses.replace(s, trainings=trainings, quick_max_episodes=16)
-    base = tiny_train_config().replace(
-        num_envs=16,
-        phase1_updates=4,
-        phase2_episodes=32,
-        gate_epochs=2,
-        phase3_updates=2,
-        calibration_episodes=16,
-    )
+    base = _tiny_base()
     out = tmp_path / "leader-talk"
     reproduce_suite(
         {"world": None, "world_seed": 0}, out, tiny, quick=True, base=base, plots=False, command="CMD"

@@ -22,7 +22,7 @@ from typing import Any
 
 from agents.benchmark import cells as cells_mod
 from agents.benchmark import runs as runs_mod
-from agents.benchmark.spec import BenchmarkSpec, CellKey
+from agents.benchmark.spec import BenchmarkSpec, CellKey, parse_policy
 from coopvln_env.errors import ConfigError
 
 logger = logging.getLogger(__name__)
@@ -120,8 +120,6 @@ class Task:
     def needs(self) -> tuple[str, Any] | None:
         """The run this item reads (a fork its seed's phase 1, a cell its run), if any."""
         if isinstance(self.item, CellKey):
-            from agents.benchmark.spec import parse_policy
-
             k = self.item
             return (str(self.root), runs_mod.RunKey(k.seed, parse_policy(k.policy).run_kind, k.budget))
         if self.item.kind == "phase1":
@@ -227,19 +225,21 @@ def _label(item: Any) -> str:
     return f"train seed={item.seed} {item.kind}" + ("" if item.kind == "phase1" else f" B={item.budget}")
 
 
-def missing_tasks(spec: BenchmarkSpec, root: Path, max_cells: int | None = None) -> tuple[list[Task], int]:
-    """(what is left to compute for ``spec`` in ``root``, how many of its cells are already there).
+def missing_tasks(
+    spec: BenchmarkSpec, root: Path, max_cells: int | None = None
+) -> tuple[list[Task], tuple[CellKey, ...]]:
+    """(what is left to compute for ``spec`` in ``root``, the cells of it already there).
 
     ``max_cells`` keeps only the first that many missing cells (as if the process had been
     killed there); a later call finishes the rest.
     """
     phase1, forks = runs_mod.needed_runs(spec)
     runs = [k for k in (*phase1, *forks) if not runs_mod.run_finished(root, k)]
-    cells = [k for k in spec.cells() if not cells_mod.cell_path(root, k).exists()]
+    there = {k: cells_mod.cell_path(root, k).exists() for k in spec.cells()}
+    cells = [k for k, done in there.items() if not done]
     if max_cells is not None:
         cells = cells[:max_cells]
-    reused = len(spec.cells()) - len(cells)
-    return [Task(spec, root, k) for k in (*runs, *cells)], reused
+    return [Task(spec, root, k) for k in (*runs, *cells)], tuple(k for k, done in there.items() if done)
 
 
 def compute_all(
@@ -258,12 +258,12 @@ def compute_all(
     seen: set[tuple[str, Any]] = set()
     reused: set[tuple[str, Any]] = set()
     for spec, root in jobs:
-        todo, _ = missing_tasks(spec, Path(root), max_cells)
+        todo, there = missing_tasks(spec, Path(root), max_cells)
         for t in todo:
             if t.ident not in seen:
                 seen.add(t.ident)
                 tasks.append(t)
-        reused |= {(str(root), k) for k in spec.cells() if cells_mod.cell_path(Path(root), k).exists()}
+        reused |= {(str(root), k) for k in there}
     total = len(tasks)
     t0 = time.perf_counter()
     done = 0

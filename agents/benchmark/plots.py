@@ -60,6 +60,18 @@ def _legend(ax, **kwargs: Any) -> None:
         ax.legend(**kwargs)
 
 
+def _half_widths(cis) -> list[float]:
+    """The 95% half-widths of t-intervals as error bars (none drawn where one seed gives no interval)."""
+    return [0.0 if not math.isfinite(c["half_width"]) else c["half_width"] for c in cis]
+
+
+def _errorbar(ax, xs, cis, label: str) -> None:
+    """Means with their t-interval error bars, the style of every CI curve here."""
+    ax.errorbar(
+        xs, [c["mean"] for c in cis], yerr=_half_widths(cis), marker="o", ms=3, capsize=3, label=label
+    )
+
+
 def _select(cells: Mapping[CellKey, CellResult], split: str, **kw: Any) -> list[CellResult]:
     out = []
     for k, c in cells.items():
@@ -158,18 +170,8 @@ def plot_sr_vs_budget(rows, split: str, path: Path) -> Path:
     xs = {b: i for i, b in enumerate(labels)}
     for j, (pol, d) in enumerate(sorted(by.items())):
         bs = [b for b in labels if b in d]
-        ci = [t_interval(d[b]) for b in bs]
-        err = [0.0 if not math.isfinite(c["half_width"]) else c["half_width"] for c in ci]
         off = (j - len(by) / 2) * 0.03
-        ax.errorbar(
-            [xs[b] + off for b in bs],
-            [c["mean"] for c in ci],
-            yerr=err,
-            marker="o",
-            ms=3,
-            capsize=3,
-            label=pol,
-        )
+        _errorbar(ax, [xs[b] + off for b in bs], [t_interval(d[b]) for b in bs], pol)
     ax.set_xticks(range(len(labels)), ["∞" if b == "none" else b for b in labels])
     ax.set_xlabel("budget B (messages per agent and episode)")
     ax.set_ylabel("agent_0 SR (mean ± 95% CI over seeds)")
@@ -197,12 +199,15 @@ def plot_confidence(cells, split: str, path: Path) -> Path:
         send.append(t_interval(s_vals))
         silent.append(t_interval(n_vals))
     x = np.arange(len(budgets))
-
-    def err(cis):
-        return [0.0 if not math.isfinite(c["half_width"]) else c["half_width"] for c in cis]
-
-    ax.bar(x - 0.2, [c["mean"] for c in send], 0.4, yerr=err(send), capsize=3, label="send")
-    ax.bar(x + 0.2, [c["mean"] for c in silent], 0.4, yerr=err(silent), capsize=3, label="no send (eligible)")
+    ax.bar(x - 0.2, [c["mean"] for c in send], 0.4, yerr=_half_widths(send), capsize=3, label="send")
+    ax.bar(
+        x + 0.2,
+        [c["mean"] for c in silent],
+        0.4,
+        yerr=_half_widths(silent),
+        capsize=3,
+        label="no send (eligible)",
+    )
     ax.set_xticks(x, [f"B = {budget_label(b)}" for b in budgets])
     ax.set_ylabel("confidence (max softmax of the moves)")
     ax.set_title(f"learned gate: confidence at send vs no-send ({split})")
@@ -230,17 +235,7 @@ def plot_confidence_by_step(cells, split: str, budget: int | None, path: Path) -
     ax = fig.add_subplot(1, 1, 1)
     steps = sorted(per_t)
     for name, label, off in (("send", "send", -0.1), ("quiet", "no send (eligible)", 0.1)):
-        ci = [t_interval(per_t[t][name]) for t in steps]
-        err = [0.0 if not math.isfinite(c["half_width"]) else c["half_width"] for c in ci]
-        ax.errorbar(
-            [t + off for t in steps],
-            [c["mean"] for c in ci],
-            yerr=err,
-            marker="o",
-            ms=3,
-            capsize=3,
-            label=label,
-        )
+        _errorbar(ax, [t + off for t in steps], [t_interval(per_t[t][name]) for t in steps], label)
     ax.set_xlabel("step t (only steps where both occur, in a seed)")
     ax.set_ylabel("confidence (max softmax of the moves)")
     ax.set_title(f"learned gate: confidence at send by step, B = {budget_label(budget)} ({split})")

@@ -43,24 +43,12 @@ from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.errors import ActionError, ConfigError
 from coopvln_env.integrations.batched import EpisodeRecord, EpisodeRecorder, FlatLayout, core_config
 from coopvln_env.integrations.flat import count_illegal, flatten_observation, flatten_space
-from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
+from coopvln_env.pettingzoo_env import AGENT_INFO_KEYS, CoopVLNParallelEnv
 from coopvln_env.worlds import WORLD_KEYS
 
 ENV_NAME = "coopvln_rllib"
 DEFAULT_NUM_ENVS = 64
 """E, the episode slots per env runner of the vectorized path when :func:`ppo_config` is not told."""
-
-INFO_KEYS = (
-    "viewpoint",
-    "step",
-    "transmitted",
-    "send_blocked",
-    "transmissions_used",
-    "illegal_move",
-    "success",
-    "distance_to_goal",
-)
-"""Per-agent infos of the vectorized env: the ParallelEnv's keys (and ``finished``)."""
 
 
 def episode_end_flags(terminations: dict, truncations: dict, live_agents: list[str]) -> tuple[bool, bool]:
@@ -396,10 +384,10 @@ def _vector_env_class():
             flat = list(self.layout.flatten_numpy(obs).reshape(b, -1))
             mask = np.concatenate([obs["move_mask"], obs["send_mask"]], axis=-1)
             mask = list(mask.astype(np.float32).reshape(b, -1))
-            columns = [info[k].reshape(b).tolist() for k in INFO_KEYS]
+            columns = [info[k].reshape(b).tolist() for k in AGENT_INFO_KEYS]
             columns.append((~info["active"]).reshape(b).tolist())
             infos = list(zip(*columns))
-            keys = (*INFO_KEYS, "finished")
+            keys = (*AGENT_INFO_KEYS, "finished")
             ids, pres = self.possible_agents, present.reshape(b).tolist()
             stepped = rew is not None
             if stepped:
