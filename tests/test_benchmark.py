@@ -3,6 +3,7 @@ incremental seeds, the Ray path, and ``coopvln reproduce --quick`` as a subproce
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import subprocess
@@ -527,7 +528,7 @@ def test_the_queue_runs_each_item_after_the_run_it_reads_and_long_work_first(mon
     tasks, reused = execute.missing_tasks(spec, root)
     assert reused == ()
     ran: list = []
-    monkeypatch.setattr(execute, "run_item", lambda spec, root, item: ran.append(item))
+    monkeypatch.setattr(execute, "run_item", lambda spec, root, item, source=None: ran.append(item))
     labels = list(execute.run_tasks(list(reversed(tasks)), execute.Execution(), lambda t, r: None))
     assert len(labels) == len(ran) == len(tasks)
     assert ran[:2] == [RunKey(1, "phase1"), RunKey(0, "phase1")]  # the longest work first
@@ -537,6 +538,64 @@ def test_the_queue_runs_each_item_after_the_run_it_reads_and_long_work_first(mon
             assert position[t.needs[1]] < position[t.item], t.item
     cells = [i for i, item in enumerate(ran) if isinstance(item, CellKey)]
     assert min(cells) > max(i for i, item in enumerate(ran) if isinstance(item, RunKey))
+
+
+def test_a_phase1_two_directories_share_is_trained_once_and_copied_bit_for_bit(
+    reference, tmp_path, monkeypatch
+):
+    """A suite's trainings that differ in a phase-2 choice (the label rule) share phase 1: the
+    queue copies it from the directory that has it, and the copy's directory writes what a
+    directory that trained its own phase 1 writes, byte for byte."""
+    import torch
+
+    from agents.benchmark import execute, run_benchmark
+    from agents.benchmark.benchmark import run_benchmarks
+    from agents.benchmark.runs import RunKey
+
+    ref_root, _ = reference
+    other = _spec(train={**_tiny_train().to_dict(), "label_rule": "sender"})
+    alone = tmp_path / "alone"
+    run_benchmark(other, alone, plots=False)  # trains its own phase 1
+    shared = tmp_path / "shared"
+    trained: list = []
+    real = execute.runs_mod.train_one
+    monkeypatch.setattr(
+        execute.runs_mod,
+        "train_one",
+        lambda w, spec, root, key: trained.append(key) or real(w, spec, root, key),
+    )
+    first = tmp_path / "first"
+    shutil.copytree(ref_root / "runs", first / "runs")
+    run_benchmarks([(_spec(), first), (other, shared)])
+    assert RunKey(0, "phase1") not in trained  # copied from `first`, whose phase 1 is finished
+    phase1 = RunKey(0, "phase1").path(shared)
+    assert json.loads((phase1 / "config.json").read_text())["label_rule"] == "sender"
+    from agents.training.checkpoint import load_checkpoint
+
+    wa, wb = (
+        load_checkpoint(RunKey(0, "phase1").path(r) / "checkpoints" / "phase1.pt") for r in (alone, shared)
+    )
+    assert wa["config"] == wb["config"]  # (the summaries differ in their wall-clock times only)
+    assert wa["backbone"].keys() == wb["backbone"].keys()
+    for k, v in wa["backbone"].items():
+        assert torch.equal(v, wb["backbone"][k]), k
+    assert (shared / "results.csv").read_bytes() == (alone / "results.csv").read_bytes()
+
+
+def test_share_phase1_makes_copies_only_of_the_same_signature(tmp_path):
+    from agents.benchmark import execute
+
+    a, b = _spec(), _spec(train={**_tiny_train().to_dict(), "label_rule": "sender"})
+    c = _spec(train={**_tiny_train().to_dict(), "phase1_updates": 5})  # a phase-1 field differs
+    jobs = [(a, tmp_path / "a"), (b, tmp_path / "b"), (c, tmp_path / "c")]
+    tasks = execute.share_phase1(jobs, [t for s, r in jobs for t in execute.missing_tasks(s, r)[0]])
+    phase1 = {t.root.name: t for t in tasks if getattr(t.item, "kind", "") == "phase1"}
+    assert phase1["a"].source is None and phase1["c"].source is None
+    assert phase1["b"].source == tmp_path / "a" and phase1["b"].needs == (
+        str(tmp_path / "a"),
+        phase1["a"].item,
+    )
+    assert phase1["b"].rank == 1  # a copy is short work
 
 
 @pytest.mark.slow

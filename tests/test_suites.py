@@ -18,6 +18,7 @@ SUITE_CONTENT = {
     "split@1": "f039e3bd8e88",
     "leader-talk@1": "34b694dfc99e",
     "split-counterfactual@1": "ec15c971ef1f",
+    "addressing@1": "a1465d7c3c7d",
     "instruction-free@1": "86d5a7e6e74b",
 }
 """A short hash of each suite version's choices: changing one without bumping the version fails."""
@@ -370,3 +371,50 @@ def test_the_leader_talk_suite_trains_talk_rounds_everywhere_and_claims_each_lab
     for base_policy in ("random", "guide-only"):
         assert f"With the counterfactual-label, learned beats `{base_policy}`" in report
     assert "counterfactual-label/learned − counterfactual-label/random" in report
+
+
+def test_the_addressing_suite_compares_direct_with_broadcast_at_equal_budget(tmp_path):
+    """Issue 17, item 3, end to end on a tiny grid: per N a broadcast and a direct training of the
+    split recipe (direct: recipient mask from a sender head, attention over the inbox), the
+    report's claims on the team's SR, and the N agents' rows."""
+    from agents.benchmark.suite_report import reproduce_suite
+
+    s = SUITES["addressing"]
+    assert [t.name for t in s.trainings] == ["broadcast-3", "direct-3", "broadcast-4", "direct-4"]
+    base = _tiny_base()
+    for t in s.trainings:
+        cfg = t.config(False)
+        n = int(t.name[-1])
+        assert cfg.recipe == "split@1" and cfg.num_agents == n and cfg.phase1_updates == 400
+        direct = t.name.startswith("direct")
+        assert cfg.addressing == ("direct" if direct else "broadcast")
+        assert cfg.model.address_head is direct
+        assert cfg.model.message_aggregation == ("attention" if direct else "mean")
+    small = Grid(("learned", "always", "always+shuffled"), (1, None))
+    tiny = dataclasses.replace(
+        s,
+        trainings=tuple(dataclasses.replace(t, grids=(small,)) for t in s.trainings[:2]),
+        quick_max_episodes=12,
+    )
+    import agents.benchmark.suites as suites_module
+
+    out = tmp_path / "addressing"
+    old = suites_module.ADDRESSING_SIZES
+    suites_module.ADDRESSING_SIZES = (3,)
+    try:
+        reproduce_suite(
+            {"world": None, "world_seed": 0}, out, tiny, quick=True, base=base, plots=False, command="CMD"
+        )
+    finally:
+        suites_module.ADDRESSING_SIZES = old
+    rows = (out / "results.csv").read_text().splitlines()
+    agents = {line.split(",")[6] for line in rows[1:]}
+    assert agents == {"agent_0", "agent_1", "agent_2", "team"}
+    policies = {line.split(",")[3] for line in rows[1:]}
+    assert {"direct-3/learned", "broadcast-3/always+shuffled", "direct-3/always"} <= policies
+    report = (out / "report.md").read_text()
+    assert "With N = 3, direct addressing beats broadcast at equal budget" in report
+    assert "direct-3/learned − broadcast-3/learned, B=1" in report
+    assert "direct-3/always − direct-3/always+shuffled, B=∞" in report
+    verdicts = json.loads((out / "suite.json").read_text())["verdicts"]
+    assert len(verdicts) == 2 and all(v["n"] == 2 for v in verdicts)  # two quick seeds

@@ -9,6 +9,7 @@ A finished cell is written by the parent process as soon as it comes back.
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import json
 import logging
@@ -77,11 +78,15 @@ def world_of(spec: BenchmarkSpec):
     return _world(json.dumps(spec.world, sort_keys=True))
 
 
-def run_item(spec: BenchmarkSpec, root: str, item: Any) -> Any:
-    """Do one item (a RunKey: train it; a CellKey: evaluate it); picklable for workers."""
+def run_item(spec: BenchmarkSpec, root: str, item: Any, source: str | None = None) -> Any:
+    """Do one item (a RunKey: train it, or copy its phase 1 from ``source``; a CellKey: evaluate
+    it); picklable for workers."""
     import torch
 
     torch.set_num_threads(spec.threads)
+    if source is not None:
+        runs_mod.copy_phase1(spec, Path(source), Path(root), item)
+        return None
     world = world_of(spec)
     if isinstance(item, CellKey):
         return cells_mod.evaluate_cell(world, spec, Path(root), item)
@@ -104,6 +109,8 @@ class Task:
     spec: BenchmarkSpec
     root: Path
     item: Any
+    source: Path | None = None
+    """A phase 1 copied from this directory's run of the same signature, not trained."""
 
     @property
     def ident(self) -> tuple[str, Any]:
@@ -111,19 +118,19 @@ class Task:
 
     @property
     def rank(self) -> int:
-        """Longest work first: phase-1 runs, then forked runs, then cells."""
+        """Longest work first: phase-1 runs, then forked runs (and phase-1 copies), then cells."""
         if isinstance(self.item, CellKey):
             return 2
-        return 0 if self.item.kind == "phase1" else 1
+        return 0 if self.item.kind == "phase1" and self.source is None else 1
 
     @property
     def needs(self) -> tuple[str, Any] | None:
-        """The run this item reads (a fork its seed's phase 1, a cell its run), if any."""
+        """The run this item reads (a fork its seed's phase 1, a cell its run, a copy its source), if any."""
         if isinstance(self.item, CellKey):
             k = self.item
             return (str(self.root), runs_mod.RunKey(k.seed, parse_policy(k.policy).run_kind, k.budget))
         if self.item.kind == "phase1":
-            return None
+            return None if self.source is None else (str(self.source), self.item)
         return (str(self.root), runs_mod.RunKey(self.item.seed, "phase1"))
 
 
@@ -160,7 +167,7 @@ def run_tasks(
     elif execution.workers == 1:
         while ready:
             t = heapq.heappop(ready)[2]
-            on_result(t, run_item(t.spec, str(t.root), t.item))
+            on_result(t, run_item(t.spec, str(t.root), t.item, _source(t)))
             finished(t)
             yield _label(t.item)
     else:
@@ -185,7 +192,7 @@ def _run_pool(tasks, ready, finished, execution, on_result) -> Iterable[str]:
             # (and a failure waits for the running items only, not for a queued backlog).
             while ready and len(pending) < workers:
                 t = heapq.heappop(ready)[2]
-                pending[pool.submit(run_item, t.spec, str(t.root), t.item)] = t
+                pending[pool.submit(run_item, t.spec, str(t.root), t.item, _source(t))] = t
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 t = pending.pop(fut)
@@ -210,13 +217,17 @@ def _run_ray(tasks, ready, finished, execution, on_result) -> Iterable[str]:
     while ready or pending:
         while ready:  # Ray's scheduler places what the cluster can hold
             t = heapq.heappop(ready)[2]
-            pending[remote.remote(t.spec, str(t.root), t.item)] = t
+            pending[remote.remote(t.spec, str(t.root), t.item, _source(t))] = t
         done, _ = ray.wait(list(pending), num_returns=1)
         for ref in done:
             t = pending.pop(ref)
             on_result(t, ray.get(ref))
             finished(t)
             yield _label(t.item)
+
+
+def _source(t: Task) -> str | None:
+    return None if t.source is None else str(t.source)
 
 
 def _label(item: Any) -> str:
@@ -242,6 +253,34 @@ def missing_tasks(
     return [Task(spec, root, k) for k in (*runs, *cells)], tuple(k for k, done in there.items() if done)
 
 
+def share_phase1(jobs: Sequence[tuple[BenchmarkSpec, Path]], tasks: list[Task]) -> list[Task]:
+    """Phase-1 tasks whose phase 1 another directory of the queue has (or trains) become copies.
+
+    The source of a signature (:func:`agents.benchmark.runs.phase1_signature`) is the first
+    directory, in job order, whose run is finished, else the first that trains it; what is
+    computed is the same either way (phase 1 is a pure function of its signature).
+    """
+    pending = {t.ident for t in tasks}
+    finished: dict[str, Path] = {}
+    first: dict[str, Path] = {}
+    for spec, root in jobs:
+        root = Path(root)
+        for key in runs_mod.needed_runs(spec)[0]:
+            sig = runs_mod.phase1_signature(spec, key)
+            first.setdefault(sig, root)
+            if (str(root), key) not in pending and runs_mod.run_finished(root, key):
+                finished.setdefault(sig, root)
+    out = []
+    for t in tasks:
+        if isinstance(t.item, runs_mod.RunKey) and t.item.kind == "phase1":
+            sig = runs_mod.phase1_signature(t.spec, t.item)
+            source = finished.get(sig, first[sig])
+            if source != t.root:
+                t = dataclasses.replace(t, source=source)
+        out.append(t)
+    return out
+
+
 def compute_all(
     jobs: Sequence[tuple[BenchmarkSpec, Path]],
     execution: Execution,
@@ -251,7 +290,8 @@ def compute_all(
     """What is missing in every ``(spec, directory)`` of ``jobs``, as one queue (:func:`run_tasks`).
 
     An item that two grids of one directory share (a phase 1, a cell) is computed once, under
-    the first grid that names it. Returns counts of the runs trained and the cells evaluated and
+    the first grid that names it, and a phase 1 that several directories share is trained once
+    (:func:`share_phase1`). Returns counts of the runs trained and the cells evaluated and
     reused.
     """
     tasks: list[Task] = []
@@ -264,6 +304,7 @@ def compute_all(
                 seen.add(t.ident)
                 tasks.append(t)
         reused |= {(str(root), k) for k in there}
+    tasks = share_phase1(jobs, tasks)
     total = len(tasks)
     t0 = time.perf_counter()
     done = 0

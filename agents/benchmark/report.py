@@ -147,7 +147,8 @@ class Grid:
         return tuple(_gate_values(self.cells, self.split, budget, t, self.protocol))
 
     def episode_diffs(self, a: tuple, b: tuple, agent: str = "agent_0") -> np.ndarray | None:
-        """(seeds, episodes) paired per-episode success differences a − b (needs the cells)."""
+        """(seeds, episodes) paired per-episode success differences a − b (needs the cells);
+        ``agent="team"``: of the mean success over the agents, as the team rows are."""
         out = []
         for seed in self.seeds:
             ca, cb = (self._cell(pol, bud, seed) for pol, bud in (a, b))
@@ -156,9 +157,13 @@ class Grid:
             ea, eb = ca.episodes(), cb.episodes()
             if "success" not in ea or "success" not in eb:
                 continue
-            i = ca.meta["agents"].index(agent)
-            ia = dict(zip(ea["episode_index"].tolist(), ea["success"][:, i]))
-            ib = dict(zip(eb["episode_index"].tolist(), eb["success"][:, i]))
+            if agent == "team":
+                sa, sb = ea["success"].mean(axis=1), eb["success"].mean(axis=1)
+            else:
+                i = ca.meta["agents"].index(agent)
+                sa, sb = ea["success"][:, i], eb["success"][:, i]
+            ia = dict(zip(ea["episode_index"].tolist(), sa))
+            ib = dict(zip(eb["episode_index"].tolist(), sb))
             common = sorted(set(ia) & set(ib))
             out.append([ia[e] - ib[e] for e in common])
         if not out or len({len(r) for r in out}) != 1:

@@ -6,6 +6,10 @@ Layout under the benchmark directory::
     runs/seed{S}/{kind}-B{budget}/       forked from it; phases 2-3 (kind: learned,
                                          reinforce, learned-plain)
 
+Directories of one queue whose phase 1 is the same (:func:`phase1_signature`: a suite's
+trainings that differ in a phase-2 choice only, such as the label rule) train it once; the
+others get a copy (:func:`copy_phase1`), as bit-identical as training it again.
+
 A run whose ``checkpoints/phase3.pt`` and ``gate_stats.json`` exist is reused once its own
 settings record agrees (:func:`check_run`: ``config.json``, the whole TrainConfig, against the
 one the benchmark asks for, and ``world.json`` against the world); an interrupted one resumes
@@ -67,6 +71,42 @@ def needed_runs(spec: BenchmarkSpec) -> tuple[list[RunKey], list[RunKey]]:
     phase1 = [RunKey(s, "phase1") for s in spec.seeds]
     forks = [RunKey(s, k, b) for s in spec.seeds for b in spec.budgets for k in kinds]
     return phase1, forks
+
+
+def phase1_signature(spec: BenchmarkSpec, key: RunKey) -> str:
+    """What a seed's phase 1 depends on (the world, the phase-1 fields and the model): two runs of
+    any directories with one signature train the same phase 1 bit for bit, so one can copy it."""
+    import json
+
+    from agents.training import PHASE1_FIELDS
+
+    cfg = train_config(spec, RunKey(key.seed, "phase1")).to_dict()
+    fields = {k: v for k, v in cfg.items() if k in PHASE1_FIELDS or k == "model"}
+    return json.dumps({"world": spec.world, "phase1": fields}, sort_keys=True, default=str)
+
+
+PHASE1_RECORDS = ("world.json", "metrics.jsonl", "summary.json")
+"""The files of a phase-1 run besides its checkpoint and config (copied with it)."""
+
+
+def copy_phase1(spec: BenchmarkSpec, source: Path, root: Path, key: RunKey) -> Path:
+    """Give ``root`` the phase 1 of seed ``key.seed`` that directory ``source`` trained.
+
+    The copy is the source's checkpoint re-stamped with this directory's config
+    (:func:`agents.training.fork_run`, which refuses a config that differs in a phase-1 field)
+    and its records; the checkpoint, which marks the run finished, is written last, so a copy
+    interrupted half way is simply made again.
+    """
+    import shutil
+
+    from agents.training import fork_run
+
+    src, dst = key.path(source), key.path(root)
+    dst.mkdir(parents=True, exist_ok=True)
+    for name in PHASE1_RECORDS:
+        if (src / name).exists():
+            shutil.copyfile(src / name, dst / name)
+    return fork_run(src, dst, train_config(spec, key))
 
 
 def run_finished(root: Path, key: RunKey) -> bool:

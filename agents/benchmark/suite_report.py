@@ -19,6 +19,8 @@ The reports:
   the per-seed fractions, computed here, with t and bootstrap intervals.
 - ``instruction-value``: instructed vs instruction-free SR per agent, the paired difference
   and the per-seed ratio with its intervals.
+- ``addressing``: per N, direct against broadcast messages on the team's SR at equal budget,
+  and real against shuffled contents under each mode.
 
 The reference value of each minimum-effect test is the suite's tuning-time value (the
 fourth outcome of verdicts.py, "paper's effect excluded", is printed here as
@@ -179,7 +181,11 @@ def reproduce_suite(
         seen = next(iter(s.protocol(tune).extra_splits), split)
         path = write_report(out_dir, main, seconds, command, split=split, seen=seen, header=header)
     else:
-        build = variant_report if s.report == "variant" else instruction_value_report
+        build = {
+            "variant": variant_report,
+            "instruction-value": instruction_value_report,
+            "addressing": addressing_report,
+        }[s.report]
         grid = Grid(rows, split, cells=cells)
         text, verdicts = build(s, grid, seconds=seconds, command=command, header=header, tune=tune)
         path = atomic_write_text(out_dir / "report.md", text)
@@ -360,7 +366,9 @@ def decide(claims: Sequence[Claim]) -> list[dict[str, Any]]:
     return out
 
 
-def verdict_table(decided: Sequence[Mapping[str, Any]]) -> list[str]:
+def verdict_table(
+    decided: Sequence[Mapping[str, Any]], messages: str = "messages per episode (agent_0 / agent_1)"
+) -> list[str]:
     rule = DECISION_RULE.replace(
         "**paper's effect excluded** (neither, but the paper's value is rejected: a minimum-effect test)",
         f"**{TUNED_EXCLUDED}** (neither, but the tuning-time value is rejected: a minimum-effect test; "
@@ -372,7 +380,7 @@ def verdict_table(decided: Sequence[Mapping[str, Any]]) -> list[str]:
     lines = [
         rule,
         "",
-        "| claim | verdict | n | deciding statistics | MDE at n | messages per episode (agent_0 / agent_1) |",
+        f"| claim | verdict | n | deciding statistics | MDE at n | {messages} |",
         "|---|---|---|---|---|---|",
     ]
     lines += [
@@ -800,5 +808,134 @@ def instruction_value_report(
         *_policy_rows(g, [(p, p, 0) for p in (INSTRUCTED, INSTRUCTION_FREE)]),
         "",
         "The rows: results.csv; the suite's content and the verdicts: suite.json.",
+    ]
+    return "\n".join(lines) + "\n", decided
+
+
+# ------------------------------------------------------------------ the addressing suite (N > 2)
+TEAM = "team"
+
+
+def _team_msgs(g: Grid, policy: str, budget: int | None) -> str:
+    v = g.ci("messages_per_episode", policy, budget, TEAM)["mean"]
+    return "—" if not math.isfinite(v) else f"{v:.2f}"
+
+
+def _equal_budget_pairs() -> list[tuple[str, int | None]]:
+    """(policy, budget) pairs compared across addressing modes: the gate at B = 1, 3 and always at B = ∞."""
+    return [("learned", 1), ("learned", 3), ("always", None)]
+
+
+def addressing_claims(s: Suite, g: Grid) -> list[Claim]:
+    """Per N: direct beats broadcast at equal budget (team SR), and under each mode the contents carry
+    information (real against shuffled messages, B = ∞)."""
+    from agents.benchmark.suites import ADDRESSING_SIZES
+
+    out = []
+    for n in ADDRESSING_SIZES:
+        broadcast, direct = s.training(f"broadcast-{n}"), s.training(f"direct-{n}")
+
+        def diff(a: tuple, b: tuple, label: str) -> Part:
+            return Part(label, g.diff_values("SR", a, b, TEAM), extra=_paired_extra(g, a, b, TEAM))
+
+        out.append(
+            Claim(
+                f"With N = {n}, direct addressing beats broadcast at equal budget (team SR; the gate at "
+                "B = 1 or 3, or `always` at B = ∞; holds if any holds)",
+                [
+                    diff(
+                        (direct.policy(p), b),
+                        (broadcast.policy(p), b),
+                        f"{direct.policy(p)} − {broadcast.policy(p)}, B={budget_label(b)}",
+                    )
+                    for p, b in _equal_budget_pairs()
+                ],
+                rule=combine_any,
+                messages="; ".join(
+                    f"{p} B={budget_label(b)}: direct {_team_msgs(g, direct.policy(p), b)}, "
+                    f"broadcast {_team_msgs(g, broadcast.policy(p), b)}"
+                    for p, b in _equal_budget_pairs()
+                ),
+            )
+        )
+        out.append(
+            Claim(
+                f"With N = {n}, the contents carry information under both modes (team SR, `always` − "
+                "`always+shuffled`, B = ∞)",
+                [
+                    diff(
+                        (t.policy("always"), None),
+                        (t.policy("always+shuffled"), None),
+                        f"{t.policy('always')} − {t.policy('always+shuffled')}, B=∞",
+                    )
+                    for t in (broadcast, direct)
+                ],
+            )
+        )
+    return out
+
+
+def addressing_report(
+    s: Suite, g: Grid, *, seconds: float, command: str, header: Sequence[str], tune: bool
+) -> tuple[str, list[dict[str, Any]]]:
+    """report.md of the addressing suite, and its decided claims."""
+    from agents.benchmark.suites import ADDRESSING_BUDGETS, ADDRESSING_POLICIES, ADDRESSING_SIZES
+
+    decided = decide(addressing_claims(s, g))
+    table = [
+        "| training / policy | B | n | team SR | SR per agent (agent_0, agent_1, ...) | msg/ep per agent (team mean) |",
+        "|---|---|---|---|---|---|",
+    ]
+    paired = [
+        "| direct − broadcast | B | n | mean ± 95% t | bootstrap, P(a > b), seeds × episodes |",
+        "|---|---|---|---|---|",
+    ]
+    for n in ADDRESSING_SIZES:
+        agents = [f"agent_{k}" for k in range(n)]
+        for mode in ("broadcast", "direct"):
+            t = s.training(f"{mode}-{n}")
+            entries = [(p, b) for p in ADDRESSING_POLICIES for b in ADDRESSING_BUDGETS] + [("none", 0)]
+            for p, b in entries:
+                pol = t.policy(p)
+                team = g.ci("SR", pol, b, TEAM)
+                if not team["n"]:
+                    continue
+                per_agent = ", ".join(f"{g.ci('SR', pol, b, a)['mean']:.3f}" for a in agents)
+                msgs = g.ci("messages_per_episode", pol, b, TEAM)
+                table.append(
+                    f"| {pol} | {budget_label(b)} | {team['n']} | {_ci(team)} | {per_agent} | {_ci(msgs, 2)} |"
+                )
+        for p, b in [*((p, b) for p in ADDRESSING_POLICIES for b in ADDRESSING_BUDGETS), ("none", 0)]:
+            a, z = (f"direct-{n}/{p}", b), (f"broadcast-{n}/{p}", b)
+            d = g.diff_values("SR", a, z, TEAM)
+            if d:
+                paired.append(
+                    f"| N = {n}, {p} | {budget_label(b)} | {len(d)} | {_ci(t_interval(d))} | "
+                    f"{_paired_extra(g, a, z, TEAM, full=False) or '—'} |"
+                )
+    lines = [
+        _title(s, tune, g.split),
+        "",
+        _made_by(g, seconds, command).replace("SR of each agent", "Team SR (the mean over agents)"),
+        "",
+        *header,
+        "",
+        "## Verdicts (team SR: the mean of the agents' SR)",
+        "",
+        *verdict_table(decided, "messages per episode (the team's mean per agent)"),
+        "",
+        "## SR and messages per episode by training, policy and budget",
+        "",
+        "`broadcast-N/`: every message reaches every partner and a receiver reads the mean of its inbox; "
+        "`direct-N/`: a sender head picks each message's recipients (one unit of budget whatever they are) "
+        "and a receiver attends over its per-partner inbox. Budgets are per agent.",
+        "",
+        *table,
+        "",
+        "## Paired differences, team SR (direct − broadcast, same N, policy and budget)",
+        "",
+        *paired,
+        "",
+        "Per-cell statistics: summary.md; the rows: results.csv; the suite's content and the verdicts: suite.json.",
     ]
     return "\n".join(lines) + "\n", decided

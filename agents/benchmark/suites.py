@@ -33,7 +33,7 @@ from typing import Any, Literal
 
 from coopvln_env.errors import ConfigError
 
-ReportKind = Literal["paper", "variant", "instruction-value"]
+ReportKind = Literal["paper", "variant", "instruction-value", "addressing"]
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,7 @@ class Suite:
         name, version: the tag ``name@version`` in every report's header.
         report: which report builder reads it (``paper``: the paper's Tables 1-4 and claims;
             ``variant``: a communication variant's claims; ``instruction-value``: what the
-            instruction is worth).
+            instruction is worth; ``addressing``: direct against broadcast messages for N > 2).
         trainings: the training configs (at most one not prefixed: the main one).
         tune, confirm: the tuning and the confirmation protocols.
         guided: the agent whose success messages must raise (variant suites).
@@ -368,6 +368,34 @@ def _variant(
     )
 
 
+# ------------------------------------------------------------------ addressed messages (N > 2)
+ADDRESSING_SIZES = (3, 4)
+ADDRESSING_POLICIES = ("learned", "always", "always+shuffled")
+ADDRESSING_BUDGETS = (1, 3, None)
+DIRECT_CHOICES = MappingProxyType(
+    {"addressing": "direct", "message_aggregation": "attention", "address_head": True}
+)
+"""Issue 17's addressed messages as a whole: a recipient mask chosen by a sender head, read by
+TarMAC-style attention over the per-partner inbox (against the env's broadcast and the mean)."""
+
+
+def addressing_training(mode: str, n: int) -> Training:
+    """The split recipe with ``n`` agents (each hears its share of the sentences), ``mode`` broadcast or direct."""
+    choices = {"num_agents": n, **(DIRECT_CHOICES if mode == "direct" else {})}
+    return Training(
+        f"{mode}-{n}",
+        "split",
+        MappingProxyType(choices),
+        (Grid(ADDRESSING_POLICIES, ADDRESSING_BUDGETS), *_SILENT),
+        about=f"N = {n}, "
+        + (
+            "direct: a sender head picks the recipients, receivers attend over their inbox"
+            if mode == "direct"
+            else "broadcast: every message to every partner, the mean of the inbox"
+        ),
+    )
+
+
 SUITES: Mapping[str, Suite] = MappingProxyType(
     {
         "paper": Suite(
@@ -436,6 +464,17 @@ SUITES: Mapping[str, Suite] = MappingProxyType(
             "the split variant with the counterfactual and sender labels beside the paper's",
             recipe="split",
             label_rules=("counterfactual", "sender"),
+        ),
+        # Issue 17, item 3: chosen before any measurement (the split recipe as it is, the
+        # TarMAC-style receiver and the sender head as a whole), so no tuning-time value exists.
+        "addressing": Suite(
+            "addressing",
+            1,
+            "addressing",
+            tuple(addressing_training(mode, n) for n in ADDRESSING_SIZES for mode in ("broadcast", "direct")),
+            TUNING,
+            CONFIRMATION,
+            about="split with N = 3 and N = 4 agents: direct (addressed) against broadcast messages at equal budget",
         ),
         "instruction-free": Suite(
             "instruction-free",
