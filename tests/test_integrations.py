@@ -6,6 +6,7 @@ extra, so that test runs only where ray is installed.)
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
@@ -500,6 +501,40 @@ def test_benchmarl_batched_task_specs(batched_world):
     assert t.max_steps(env) == 6
     old = task(batched=False, world_obj=batched_world)
     assert old.get_env_fun(1, False, 0, "cpu")().batch_size == ()
+
+
+def test_trainers_bench_device_row_steps_the_torch_core_on_the_device(capsys):
+    """``coopvln bench trainers --device D``: the batched TorchRL env over the torch core on D
+    (the GPU target's row; measured here on the CPU), batched path only, in the table too."""
+    pytest.importorskip("torchrl")
+    from agents.cli import main
+
+    assert (
+        main(
+            [
+                "bench",
+                "trainers",
+                "--trainer",
+                "torchrl",
+                "--quick",
+                "--device",
+                "cpu",
+                "--batch",
+                "8",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    rows = json.loads(capsys.readouterr().out)
+    device = [r for r in rows if r["trainer"] == "torchrl-device"]
+    assert len(device) == 1 and device[0]["device"] == "cpu" and device[0]["num_envs"] == 8
+    assert device[0]["batched_agent_steps_per_second"] == pytest.approx(
+        2 * device[0]["batched_env_steps_per_second"], rel=0.01
+    )
+    assert "ratio" not in device[0]  # no one-episode path on a device
+    assert main(["bench", "trainers", "--trainer", "torchrl", "--batch", "8"]) != 0  # --batch needs --device
+    assert "--batch is an option of the device row" in capsys.readouterr().err
 
 
 def test_trainers_bench_reports_both_paths():

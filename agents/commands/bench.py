@@ -32,7 +32,13 @@ def cmd_bench_env(args) -> int:
 def cmd_bench_trainers(args) -> int:
     from coopvln_env.bench.trainers_bench import format_rows, run_trainers_bench
 
-    rows = run_trainers_bench(trainers=tuple(args.trainer) or None, quick=args.quick)
+    if args.device is not None:
+        check_device(args.device)
+    elif args.batch is not None:
+        raise CoopVLNError("--batch is an option of the device row: add --device")
+    rows = run_trainers_bench(
+        trainers=tuple(args.trainer) or None, quick=args.quick, device=args.device, device_batch=args.batch
+    )
     emit(rows, args.json, format_rows(rows))
     return 0
 
@@ -85,5 +91,17 @@ def register(sub) -> None:
         choices=("torchrl", "sb3", "rllib"),
         default=[],
         help="only these (repeatable; default: every installed one)",
+    )
+    bt.add_argument(
+        "--device",
+        default=None,
+        help="add the batched TorchRL env over the torch core on this device (cuda, cpu)",
+    )
+    bt.add_argument(
+        "--batch",
+        type=positive_int_arg,
+        default=None,
+        metavar="E",
+        help="envs of the device row (default: 65536 on cuda, 1024 on cpu)",
     )
     bt.set_defaults(func=cmd_bench_trainers)

@@ -14,6 +14,9 @@ same E, side by side in one run on the same world:
   rate does not grow with E; past ``ONE_EPISODE_MAX_COPIES`` copies the row measures that many
   (the ``one_episode_copies`` column) instead of building a thousand ParallelEnvs.
 
+With ``--device`` a ``torchrl-device`` row adds the batched TorchRL env over the device-resident
+torch core on that device (E = 65,536 on CUDA), in indices mode, batched path only.
+
 ``env_steps_per_second`` counts episode-steps (one step of one episode, all its agents);
 ``agent_steps_per_second`` is that times N. ``ratio`` is batched / one episode. Wall-clock time
 (a trainer waits on wall-clock); run it on a quiet host, the ratio is what carries over.
@@ -130,6 +133,49 @@ def torchrl_rows(batches, options: dict, min_seconds: float, rollout_len: int) -
         rows.append(_row("torchrl", e, batched, steps / secs, copies, env.n_agents))
         logger.info("torchrl E=%d: %.0f vs %.0f env-steps/s", e, batched, steps / secs)
     return rows
+
+
+def torchrl_device_row(device: str, e: int, options: dict, min_seconds: float, rollout_len: int) -> dict:
+    """The batched TorchRL env over the device-resident torch core (``TorchVectorCoopVLN``) on
+    ``device``, with the random legal policy on the same device: the row of issue 20's GPU target
+    (E = 65,536 on CUDA). Its one-episode path would run on the CPU, so the row has no ratio; the
+    clock stops after a device synchronisation.
+    """
+    import torch
+
+    from coopvln_env.integrations.torchrl_batched import make_env
+
+    dev = torch.device(device)
+    sync = (lambda: torch.cuda.synchronize(dev)) if dev.type == "cuda" else (lambda: None)
+    env = make_env(e, seed=0, device=dev, **{"obs_mode": "indices", **options})
+    gen = torch.Generator(device=dev).manual_seed(0)
+    policy = _random_policy("agents", gen)
+    state = {"td": env.reset()}
+
+    def step():
+        td = env.rollout(
+            rollout_len, policy, break_when_any_done=False, auto_reset=False, tensordict=state["td"]
+        )
+        state["td"] = env.maybe_reset(td[..., -1]["next"]).exclude(*END_KEYS)
+        sync()
+        return rollout_len * e
+
+    step()  # warm-up (CUDA kernels, allocator)
+    steps, secs = _timed(step, min_seconds, 2)
+    rate = steps / secs
+    row = {
+        "trainer": "torchrl-device",
+        "device": str(dev),
+        "num_envs": e,
+        "batched_env_steps_per_second": round(rate, 1),
+        "batched_agent_steps_per_second": round(rate * env.n_agents, 1),
+        "obs_mode": "indices",
+    }
+    if dev.type == "cuda":
+        row["device_name"] = torch.cuda.get_device_name(dev)
+    env.close()
+    logger.info("torchrl on %s E=%d: %.0f env-steps/s", dev, e, rate)
+    return row
 
 
 def sb3_rows(batches, options: dict, min_seconds: float, rollout_len: int) -> list[dict]:
@@ -265,10 +311,16 @@ def _row(trainer: str, e: int, batched: float, single: float, copies: int, n: in
     }
 
 
+DEVICE_BATCH = {"cpu": 1024, "cuda": 65536}
+"""The E of the device row per device type (the GPU target is at E = 65,536)."""
+
+
 def run_trainers_bench(
     trainers: tuple[str, ...] | None = None,
     batches: tuple[int, ...] = BATCHES,
     quick: bool = False,
+    device: str | None = None,
+    device_batch: int | None = None,
     **options,
 ) -> list[dict]:
     """One row per (installed trainer, E); a trainer that is not installed gets one ``skipped`` row.
@@ -277,6 +329,9 @@ def run_trainers_bench(
         trainers: names among :data:`TRAINERS` (default: all).
         batches: the E of the rows.
         quick: short windows (a smoke test; the numbers are noisy).
+        device: add the ``torchrl-device`` row: the batched TorchRL env over the torch core on
+            this device (``cuda``, ``cpu``), when TorchRL is installed and TorchRL is benched.
+        device_batch: its E (default: :data:`DEVICE_BATCH` of the device type).
         **options: env options (world flags, EnvConfig fields), the same for both paths.
     """
     options = {"budget": 3, **options}
@@ -285,6 +340,9 @@ def run_trainers_bench(
     with _one_torch_thread():
         for trainer in trainers or TRAINERS:
             rows.extend(_trainer_rows(trainer, batches, options, min_seconds, rollout_len))
+        if device is not None and "torchrl" in (trainers or TRAINERS) and installed("torchrl"):
+            e = device_batch or DEVICE_BATCH.get(device.split(":")[0], 1024)
+            rows.append(torchrl_device_row(device, e, options, min_seconds, rollout_len))
     return rows
 
 
@@ -324,6 +382,12 @@ def format_rows(rows: list[dict]) -> str:
     for r in rows:
         if "skipped" in r:
             lines.append(f"{r['trainer']:9} skipped: {r['skipped']}")
+            continue
+        if "device" in r:  # the device row: the batched path only
+            lines.append(
+                f"{r['trainer']:9} {r['num_envs']:>5} {r['batched_env_steps_per_second']:>20,.0f} "
+                f"{'(on ' + r['device'] + '; agent-steps/s ' + format(r['batched_agent_steps_per_second'], ',.0f') + ')':>24}"
+            )
             continue
         lines.append(
             f"{r['trainer']:9} {r['num_envs']:>5} {r['batched_env_steps_per_second']:>20,.0f} "
