@@ -11,6 +11,7 @@ vectors with the move and send masks, and train ``MaskedPPOTorchRLModule``, whic
     pip install "coopvln[rllib]"
     python examples/rllib_ppo.py --smoke                     # ~30 s, in this process
     python examples/rllib_ppo.py --smoke --one-episode       # the same through one-episode envs
+    python examples/rllib_ppo.py --smoke --message-source token   # the discrete message channel
     python examples/rllib_ppo.py --num-env-runners 2         # env runners in separate processes
     python examples/rllib_ppo.py --address auto              # on a running Ray cluster (`ray start`)
 
@@ -41,6 +42,12 @@ def main() -> None:
         action="store_true",
         help="RLlib's SyncVectorMultiAgentEnv of one-episode envs instead of the vectorized env",
     )
+    p.add_argument(
+        "--message-source",
+        choices=("observation", "token"),
+        default="observation",
+        help="token: the policy picks each message's ids too (EnvConfig's default vocab_size, message_tokens)",
+    )
     p.add_argument("--batch", type=int, default=2000, help="env steps per training iteration")
     p.add_argument("--address", default=None, help='Ray cluster address, e.g. "auto"; default: a local Ray')
     args = p.parse_args()
@@ -57,10 +64,12 @@ def main() -> None:
         ray.init(address=args.address)  # the driver joins the cluster; env runners go to its nodes
     else:
         ray.init(num_cpus=max(2, args.num_env_runners + 1), include_dashboard=False, log_to_driver=False)
-    # budget 3, message_source="observation" (no continuous message to sample), episodes end at
-    # the 20-step cap; the module masks padded candidates and sends with no budget left.
+    # budget 3, message_source="observation" (no continuous message to sample) or "token" (the
+    # env's default V and T), episodes end at the 20-step cap; the module masks padded candidates,
+    # sends with no budget left and the tokens of a message that cannot go out.
+    env_config = {"budget": 3, "max_steps": 20, "message_source": args.message_source}
     config = (
-        ppo_config({"budget": 3, "max_steps": 20}, vectorized=not args.one_episode, num_envs=args.num_envs)
+        ppo_config(env_config, vectorized=not args.one_episode, num_envs=args.num_envs)
         .env_runners(num_env_runners=args.num_env_runners)
         .learners(num_learners=0)
         .training(train_batch_size_per_learner=args.batch, minibatch_size=64, num_epochs=2, lr=3e-4)
@@ -79,6 +88,7 @@ def main() -> None:
     summary = {
         "example": "rllib_ppo",
         "path": "one_episode" if args.one_episode else "vectorized",
+        "message_source": args.message_source,
         "num_envs_per_env_runner": args.num_envs,
         "iterations": args.iterations,
         "env_steps": env_steps,

@@ -2,8 +2,8 @@
 
 Checked here: RLlib's env checker passes; each slot's episodes are the ParallelEnv's, step by
 step, for a fixed legal policy; RLlib's runner keeps one correct episode per slot-episode; the
-illegal-move counter counts; PPO trains through it with no illegal move. (ray is not in the test
-extra: every test skips without it.)
+illegal-move counter counts; PPO trains through it with no illegal move, with the token channel
+(``message_source="token"``) too. (ray is not in the test extra: every test skips without it.)
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from coopvln_env.errors import ActionError, ConfigError  # noqa: E402
 
 SEED = 4343  # a procedural world of this file's own
 OPTIONS = {"max_steps": 6, "budget": 2}
+TOKENS = {"message_source": "token", "vocab_size": 4, "message_tokens": 2}
 
 
 @pytest.fixture(scope="module")
@@ -62,20 +63,21 @@ def _actions(obs: dict, infos: dict, episode: int, agents: list[str]) -> dict:
     }
 
 
-def test_rllib_env_checker_passes(world):
+@pytest.mark.parametrize("options", [{}, TOKENS], ids=["default", "token"])
+def test_rllib_env_checker_passes(world, options):
     from ray.rllib.utils.pre_checks.env import check_multiagent_environments
 
     from coopvln_env.integrations.rllib import CoopVLNMultiAgentEnv
 
-    env = _vector(world, 4)
+    env = _vector(world, 4, **options)
     obs, infos = env.reset(seed=0)
     before = env.core.episode_index.copy()
     check_multiagent_environments(env.envs[2])  # a slot on its own: a one-slot copy, same code
-    check_multiagent_environments(CoopVLNMultiAgentEnv({"world_obj": world, **OPTIONS}))
+    check_multiagent_environments(CoopVLNMultiAgentEnv({"world_obj": world, **OPTIONS, **options}))
     # The shared batch is untouched by the slot's own reset and step.
     np.testing.assert_array_equal(env.core.episode_index, before)
     assert (env.core.steps == 0).all()
-    one = CoopVLNMultiAgentEnv({"world_obj": world, **OPTIONS})
+    one = CoopVLNMultiAgentEnv({"world_obj": world, **OPTIONS, **options})
     assert env.single_observation_space == one.observation_space
     assert env.single_action_space == one.action_space
     assert [set(o) for o in obs] == [{"agent_0", "agent_1"}] * 4
@@ -199,8 +201,15 @@ def test_vector_env_refuses_what_it_cannot_step(world):
     assert all(set(o) == {"agent_0", "agent_1"} for o in obs) and not any(t["__all__"] for t in term)
     with pytest.raises(ConfigError, match="observation"):
         _vector(world, 2, message_source="action")
-    with pytest.raises(ConfigError, match="move and send actions only, not \\['message'\\]"):
-        _vector(world, 2, message_source="token")  # the discrete channel: not through RLlib yet
+    with pytest.raises(ConfigError, match="token message actions only, not \\['to'\\]"):
+        _vector(world, 2, addressing="direct")  # recipients: no RLlib action part for them
+    tokens = _vector(world, 2, **TOKENS)
+    obs, _ = tokens.reset(seed=0)
+    acts = [{a: {"move": stop, "send": 0} for a in o} for o in obs]
+    with pytest.raises(ActionError, match="'message': 2 ids in \\[0, 4\\)"):
+        tokens.step(acts)
+    with pytest.raises(ActionError, match="message must be 2 token ids"):
+        tokens.step([{a: {"move": stop, "send": 0, "message": np.zeros(3, int)} for a in o} for o in obs])
 
 
 def _runner(world, e: int, **env_options):
@@ -298,14 +307,16 @@ def local_ray():
     ray.shutdown()
 
 
+@pytest.mark.parametrize("options", [{}, TOKENS], ids=["default", "token"])
 @pytest.mark.parametrize("vectorized", [True, False])
-def test_ppo_trains_through_the_vectorized_env(local_ray, vectorized):
-    """And through the one-episode env, in RLlib's own SyncVectorMultiAgentEnv of copies."""
+def test_ppo_trains_through_the_vectorized_env(local_ray, vectorized, options):
+    """And through the one-episode env, in RLlib's own SyncVectorMultiAgentEnv of copies; with the
+    token channel, the ids are sampled by the module (one categorical per token) under the mask."""
     from coopvln_env.integrations.rllib import CoopVLNMultiAgentEnv, CoopVLNVectorMultiAgentEnv, ppo_config
 
     e = 16 if vectorized else 2
     config = (
-        ppo_config({"budget": 1, "max_steps": 10}, vectorized=vectorized, num_envs=e)
+        ppo_config({"budget": 1, "max_steps": 10, **options}, vectorized=vectorized, num_envs=e)
         .env_runners(num_env_runners=0)
         .learners(num_learners=0)
         .training(train_batch_size_per_learner=320, minibatch_size=160, num_epochs=2)

@@ -4,8 +4,9 @@ On procedural world seed 5151 (the tiny world's sizes; no other test uses this s
 ``message`` is ``MultiDiscrete([V] * T)``; the ids a sender transmits arrive unchanged in each
 receiver's ``message_ids`` row for that sender one step later, within budget, and never when
 unsent, blocked or (``addressing="direct"``) addressed elsewhere; both cores agree; PettingZoo's
-API and seed tests pass; bad ids are errors naming the agent and the id; the flat-discrete and
-batched adapters expose the tokens in their action and mask, and their one-hot in the observation.
+API and seed tests pass; bad ids are errors naming the agent and the id; the flat-discrete,
+batched and RLlib adapters expose the tokens in their action and mask, and their one-hot in the
+observation (RLlib's PPO trains through them in tests/test_rllib_vectorized.py).
 """
 
 from __future__ import annotations
@@ -553,12 +554,137 @@ def test_benchmarl_task_with_tokens(world) -> None:
     assert t.action_spec(env)["agents", "action"].space.n == n
 
 
-def test_rllib_refuses_tokens_by_name(world) -> None:
-    pytest.importorskip("ray.rllib")
-    from coopvln_env.integrations.rllib import make_env
+def _rllib_received(core, flat: np.ndarray) -> np.ndarray:
+    """The (partners, T) ids held one-hot in one RLlib observation vector (V where none arrived)."""
+    from coopvln_env.integrations.batched import FlatLayout
 
-    with pytest.raises(ConfigError, match="message_source"):
-        make_env({"world_obj": world, "message_source": "token"})
+    ((_, start, stop, _, classes),) = [
+        f for f in FlatLayout.of(core, joint=False).fields if f[0] == "message_ids"
+    ]
+    hot = np.asarray(flat)[start:stop].reshape(-1, T, classes)
+    return np.where(hot.any(-1), hot.argmax(-1), classes)
+
+
+def _rllib_path(world, vectorized: bool, **options):
+    """``(core, reset, step)`` of one RLlib env path with tokens, as lists of per-slot dicts (2 slots
+    vectorized, 1 for the one-episode env)."""
+    from coopvln_env.integrations.rllib import CoopVLNMultiAgentEnv, CoopVLNVectorMultiAgentEnv
+
+    config = {"world_obj": world, "message_source": "token", "vocab_size": V, "message_tokens": T, **options}
+    if vectorized:
+        env = CoopVLNVectorMultiAgentEnv(2, config, seed=0)
+
+        def step(actions):
+            obs, _, _, _, infos = env.step(actions)
+            return obs, infos
+
+        return env.core, lambda: env.reset(seed=0)[0], step
+    one = CoopVLNMultiAgentEnv(config)
+
+    def step_one(actions):
+        obs, _, _, _, infos = one.step(actions[0])
+        return [obs], [infos]
+
+    return one.par_env.core, lambda: [one.reset(seed=0)[0]], step_one
+
+
+def test_rllib_dict_action_and_mask_follow_rllibs_logits(world) -> None:
+    pytest.importorskip("ray.rllib")
+    from ray.rllib.utils.spaces.space_utils import flatten_space as rllib_flatten_space
+
+    from coopvln_env.integrations.rllib import CoopVLNMultiAgentEnv, CoopVLNVectorMultiAgentEnv
+
+    config = {"world_obj": world, "message_source": "token", "vocab_size": V, "message_tokens": T}
+    one, vec = CoopVLNMultiAgentEnv(config), CoopVLNVectorMultiAgentEnv(2, config, seed=0)
+    k1 = one.par_env.core.max_candidates + 1
+    action = one.action_space["agent_0"]
+    assert action == vec.single_action_space["agent_0"] == one.par_env.action_space("agent_0")
+    assert one.observation_space == vec.single_observation_space
+    # RLlib's distribution reads the Dict's parts in this order; the mask lies over its logits.
+    parts = rllib_flatten_space(action)
+    assert parts == [spaces.MultiDiscrete([V] * T), spaces.Discrete(k1), spaces.Discrete(2)]
+    assert one.observation_space["agent_0"]["action_mask"].shape == (T * V + k1 + 2,)
+    raw, _ = one.par_env.reset(seed=0)
+    obs, _ = one.reset(seed=0)  # the same episode
+    mask = obs["agent_0"]["action_mask"]
+    assert (mask[: T * V] == 1).all()  # a send is possible: every id of every token
+    move_send = np.concatenate([raw["agent_0"]["move_mask"], raw["agent_0"]["send_mask"]])
+    np.testing.assert_array_equal(mask[T * V :], move_send)
+
+
+@pytest.mark.parametrize("vectorized", [False, True], ids=["one_episode", "vectorized"])
+def test_rllib_ids_arrive_unchanged_one_step_later_within_budget(world, vectorized) -> None:
+    pytest.importorskip("ray.rllib")
+    core, reset, step = _rllib_path(world, vectorized, budget=1, max_steps=6)
+    k1 = core.max_candidates + 1
+
+    def walk(o) -> int:  # the first legal move (a candidate before STOP, the last)
+        return int(np.flatnonzero(o["action_mask"][T * V : T * V + k1])[0])
+
+    def action(o, send: int, ids) -> dict:
+        return {"move": walk(o), "send": send, "message": np.asarray(ids, dtype=np.int64)}
+
+    obs = reset()
+    for o in obs:
+        assert (_rllib_received(core, o["agent_1"]["observations"]) == V).all()  # nothing yet
+    sent = [[3, 1], [0, 4]][: len(obs)]  # one message per slot: slots do not mix
+    obs, infos = step(
+        [
+            {"agent_0": action(o["agent_0"], 1, ids), "agent_1": action(o["agent_1"], 0, [4, 4])}
+            for o, ids in zip(obs, sent)
+        ]
+    )
+    spent_ids = np.tile(np.eye(V)[0], T)  # per token: id 0 only
+    for o, info, ids in zip(obs, infos, sent):
+        assert info["agent_0"]["transmitted"] and not info["agent_1"]["transmitted"]
+        assert _rllib_received(core, o["agent_1"]["observations"]).tolist() == [ids]
+        assert _rllib_received(core, o["agent_0"]["observations"]).tolist() == [[V] * T]  # unsent
+        # agent_0's budget (1) is spent: no send, and its tokens are moot (id 0 only).
+        mask = o["agent_0"]["action_mask"]
+        assert mask[-2:].tolist() == [1, 0] and mask[: T * V].tolist() == spent_ids.tolist()
+        assert (o["agent_1"]["action_mask"][: T * V] == 1).all()
+    # Over budget, agent_0's send is blocked and nothing arrives; agent_1's goes out.
+    obs, infos = step(
+        [
+            {"agent_0": action(o["agent_0"], 1, [2, 2]), "agent_1": action(o["agent_1"], 1, [1, 3])}
+            for o in obs
+        ]
+    )
+    for o, info in zip(obs, infos):
+        assert info["agent_0"]["send_blocked"] and not info["agent_0"]["transmitted"]
+        assert _rllib_received(core, o["agent_1"]["observations"]).tolist() == [[V] * T]
+        assert _rllib_received(core, o["agent_0"]["observations"]).tolist() == [[1, 3]]
+
+
+def test_rllib_module_chosen_ids_reach_the_partner(world) -> None:
+    """Through RLlib's own sampling: the ids the masked module picks arrive at the partner one
+    step later whenever the send went out, and it never picks a send without budget."""
+    pytest.importorskip("ray.rllib")
+    from coopvln_env.integrations.rllib import CoopVLNEnvRunner, ppo_config
+
+    options = {"message_source": "token", "vocab_size": V, "message_tokens": T, "budget": 2, "max_steps": 6}
+    config = ppo_config({"world_obj": world, **options}, num_envs=4).env_runners(num_env_runners=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        runner = CoopVLNEnvRunner(config=config)
+    core = runner.env.core
+    delivered = silent = 0
+    for episode in runner.sample(num_timesteps=4 * 3 * 6):
+        agents = episode.agent_episodes
+        for sender, receiver in (("agent_0", "agent_1"), ("agent_1", "agent_0")):
+            s, r = agents[sender], agents[receiver]
+            acts, infos, seen = s.get_actions(), s.get_infos(), r.get_observations()["observations"]
+            assert not any(i["send_blocked"] for i in infos)
+            for t in range(min(len(s), len(r))):  # both agents start with the slot's episode
+                got = _rllib_received(core, seen[t + 1]).tolist()
+                if infos[t + 1]["transmitted"]:
+                    assert got == [acts["message"][t].tolist()]
+                    delivered += 1
+                else:
+                    assert got == [[V] * T]
+                    silent += 1
+    runner.stop()
+    assert delivered and silent
 
 
 def test_a_continuous_message_is_still_refused_by_the_adapters(world) -> None:

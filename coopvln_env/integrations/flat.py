@@ -115,6 +115,16 @@ def joint_mask(move_send: np.ndarray, can_send: np.ndarray, codes: int) -> np.nd
     return full.reshape(*move_send.shape[:-1], -1)
 
 
+def token_id_mask(can_send, vocab_size: int, message_tokens: int) -> np.ndarray:
+    """(..., T*V) bool masks of a factored token action (``MultiDiscrete([V] * T)``), token after
+    token: every id while ``can_send`` (...,) holds, else id 0 only (the factored form of
+    :func:`joint_mask`'s code 0: the tokens of a message that cannot go out are moot)."""
+    can_send = np.asarray(can_send, dtype=bool)
+    ids = np.ones((*can_send.shape, message_tokens, vocab_size), dtype=bool)
+    ids[..., 1:] = can_send[..., None, None]
+    return ids.reshape(*can_send.shape, message_tokens * vocab_size)
+
+
 def check_joint_size(num_moves: int, vocab_size: int, message_tokens: int) -> int:
     """The joint action count ``2 * num_moves * V**T``, refused above :data:`MAX_JOINT_ACTIONS`."""
     n = 2 * num_moves * vocab_size**message_tokens

@@ -27,6 +27,14 @@ What both fix over ``ParallelPettingZooEnv`` + the default module:
   ``Dict(move, send)`` action. :class:`MaskedPPOTorchRLModule` adds ``log(mask)`` to those logits,
   so no padded slot and no send without budget is ever sampled.
 
+**Tokens** (``message_source="token"``, V ids, T per message). The action is the env's own
+``Dict(message=MultiDiscrete([V] * T), move, send)``, which RLlib samples as one categorical per
+part, and ``action_mask`` has ``T*V + K+3`` entries in the order of those logits (the Dict's sorted
+keys): per token every id while a send is possible, else id 0 only
+(:func:`~coopvln_env.integrations.flat.token_id_mask`), then the move and send masks
+(:func:`dict_action_mask`). The ids chosen are the env's ``message``, unchanged; the received ids
+(``message_ids``) enter the flat observation one-hot, as in the flat-discrete view.
+
 ray and torch are imported only when an env, the runner or the module is first used.
 """
 
@@ -42,7 +50,7 @@ from gymnasium import spaces
 from coopvln_env.core.vector_env import VectorCoopVLN
 from coopvln_env.errors import ActionError, ConfigError
 from coopvln_env.integrations.batched import EpisodeRecord, EpisodeRecorder, FlatLayout, core_config
-from coopvln_env.integrations.flat import count_illegal, flatten_observation, flatten_space
+from coopvln_env.integrations.flat import count_illegal, flatten_observation, flatten_space, token_id_mask
 from coopvln_env.pettingzoo_env import AGENT_INFO_KEYS, CoopVLNParallelEnv
 from coopvln_env.worlds import WORLD_KEYS
 
@@ -62,6 +70,41 @@ def episode_end_flags(terminations: dict, truncations: dict, live_agents: list[s
         return False, False
     stopped_all = all(terminations.values())
     return stopped_all, not stopped_all
+
+
+def token_shape(core: VectorCoopVLN) -> tuple[int, int] | None:
+    """``(V, T)`` of a core with ``message_source="token"``, else None (no tokens in the action)."""
+    return None if core.vocab_size is None else (core.vocab_size, core.msg_dim)
+
+
+def dict_action_mask(
+    move_mask: np.ndarray, send_mask: np.ndarray, tokens: tuple[int, int] | None = None
+) -> np.ndarray:
+    """(..., A) float32 mask of the ``Dict`` action, in the order of the logits RLlib's distribution
+    reads for it (the Dict's sorted keys): ``message`` (T*V, with ``tokens`` = ``(V, T)`` only: per
+    token every id while a send is possible, else id 0), ``move`` (K+1), ``send`` (2)."""
+    parts = [move_mask, send_mask]
+    if tokens is not None:
+        parts.insert(0, token_id_mask(send_mask[..., 1] == 1, *tokens))
+    return np.concatenate(parts, axis=-1).astype(np.float32)
+
+
+def _agent_spaces(core: VectorCoopVLN, flat_size: int) -> tuple[spaces.Dict, spaces.Dict]:
+    """One agent's RLlib observation space (flat vector and mask) and action space (the env's)."""
+    tokens = token_shape(core)
+    mask_size = core.max_candidates + 3 + (0 if tokens is None else tokens[0] * tokens[1])
+    obs = spaces.Dict(
+        {
+            "observations": spaces.Box(-np.inf, np.inf, (flat_size,), np.float32),
+            "action_mask": spaces.Box(0.0, 1.0, (mask_size,), np.float32),
+        }
+    )
+    return obs, core.single_action_space
+
+
+def _env_action(action: Mapping) -> dict:
+    """The ParallelEnv's action of one agent's RLlib action: ints, the token ids an int64 array."""
+    return {k: np.asarray(v, dtype=np.int64) if k == "message" else int(v) for k, v in action.items()}
 
 
 def _module_class():
@@ -121,11 +164,13 @@ def _env_class():
     from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
     class CoopVLNMultiAgentEnv(MultiAgentEnv):
-        """coopvln as an RLlib MultiAgentEnv: flat masked observations, the ``Dict(move, send)`` action.
+        """coopvln as an RLlib MultiAgentEnv: flat masked observations, the ``Dict(move, send)`` action
+        (``Dict(message, move, send)`` with tokens, see the module docstring).
 
         Args:
             config: ParallelEnv options (RLlib's ``env_config``); ``message_source`` defaults to
-                ``"observation"``, since RLlib's default module cannot sample a 512-d message well.
+                ``"observation"``, since RLlib's default module cannot sample a 512-d message well;
+                ``"token"`` adds the discrete message to the action.
         """
 
         def __init__(self, config: dict | None = None):
@@ -133,17 +178,18 @@ def _env_class():
             options = dict(config or {})
             options.setdefault("message_source", "observation")
             self.par_env = env = CoopVLNParallelEnv(**options)
-            if "message" in env.core.action_checker.fields:
-                raise ConfigError('the RLlib integration needs message_source="observation"')
+            self.tokens = token_shape(env.core)
+            if "message" in env.core.action_checker.fields and self.tokens is None:
+                raise ConfigError(
+                    'the RLlib integration needs message_source="observation" or "token": RLlib\'s '
+                    "default module cannot sample a continuous message well"
+                )
             self.possible_agents = list(env.possible_agents)  # env order, not set order
             self.agents = list(self.possible_agents)
             flat, self._layout = flatten_space(env.core.single_observation_space)
-            k1 = env.core.max_candidates + 1
-            one_obs = spaces.Dict(
-                {"observations": flat, "action_mask": spaces.Box(0.0, 1.0, (k1 + 2,), np.float32)}
-            )
+            one_obs, one_action = _agent_spaces(env.core, flat.shape[0])
             self.observation_spaces = {a: one_obs for a in self.possible_agents}
-            self.action_spaces = {a: env.core.single_action_space for a in self.possible_agents}
+            self.action_spaces = {a: one_action for a in self.possible_agents}
             self.observation_space = spaces.Dict(self.observation_spaces)
             self.action_space = spaces.Dict(self.action_spaces)
 
@@ -151,7 +197,7 @@ def _env_class():
             return {
                 a: {
                     "observations": flatten_observation(o, self._layout),
-                    "action_mask": np.concatenate([o["move_mask"], o["send_mask"]]).astype(np.float32),
+                    "action_mask": dict_action_mask(o["move_mask"], o["send_mask"], self.tokens),
                 }
                 for a, o in obs.items()
             }
@@ -162,7 +208,7 @@ def _env_class():
             return self._convert(obs), infos
 
         def step(self, action_dict):
-            actions = {a: {k: int(v) for k, v in act.items()} for a, act in action_dict.items()}
+            actions = {a: _env_action(act) for a, act in action_dict.items()}
             obs, rew, term, trunc, infos = self.par_env.step(actions)
             # RLlib requires every agent of a step's return (a finishing agent's last observation
             # too) to be in ``agents``; the finished ones leave it on the next step.
@@ -246,7 +292,8 @@ def _vector_env_class():
         Args:
             num_envs: E, the episode slots.
             config: ParallelEnv options (RLlib's ``env_config``), ``world_obj`` for a loaded world;
-                ``message_source`` defaults to ``"observation"`` (the only one it takes).
+                ``message_source`` defaults to ``"observation"``; ``"token"`` adds the discrete
+                message to the action (as in :class:`CoopVLNMultiAgentEnv`).
             seed: the core's seed (episode draws); ``reset(seed=...)`` re-seeds it.
 
         ``recorder`` keeps the per-agent outcome of every finished episode
@@ -265,9 +312,13 @@ def _vector_env_class():
             self.core = core = VectorCoopVLN(
                 world_obj, num_envs=num_envs, config=dataclasses.replace(cfg, autoreset=True), seed=seed
             )
-            extra = sorted(core.action_checker.fields - {"move", "send"})
+            self.tokens = token_shape(core)
+            self._action_keys = {"move", "send"} | ({"message"} if self.tokens else set())
+            extra = sorted(core.action_checker.fields - self._action_keys)
             if extra:
-                raise ConfigError(f"the vectorized RLlib env takes move and send actions only, not {extra}")
+                raise ConfigError(
+                    f"the vectorized RLlib env takes move, send and token message actions only, not {extra}"
+                )
             self._one_slot_options = {
                 **{k: v for k, v in options.items() if k not in WORLD_KEYS},
                 "world_obj": world_obj,
@@ -275,16 +326,10 @@ def _vector_env_class():
             self.num_envs, self.num_agents = core.num_envs, core.num_agents
             self.possible_agents = list(core.agents)
             self._index = {a: i for i, a in enumerate(self.possible_agents)}
-            self.layout = layout = FlatLayout.of(core)
-            k1 = core.max_candidates + 1
-            one_obs = spaces.Dict(
-                {
-                    "observations": spaces.Box(-np.inf, np.inf, (layout.size,), np.float32),
-                    "action_mask": spaces.Box(0.0, 1.0, (k1 + 2,), np.float32),
-                }
-            )
+            self.layout = FlatLayout.of(core, joint=False)  # the factored token action has no joint size
+            one_obs, one_action = _agent_spaces(core, self.layout.size)
             self.single_observation_spaces = {a: one_obs for a in self.possible_agents}
-            self.single_action_spaces = {a: core.single_action_space for a in self.possible_agents}
+            self.single_action_spaces = {a: one_action for a in self.possible_agents}
             self.single_observation_space = spaces.Dict(self.single_observation_spaces)
             self.single_action_space = spaces.Dict(self.single_action_spaces)
             self.envs = [slot_env(self, s) for s in range(self.num_envs)]
@@ -310,7 +355,8 @@ def _vector_env_class():
             return out[0], out[4]
 
         def step(self, actions: Sequence[Mapping | None]):
-            """Step every slot; ``actions[s]`` maps each live agent of slot ``s`` to ``{"move", "send"}``.
+            """Step every slot; ``actions[s]`` maps each live agent of slot ``s`` to ``{"move", "send"}``
+            (and ``"message"``, its T token ids, with tokens).
 
             Returns five lists of one dict per slot (observations, rewards, terminateds,
             truncateds, infos), the done dicts with ``"__all__"``.
@@ -319,8 +365,7 @@ def _vector_env_class():
                 raise ActionError("step() called before reset()")
             core, e, n = self.core, self.num_envs, self.num_agents
             was_active = core.active.reshape(e, n)  # the core builds a new array each step
-            move, send = self._batch_actions(actions, was_active)
-            obs, rew, term, trunc, info = core.step({"move": move, "send": send})
+            obs, rew, term, trunc, info = core.step(self._batch_actions(actions, was_active))
             fresh = info["reset"]  # the slots restarted by this step (they finished on the last)
             if fresh.any():
                 self.recorder.start(np.flatnonzero(fresh))
@@ -346,14 +391,19 @@ def _vector_env_class():
                 self.core.close()
 
         # ------------------------------------------------------------------ helpers
-        def _batch_actions(self, actions, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        def _batch_actions(self, actions, live: np.ndarray) -> dict[str, np.ndarray]:
+            """The core's (E, N[, T]) action arrays of the per-slot action dicts."""
             e, n = self.num_envs, self.num_agents
             if len(actions) != e:
                 raise ActionError(f"step() needs one action dict per slot ({e}), got {len(actions)}")
             move = np.full((e, n), self.core.STOP, dtype=np.int64)  # STOP: a no-op for the idle
             send = np.zeros((e, n), dtype=np.int64)
             given = np.zeros((e, n), dtype=bool)
-            index = self._index
+            batch = {"move": move, "send": send}
+            message = None
+            if self.tokens is not None:  # id 0 for the idle, whose message never goes out
+                message = batch["message"] = np.zeros((e, n, self.tokens[1]), dtype=np.int64)
+            keys, index = self._action_keys, self._index
             for s, act in enumerate(actions):
                 if not act:
                     continue
@@ -361,16 +411,26 @@ def _vector_env_class():
                     i = index.get(agent)
                     if i is None:
                         raise ActionError(f"slot {s}: action for unknown agent {agent!r}")
-                    if not isinstance(a, Mapping) or set(a) != {"move", "send"}:
-                        raise ActionError(
-                            f"slot {s}, {agent}: an action is {{'move': int, 'send': int}}, got {a!r}"
-                        )
+                    if not isinstance(a, Mapping) or set(a) != keys:
+                        raise ActionError(f"slot {s}, {agent}: an action is {self._action_form()}, got {a!r}")
                     move[s, i], send[s, i], given[s, i] = a["move"], a["send"], True
+                    if message is not None:
+                        ids = np.asarray(a["message"])
+                        if ids.shape != message.shape[2:]:
+                            raise ActionError(
+                                f"slot {s}, {agent}: message must be {message.shape[2]} token ids, got {ids!r}"
+                            )
+                        message[s, i] = ids  # the core checks the ids, naming the agent
             missing = live & ~given
             if missing.any():
                 s, i = np.argwhere(missing)[0]
                 raise ActionError(f"slot {s}: no action for live agent {self.possible_agents[i]}")
-            return move, send
+            return batch
+
+        def _action_form(self) -> str:
+            if self.tokens is None:
+                return "{'move': int, 'send': int}"
+            return f"{{'move': int, 'send': int, 'message': {self.tokens[1]} ids in [0, {self.tokens[0]})}}"
 
         def _dicts(self, obs, info, present, fresh, rew=None, term=None, trunc=None, ended=None):
             """The per-slot multi-agent dicts of one reset (``rew`` None) or step.
@@ -382,8 +442,7 @@ def _vector_env_class():
             b = e * n
             # Row views and per-agent tuples built at C speed; the loops below only pick them.
             flat = list(self.layout.flatten_numpy(obs).reshape(b, -1))
-            mask = np.concatenate([obs["move_mask"], obs["send_mask"]], axis=-1)
-            mask = list(mask.astype(np.float32).reshape(b, -1))
+            mask = list(dict_action_mask(obs["move_mask"], obs["send_mask"], self.tokens).reshape(b, -1))
             columns = [info[k].reshape(b).tolist() for k in AGENT_INFO_KEYS]
             columns.append((~info["active"]).reshape(b).tolist())
             infos = list(zip(*columns))
@@ -642,7 +701,8 @@ def ppo_config(
     """A PPOConfig with one policy shared by every agent and the masked module; set the rest yourself.
 
     Args:
-        env_config: ParallelEnv options.
+        env_config: ParallelEnv options; with ``message_source="token"`` the policy also picks each
+            message's ids, masked like move and send (the module docstring).
         hidden: the MLP's hidden widths (policy and value nets alike).
         vectorized: each env runner steps one :class:`CoopVLNVectorMultiAgentEnv` of ``num_envs``
             episode slots (:class:`CoopVLNEnvRunner`); False: RLlib's ``SyncVectorMultiAgentEnv`` of
