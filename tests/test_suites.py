@@ -373,7 +373,7 @@ def test_the_leader_talk_suite_trains_talk_rounds_everywhere_and_claims_each_lab
     assert "counterfactual-label/learned − counterfactual-label/random" in report
 
 
-def test_the_addressing_suite_compares_direct_with_broadcast_at_equal_budget(tmp_path):
+def test_the_addressing_suite_compares_direct_with_broadcast_at_equal_budget(tmp_path, monkeypatch):
     """Issue 17, item 3, end to end on a tiny grid: per N a broadcast and a direct training of the
     split recipe (direct: recipient mask from a sender head, attention over the inbox), the
     report's claims on the team's SR, and the N agents' rows."""
@@ -398,15 +398,11 @@ def test_the_addressing_suite_compares_direct_with_broadcast_at_equal_budget(tmp
     )
     import agents.benchmark.suites as suites_module
 
+    monkeypatch.setattr(suites_module, "ADDRESSING_SIZES", (3,))
     out = tmp_path / "addressing"
-    old = suites_module.ADDRESSING_SIZES
-    suites_module.ADDRESSING_SIZES = (3,)
-    try:
-        reproduce_suite(
-            {"world": None, "world_seed": 0}, out, tiny, quick=True, base=base, plots=False, command="CMD"
-        )
-    finally:
-        suites_module.ADDRESSING_SIZES = old
+    reproduce_suite(
+        {"world": None, "world_seed": 0}, out, tiny, quick=True, base=base, plots=False, command="CMD"
+    )
     rows = (out / "results.csv").read_text().splitlines()
     agents = {line.split(",")[6] for line in rows[1:]}
     assert agents == {"agent_0", "agent_1", "agent_2", "team"}

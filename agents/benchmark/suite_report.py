@@ -821,9 +821,8 @@ def _team_msgs(g: Grid, policy: str, budget: int | None) -> str:
     return "—" if not math.isfinite(v) else f"{v:.2f}"
 
 
-def _equal_budget_pairs() -> list[tuple[str, int | None]]:
-    """(policy, budget) pairs compared across addressing modes: the gate at B = 1, 3 and always at B = ∞."""
-    return [("learned", 1), ("learned", 3), ("always", None)]
+EQUAL_BUDGET_PAIRS: tuple[tuple[str, int | None], ...] = (("learned", 1), ("learned", 3), ("always", None))
+"""(policy, budget) pairs compared across addressing modes: the gate at B = 1, 3 and always at B = ∞."""
 
 
 def addressing_claims(s: Suite, g: Grid) -> list[Claim]:
@@ -848,13 +847,13 @@ def addressing_claims(s: Suite, g: Grid) -> list[Claim]:
                         (broadcast.policy(p), b),
                         f"{direct.policy(p)} − {broadcast.policy(p)}, B={budget_label(b)}",
                     )
-                    for p, b in _equal_budget_pairs()
+                    for p, b in EQUAL_BUDGET_PAIRS
                 ],
                 rule=combine_any,
                 messages="; ".join(
                     f"{p} B={budget_label(b)}: direct {_team_msgs(g, direct.policy(p), b)}, "
                     f"broadcast {_team_msgs(g, broadcast.policy(p), b)}"
-                    for p, b in _equal_budget_pairs()
+                    for p, b in EQUAL_BUDGET_PAIRS
                 ),
             )
         )
