@@ -2,7 +2,10 @@
 
 All dynamics live in :class:`coopvln_env.core.VectorCoopVLN`; this adapter only converts between
 PettingZoo's per-agent dicts and the core's arrays, removes finished agents (unless
-``absorbing=True``) and records trajectories in the R2R submission format.
+``absorbing=True``) and records trajectories in the R2R submission format. A step is the core's
+step (its action check, ``_transition`` and ``_observe``) without the batched packaging that the
+per-agent dicts would only unpack again: it reads the flat info arrays (``_info_values``) as host
+lists once. tests/test_parallel_env_fast_path.py holds it equal to the core at E = 1 and E = 4.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from pettingzoo import ParallelEnv
 from coopvln_env.config_fields import exact_int
 from coopvln_env.core.actions import check_options, require_fields
 from coopvln_env.core.config import EnvConfig
-from coopvln_env.core.vector_env import VectorCoopVLN
+from coopvln_env.core.vector_env import INFO_FIELDS, VectorCoopVLN
 from coopvln_env.errors import ActionError, ConfigError, UnknownAgentError
 from coopvln_env.graph.geometry import NUM_VIEWS
 from coopvln_env.worlds import WORLD_KEYS, World, world_from_flags
@@ -71,13 +74,16 @@ class CoopVLNParallelEnv(ParallelEnv):
         self.possible_agents = list(self.core.agents)
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._obs_at = {a: (0, i) for a, i in self._index.items()}  # an agent's row of a (1, N, ...) array
         self.oracle = ParallelOracle(self)
-        self._done = np.zeros(len(self.possible_agents), dtype=bool)
         self._finished_flags: dict[str, tuple[bool, bool]] = {}
         self._traj: dict[str, list[list]] = {}
         self._sends: dict[str, list[tuple[int, int]]] = {}
         self._names = self.world.viewpoint_names
-        self._last_node = self.core.node
+        self._last_node: list[int] = []  # each agent's node after the last reset or step
+        # Where the core's flat info values (VectorCoopVLN._info_values) hold _info_keys.
+        names = [f.name for f in INFO_FIELDS]
+        self._info_columns = [names.index(k) for k in self._info_keys]
         self._instr_index = {ep.instr_id: i for i, ep in enumerate(self.core.episodes)}
         # What a finished agent "does" in the core's batch: STOP, silent (a no-op for it).
         self._idle_action = {"move": self.core.STOP, "send": 0}
@@ -87,6 +93,15 @@ class CoopVLNParallelEnv(ParallelEnv):
         if "to" in self.core.action_checker.fields:  # addressing="direct"
             self._idle_action["to"] = np.zeros(len(self.possible_agents), dtype=np.int8)
         self.state_space = self._state_space()
+        # The fields of the common case that _plain_actions checks without the batched checker:
+        # move and send, and a float message vector (not token ids, not recipients).
+        fields = self.core.action_checker.fields
+        plain = fields == {"move", "send"} or (
+            fields == {"move", "send", "message"} and self.core.vocab_size is None
+        )
+        self._plain_fields = fields if plain else None
+        self._message_shape = (self.core.msg_dim,)
+        self._batched_message_shape = (1, len(self.possible_agents), self.core.msg_dim)
 
     # PettingZoo requires the very same space object on every call.
     def observation_space(self, agent: str):
@@ -119,37 +134,41 @@ class CoopVLNParallelEnv(ParallelEnv):
             options["episode_indices"] = [exact_int(options.pop("episode_index"), "episode_index")]
         obs, info = self.core.reset(seed=seed, options=options)
         self.agents = list(self.possible_agents)
-        self._done[:] = False
         self._finished_flags = {}
-        self._traj = {a: [self._record(0, i)] for i, a in enumerate(self.agents)}
+        cols = [info[k].reshape(-1).tolist() for k in self._info_keys]
+        nodes, views = cols[0], info["view_index"].reshape(-1).tolist()
+        self._traj = {a: [self._record(nodes[i], views[i])] for i, a in enumerate(self.agents)}
         self._sends = {a: [] for a in self.agents}
-        self._last_node = info["viewpoint"][0]
-        return self._split_obs(obs), self._split_info(info, self.agents)
+        self._last_node = nodes
+        return self._split_obs(obs), self._split_info(cols, self.agents)
 
-    def _record(self, env: int, i: int) -> list:
-        c = self.core
-        j = env * c.num_agents + i
-        h, e = c.heading_of(int(c.view[j]))
-        return [self._names[int(c.node[j])], h, e]
+    def _record(self, node: int, view: int) -> list:
+        """A trajectory entry: the viewpoint id, heading and elevation of an agent at ``node`` facing ``view``."""
+        h, e = self.core.heading_of(view)
+        return [self._names[node], h, e]
 
     def _split_obs(self, obs: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-        return {a: {k: v[0, self._index[a]] for k, v in obs.items()} for a in self.agents}
+        """The (1, N, ...) observations as one dict per agent of ``self.agents``: views of this
+        step's arrays, which are fresh (the core does not reuse them here), so they stay valid."""
+        items, at = obs.items(), self._obs_at
+        return {a: {k: v[at[a]] for k, v in items} for a in self.agents}
 
-    def _split_info(self, info: dict[str, np.ndarray], agents: list[str]) -> dict[str, dict]:
-        cols = {k: info[k][0].tolist() for k in self._info_keys}
+    def _split_info(self, cols: list[list], agents: list[str]) -> dict[str, dict]:
+        """Per-agent info dicts from ``cols``, the host lists of :attr:`_info_keys` over the N agents."""
+        viewpoint, step, transmitted, blocked, used, illegal, success, dist, active = cols
         out = {}
         for a in agents:
             i = self._index[a]
             out[a] = {
-                "viewpoint": cols["viewpoint"][i],  # global node id: env.viewpoint_id(i) names it
-                "step": cols["step"][i],
-                "transmitted": cols["transmitted"][i],
-                "send_blocked": cols["send_blocked"][i],
-                "transmissions_used": cols["transmissions_used"][i],
-                "illegal_move": cols["illegal_move"][i],
-                "success": cols["success"][i],
-                "finished": not cols["active"][i],
-                "distance_to_goal": cols["distance_to_goal"][i],  # privileged: evaluation only
+                "viewpoint": viewpoint[i],  # global node id: env.viewpoint_id(i) names it
+                "step": step[i],
+                "transmitted": transmitted[i],
+                "send_blocked": blocked[i],
+                "transmissions_used": used[i],
+                "illegal_move": illegal[i],
+                "success": success[i],
+                "finished": not active[i],
+                "distance_to_goal": dist[i],  # privileged: evaluation only
             }
         return out
 
@@ -159,29 +178,37 @@ class CoopVLNParallelEnv(ParallelEnv):
         if not self.agents:
             raise ActionError("step() called with no live agents: call reset() first")
         c = self.core
-        was_active, was_talking = c.active, c.active & ~c.acting
-        obs, rew, term, trunc, info = c.step(self._batch_actions(actions))
+        was_active = c.active.tolist()
+        was_talking = (c.active & ~c.acting).tolist() if c.config.talk_rounds else None
+        # The core's step without its batched packaging (see VectorCoopVLN._transition): the same
+        # check and the same transition, then this step's observations and flat infos.
+        checked = self._plain_actions(actions)
+        if checked is None:  # anything else: the batched checker, whose errors name what is wrong
+            checked = c.action_checker.check(self._batch_actions(actions))
+        rew, term, trunc, step_infos = c._transition(*checked)
+        values = c._info_values(*step_infos)
+        cols = [values[j].tolist() for j in self._info_columns]
         live = self.agents
-        moved = was_active & (info["viewpoint"][0] != self._last_node)
-        self._last_node = info["viewpoint"][0]
-        sent = info["transmitted"][0]
-        if moved.any() or sent.any():
-            for a in live:
-                i = self._index[a]
-                if moved[i]:  # one trajectory entry per viewpoint change (DTW counts repeats)
-                    self._traj[a].append(self._record(0, i))
-                if sent[i]:
-                    # The step it was sent at (talk rounds -R..-1), and the trajectory entry the
-                    # sender stood on then.
-                    at = (
-                        int(c.talks[i]) - 1 - c.config.talk_rounds
-                        if was_talking[i]
-                        else int(info["step"][0, i]) - 1
-                    )
-                    self._sends[a].append((at, len(self._traj[a]) - 1 - int(moved[i])))
-        rew_l, term_l, trunc_l = rew[0].tolist(), term[0].tolist(), trunc[0].tolist()
+        nodes, steps, sent = cols[0], cols[1], cols[2]
+        last, self._last_node = self._last_node, nodes
+        views = None
+        for a in live:
+            i = self._index[a]
+            moved = was_active[i] and nodes[i] != last[i]
+            if moved:  # one trajectory entry per viewpoint change (DTW counts repeats)
+                if views is None:
+                    views = c.view.tolist()
+                self._traj[a].append(self._record(nodes[i], views[i]))
+            if sent[i]:
+                # The step it was sent at (talk rounds -R..-1), and the trajectory entry the
+                # sender stood on then.
+                talked = was_talking is not None and was_talking[i]
+                at = int(c.talks[i]) - 1 - c.config.talk_rounds if talked else steps[i] - 1
+                self._sends[a].append((at, len(self._traj[a]) - 1 - int(moved)))
+        rew_l = rew.astype(np.float32).tolist()  # float32, as the core's step returns them
+        term_l, trunc_l = term.tolist(), trunc.tolist()
         rewards, terminations, truncations = {}, {}, {}
-        hold = self.config.absorbing and bool(c.active.any())
+        hold = self.config.absorbing and any(cols[-1])
         for a in live:
             i = self._index[a]
             rewards[a] = rew_l[i]
@@ -191,18 +218,64 @@ class CoopVLNParallelEnv(ParallelEnv):
                 terminations[a] = truncations[a] = False
             else:
                 terminations[a], truncations[a] = self._finished_flags.get(a, (False, False))
-        observations = self._split_obs(obs)
-        infos = self._split_info(info, live)
+        observations = self._split_obs(c._observe())
+        infos = self._split_info(cols, live)
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
         return observations, rewards, terminations, truncations, infos
 
+    def _plain_actions(self, actions: object):
+        """The checked (move, send, message, None) of the common case, or None for the general path.
+
+        The common case is what samplers and policies hand in: a dict with an action for every
+        agent that has one (finished ones may be left out or None), each a dict of exactly the
+        action's fields, with Python int ``move`` in [0, K] and ``send`` in {0, 1} and a finite
+        float32 ``message`` of shape (M,). Everything is checked here with plain comparisons, which
+        is cheaper at one episode than building the batch and checking it; anything else (other
+        types, bad values, unknown agents) returns None, and the batched checker then accepts it
+        or raises its error. tests/test_parallel_env_fast_path.py holds both paths equal.
+        """
+        fields = self._plain_fields
+        if fields is None or type(actions) is not dict:
+            return None
+        k, live, idle = self.core.max_candidates, self.agents, self._idle_action
+        with_message = "message" in fields
+        message = np.empty(self._batched_message_shape, np.float32) if with_message else None
+        moves, sends, found = [], [], 0
+        for i, a in enumerate(self.possible_agents):
+            act = actions.get(a)
+            if act is None:
+                if a in actions:
+                    found += 1
+                if a in live:
+                    return None  # the checker names the live agent without an action
+                act = idle
+            else:
+                found += 1
+                if type(act) is not dict or act.keys() != fields:
+                    return None
+            m, s = act["move"], act["send"]
+            if type(m) is not int or type(s) is not int or not 0 <= m <= k or not 0 <= s <= 1:
+                return None
+            moves.append(m)
+            sends.append(s)
+            if with_message:
+                v = act["message"]
+                if type(v) is not np.ndarray or v.dtype != np.float32 or v.shape != self._message_shape:
+                    return None
+                message[0, i] = v
+        if found != len(actions):
+            return None  # an action for an unknown agent
+        if with_message and np.count_nonzero(np.isfinite(message)) != message.size:
+            return None
+        return np.array(moves, dtype=np.int64), np.array(sends, dtype=np.int64), message, None
+
     def _batch_actions(self, actions: Mapping[str, Mapping]) -> dict[str, np.ndarray]:
-        """Per-agent action dicts as the core's (1, N) batch; the core's ``step`` checks the values.
+        """Per-agent action dicts as the core's (1, N) batch; ``ActionChecker.check`` checks the values.
 
         A finished agent without an action (or with None) gets the idle action; one given for it is
         checked like any other (the core checks every agent's action too), then ignored by the core.
         """
-        if not isinstance(actions, Mapping):
+        if type(actions) is not dict and not isinstance(actions, Mapping):
             raise ActionError(f"actions must be a dict of agent id -> action, got {type(actions).__name__}")
         for a in self.agents:
             if a not in actions:
@@ -220,8 +293,10 @@ class CoopVLNParallelEnv(ParallelEnv):
             # Stacking promotes: a bool message beside a float one would become float, and a
             # string among numbers would be refused without the agent's name. Each agent's
             # value is checked for its own dtype first, naming the agent.
+            kinds = _FIELD_KINDS.get(f, ("", ""))[0]
             for a, v in zip(self.possible_agents, values):
-                _check_agent_dtype(a, f, v)
+                if type(v) is not int and not (type(v) is np.ndarray and v.dtype.kind in kinds):
+                    _check_agent_dtype(a, f, v)  # (a plain int, or an array of an accepted kind, passes)
             out[f] = checker.stack(f, values)
         return out
 

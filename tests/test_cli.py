@@ -180,6 +180,11 @@ def test_bench_rows_have_the_documented_fields(corridor_world):
     for r in rows:
         assert {"impl", "batch", "mode", "dtype", "agent_steps_per_s", "vs_naive", "vs_memcpy"} <= set(r)
         assert r["agent_steps_per_s"] > 0 and r["vs_memcpy"] > 0
+        # The ParallelEnv rows alone carry the ratio timed in alternating windows with the naive env.
+        assert ("vs_naive_paired" in r) == (r["impl"] == "parallel_env")
+        if r["impl"] == "parallel_env":
+            low, high = r["vs_naive_paired_range"]
+            assert 0 < low <= r["vs_naive_paired"] <= high
     assert {(r["mode"], r["dtype"]) for r in rows if r["impl"] == "vector_core"} == {
         ("features", "float32"),
         ("features", "float16"),

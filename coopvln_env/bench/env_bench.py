@@ -8,7 +8,9 @@ are what carries over between machines.
 
 Timing is in CPU time (``time.process_time``), in rounds that alternate an env window with a
 memcpy window of the same row's bytes, so that another process on a shared host slows both sides
-of a ratio alike; rows report the best and the median over the rounds. ``--real-widths`` adds
+of a ratio alike; rows report the best and the median over the rounds. The ParallelEnv rows also
+carry ``vs_naive_paired``, the median (and ``vs_naive_paired_range`` the spread) of ratios timed
+in alternating naive / ParallelEnv windows, which one slow naive window cannot inflate. ``--real-widths`` adds
 rows at ResNet/CLIP widths (synthetic D = 512, 768, 2048 tables on the real graph when real data
 is given), ``--memory`` the peak RSS of a world, of its cores and of a training process, each
 measured in its own subprocess as a multiple of the feature table. ``--device DEV`` adds the
@@ -95,6 +97,23 @@ def paired_rounds(step, copy_bytes: int, seconds: float, rounds: int = ROUNDS) -
     return out
 
 
+PAIRED_ROUNDS = 8  # alternating naive / ParallelEnv windows per paired ratio
+
+
+def paired_ratios(reference, step, seconds: float, rounds: int = PAIRED_ROUNDS) -> list[float]:
+    """Per-round ratios of ``step``'s agent-step rate to ``reference``'s, the two timed in
+    alternating CPU-time windows (reference, step, reference, ...): a slow window on a shared host
+    then moves one ratio, not every row's ``vs_naive`` (which divides by one naive measurement)."""
+
+    def rate(f) -> float:
+        agents, t0 = 0, time.process_time()
+        while (dt := time.process_time() - t0) < seconds / (2 * rounds) or agents == 0:
+            agents += f()[0]
+        return agents / dt
+
+    return [rate(step) / rate(reference) for _ in range(rounds)]
+
+
 def _row_rates(rounds: dict, nbytes: int) -> dict:
     """Best and median rates, and their paired memcpy ratios (best: min CPU time on both sides)."""
     bw_best = max(rounds["bw"])
@@ -141,14 +160,15 @@ def _time_vector(world, batch: int, mode: str, dtype: str, seconds: float) -> tu
     return _row_rates(rounds, nbytes), nbytes
 
 
-def _time_parallel(world, mode: str, dtype: str, seconds: float) -> tuple[dict, int]:
+def _time_parallel(world, mode: str, dtype: str, seconds: float) -> tuple[dict, int, object]:
+    """The ParallelEnv's row rates and bytes, and the env (for the paired ratio to the naive env)."""
     from coopvln_env.pettingzoo_env import CoopVLNParallelEnv
 
     split = "val_unseen" if "val_unseen" in world.splits else "train"
     env = CoopVLNParallelEnv(world, split=split, obs_mode=mode, feature_dtype=dtype)
     nbytes = obs_bytes_per_agent(env.core)
     rounds = paired_rounds(_drive_per_agent(env), nbytes * env.core.num_agents, seconds)
-    return _row_rates(rounds, nbytes), nbytes
+    return _row_rates(rounds, nbytes), nbytes, env
 
 
 def _drive_per_agent(env):
@@ -199,8 +219,12 @@ def bench_world(world, label: str, seconds: float, batches=BATCHES) -> list[dict
     rows = [_row(label, "naive", 1, "features", "float32", naive, nbytes)]
     for mode in MODES:
         for dtype in DTYPES:
-            rates, nb = _time_parallel(world, mode, dtype, seconds)
-            rows.append(_row(label, "parallel_env", 1, mode, dtype, rates, nb))
+            rates, nb, env = _time_parallel(world, mode, dtype, seconds)
+            row = _row(label, "parallel_env", 1, mode, dtype, rates, nb)
+            ratios = paired_ratios(_drive_per_agent(naive_env), _drive_per_agent(env), seconds)
+            row["vs_naive_paired"] = float(np.median(ratios))
+            row["vs_naive_paired_range"] = [min(ratios), max(ratios)]
+            rows.append(row)
             for b in batches:
                 rates, nb = _time_vector(world, b, mode, dtype, seconds)
                 rows.append(_row(label, "vector_core", b, mode, dtype, rates, nb))
@@ -416,6 +440,9 @@ def format_rows(rows: list[dict]) -> str:
             cells[1] = f"{r['impl'] + '[' + r['device'] + ']':<18}"
         ratios = [c if c.strip() == "-" else c + "x" for c in cells[6:8]]
         line = " ".join(cells[:5]) + f" {cells[5]} {ratios[0]:>9} {ratios[1]:>10} {cells[8]}"
+        if r.get("vs_naive_paired") is not None:
+            low, high = r["vs_naive_paired_range"]
+            line += f"  paired with naive: median {r['vs_naive_paired']:.2f}x ({low:.2f}-{high:.2f}x)"
         if r.get("vs_numpy") is not None:
             line += f"  wall clock, {r['vs_numpy']:.2f}x the numpy core" + (
                 f" ({r['device_name']})" if r.get("device_name") else ""

@@ -15,6 +15,8 @@ from coopvln_env.config_fields import exact_int
 from coopvln_env.errors import ActionError, ConfigError
 
 SMALL_MESSAGE_BATCH = 1 << 14  # message entries below which an elementwise finiteness test is cheapest
+_UINT64 = np.dtype(np.uint64)
+_INT64 = np.dtype(np.int64)
 
 Validated = tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]
 """Flat (B,) int64 move and send, the (E, N, M) float32 message (None without a message field;
@@ -67,6 +69,8 @@ class ActionChecker:
         fields = ["move", "send"] + ["message"] * with_message + ["to"] * with_recipients
         self.fields = frozenset(fields)
         self._item_shape = {"move": (), "send": (), "message": (msg_dim,), "to": (len(self.agents),)}
+        self._shape = (num_envs, len(self.agents))  # of a batched move or send
+        self._stacked = {k: (len(self.agents), *s) for k, s in self._item_shape.items()}
 
     def error(self, name: str, bad: np.ndarray, why: str) -> ActionError:
         """An ActionError about field ``name`` naming the first True entry of the (E, N) mask ``bad``."""
@@ -122,7 +126,7 @@ class ActionChecker:
     ) -> np.ndarray:
         """``value`` as flat int64 in [0, ``high``], of ``shape`` (default (E, N)); errors name the
         first offending agent (for a wider field, the agent whose row holds the bad entry)."""
-        shape = shape or (self.num_envs, len(self.agents))
+        shape = shape or self._shape
         a = np.asarray(value)
         if a.shape != shape:
             raise ActionError(f"action field {name!r} must have shape {shape}, got {a.shape}")
@@ -133,11 +137,11 @@ class ActionChecker:
             if not whole.all():
                 raise self.error(name, self._by_agent(~whole), f"must be an integer, got {a[~whole][0]!r}")
             a = a.astype(np.int64)
-        a = a.reshape(-1)
-        if a.dtype != np.int64:
+        a = a.ravel()  # a view when contiguous (cheaper than reshape(-1) for tiny batches)
+        if a.dtype != _INT64:
             a = a.astype(np.int64)
         # One comparison catches both ends: negative values are huge as unsigned.
-        outside = a.view(np.uint64) > high
+        outside = a.view(_UINT64) > high
         if np.count_nonzero(outside):
             raise self.error(name, self._by_agent(outside.reshape(shape)), f"is outside [0, {high}]")
         return a
@@ -156,7 +160,8 @@ class ActionChecker:
         msg = msg.astype(np.float32, copy=False)  # the payload is float32: larger values are inf
         flat = msg.reshape(-1)
         if flat.size < SMALL_MESSAGE_BATCH:
-            finite = bool(np.isfinite(flat).all())  # errstate below would cost more than this test
+            # errstate below would cost more than this test (and counting beats .all() when small)
+            finite = np.count_nonzero(np.isfinite(flat)) == flat.size
         else:
             # One streaming read: the sum of squares is finite unless an entry is NaN or inf (or so
             # large that the sum overflows, in which case the exact test decides).
@@ -174,12 +179,14 @@ class ActionChecker:
         Only shapes are checked here (what stacking needs), naming the agent; values are left to
         :meth:`check`, so that the batched and the per-agent path share one set of rules.
         """
-        item = self._item_shape[name]
         try:
             batch = np.asarray(values)
         except ValueError:  # ragged: some agent's value has another shape
             batch = None
-        if batch is None or batch.shape != (len(values), *item):
+        expected = self._stacked[name]
+        if len(values) != expected[0]:
+            expected = (len(values), *self._item_shape[name])
+        if batch is None or batch.shape != expected:
             batch = np.stack([self._agent_value(name, agent, v) for agent, v in zip(self.agents, values)])
         return batch[None]
 

@@ -482,6 +482,24 @@ class VectorCoopVLN:
         """``step`` after validation: flat (B,) int64 move and send, (E, N, M) float32 message
         ((E, N, T) int64 token ids with tokens) or None, (E, N, N) bool recipients (sender,
         recipient) or None (broadcast)."""
+        xp, shape = self.xp, (self.num_envs, self.num_agents)
+        rewards, is_stop, timed_out, step_infos = self._transition(move, send, msg, to)
+        return (
+            self._observe(),
+            xp.astype(rewards, xp.float32).reshape(shape),
+            is_stop.reshape(shape),
+            timed_out.reshape(shape),
+            self._infos(*step_infos),
+        )
+
+    def _transition(self, move, send, msg, to=None):
+        """The dynamics of one step (arguments as :meth:`_advance`), without its outputs.
+
+        Returns flat (B,) float64 rewards, the STOP and timeout flags, and this step's own infos
+        (transmitted, send_blocked, illegal_move, (E,) reset) for :meth:`_infos`. The ParallelEnv
+        steps through here and reads its per-agent dicts from these flat arrays, skipping the
+        batched packaging (reshapes, read-only views) it would only unpack again.
+        """
         xp, lut = self.xp, self.lut
         cfg, k, n, e = self.config, self.max_candidates, self.num_agents, self.num_envs
         self._resolve_resets()
@@ -550,16 +568,8 @@ class VectorCoopVLN:
         if cfg.autoreset:
             self.needs_reset = ~xp.any(self.active.reshape(e, n), 1)
             self._count_resets()
-        shape = (e, n)
-        obs = self._observe()
-        infos = self._infos(transmitted, wants & ~transmitted, illegal, resetting)
-        return (
-            obs,
-            xp.astype(rewards, xp.float32).reshape(shape),
-            is_stop.reshape(shape),
-            timed_out.reshape(shape),
-            infos,
-        )
+        # Blocked: wanted to send and did not; transmitted implies wanted, so that is an exclusive or.
+        return rewards, is_stop, timed_out, (transmitted, wants ^ transmitted, illegal, resetting)
 
     def _resolve_resets(self) -> None:
         """Nothing to do: the numpy core counts the finished envs when the step that finishes them
@@ -586,8 +596,13 @@ class VectorCoopVLN:
             self.inbox, self.inbox_from = self._silent_inbox, self._silent_from
             return
         if n == 2:
+            # Each agent hears its partner: the sender order reversed, zeros where nothing was sent.
+            heard = transmitted[:, ::-1, None]
+            self.inbox_from = heard.astype(np.int8)
+            if self.num_envs == 1:  # one select beats the gather below at a single episode
+                self.inbox = np.where(heard, msg[:, ::-1], np.float32(0.0))
+                return
             # Copy only the messages that were sent: under a budget most slots are silent.
-            self.inbox_from = transmitted[:, ::-1, None].astype(np.int8)
             inbox = np.zeros((self.num_envs, 2, self.msg_dim), dtype=np.float32)
             env_i, sender = np.nonzero(transmitted)
             inbox[env_i, 1 - sender] = msg[env_i, sender]
@@ -641,10 +656,12 @@ class VectorCoopVLN:
     def _observe(self) -> dict:
         xp, lut, cfg, k = self.xp, self.lut, self.config, self.max_candidates
         e, n = self.num_envs, self.num_agents
-        node, view, active = self.node, self.view, self.active
+        shape = (e, n)
+        # The gathers index with (E, N) rows, so that each result has its (E, N, ...) shape at once.
+        node, view, active = self.node.reshape(shape), self.view.reshape(shape), self.active
         base = xp.take(lut.feature_row, node)
         heading_bin = view % NUM_HEADINGS
-        # Reused arrays (numpy only, see _make_obs_buffers), or none: then _fill gathers fresh ones.
+        # Reused arrays (numpy only, see _make_obs_buffers), or none: then the fills gather fresh ones.
         obs = dict(self._obs_buffers) if self.reuse_observations else {}
         fill = self._fill
         if cfg.obs_mode == "features":
@@ -665,14 +682,14 @@ class VectorCoopVLN:
         obs["move_mask"] = mm.reshape(e, n, k + 1)
         talk = self._may_talk(active)
         can_send = talk if self._budget < 0 else talk & (self.used < self._budget)
-        obs["send_mask"] = xp.take(lut.send_rows, xp.as_index(can_send)).reshape(e, n, 2)
+        obs["send_mask"] = xp.take(lut.send_rows, xp.as_index(can_send.reshape(shape)))
         rows = (
             self.agent_episode
             if self._agent_instructions is None
             else self.agent_episode * n + lut.agent_of_slot
-        )
-        obs["instruction"] = xp.take(lut.tokens, rows).reshape(e, n, -1)
-        obs["instruction_mask"] = xp.take(lut.token_mask, rows).reshape(e, n, -1)
+        ).reshape(shape)
+        obs["instruction"] = xp.take(lut.tokens, rows)
+        obs["instruction_mask"] = xp.take(lut.token_mask, rows)
         if self._tokens:
             obs["message_ids"] = self.inbox_ids
         else:
@@ -680,25 +697,27 @@ class VectorCoopVLN:
         obs["message_from"] = self.inbox_from
         if self._direct and not self._tokens:
             obs["messages"] = self.inbox_rows
-        fill(obs, "budget_left", lut.budget_left, self.used if self._budget > 0 else lut.zero_rows)
-        fill(obs, "step_fraction", lut.step_fraction, self.steps)
+        used = self.used if self._budget > 0 else lut.zero_rows
+        fill(obs, "budget_left", lut.budget_left, used.reshape(shape))
+        fill(obs, "step_fraction", lut.step_fraction, self.steps.reshape(shape))
         if self._talk_rounds:
-            fill(obs, "talk_round", lut.talk_flag, xp.as_index(active & ~acting))
+            fill(obs, "talk_round", lut.talk_flag, xp.as_index((active & ~acting).reshape(shape)))
         if cfg.include_panorama:
             if cfg.obs_mode == "features":
-                fill(obs, "panorama", self._step_features, base[:, None] + lut.view_offsets)
+                fill(obs, "panorama", self._step_features, base[..., None] + lut.view_offsets)
             else:
-                self._fill_sum(obs, "panorama_rows", base[:, None], lut.view_offsets)
+                self._fill_sum(obs, "panorama_rows", base[..., None], lut.view_offsets)
             self._fill_tiled(obs, "panorama_angles", lut.pano_angles, heading_bin)
         return obs
 
     # The three fills write into the numpy core's reused arrays when there are some, and otherwise
-    # build fresh arrays over xp (the ParallelEnv's numpy core, and always the torch core).
+    # build fresh arrays over xp (the ParallelEnv's numpy core, and always the torch core). Their
+    # rows are (E, N[, ...]), so a gather's result is the observation's (E, N, ...) shape as it is.
     def _fill(self, obs: dict, name: str, table, rows) -> None:
-        """``obs[name] = table[rows]`` as (E, N, ...): into its reused array, or a fresh gather."""
+        """``obs[name] = table[rows]``: into its reused array, or a fresh gather."""
         out = obs.get(name)
         if out is None:
-            obs[name] = self.xp.take(table, rows).reshape(self._obs_shape[name])
+            obs[name] = self.xp.take(table, rows)
         else:
             _take(table, rows, out)
 
@@ -714,8 +733,7 @@ class VectorCoopVLN:
         """Angle features, tiled to ``angle_feat_size`` along the last axis (``np.tile``)."""
         out = obs.get(name)
         if out is None:
-            reps = self.angle_feat_size // table.shape[-1]
-            obs[name] = self.xp.tile_last(self.xp.take(table, rows), reps).reshape(self._obs_shape[name])
+            obs[name] = self.xp.tile_last(self.xp.take(table, rows), self.angle_feat_size // table.shape[-1])
         else:
             _take_tiled(table, rows, out)
 
@@ -742,7 +760,14 @@ class VectorCoopVLN:
     def _infos(self, transmitted, blocked, illegal, reset) -> dict:
         """The infos of :data:`INFO_FIELDS`, handed out by ``xp.hand_out`` (numpy: read-only views;
         several alias the core's state: writing ``viewpoint`` would move agents)."""
-        values = (
+        values = self._info_values(transmitted, blocked, illegal, reset)
+        hand_out = self.xp.hand_out
+        return {name: hand_out(v, shape, state) for (name, shape, state), v in zip(self._info_layout, values)}
+
+    def _info_values(self, transmitted, blocked, illegal, reset) -> tuple:
+        """The values of :data:`INFO_FIELDS`, in its order, as the flat (B,) / (E,) arrays they are
+        (the core's own state where ``InfoField.state``): what :meth:`_infos` hands out."""
+        return (
             self.active,
             self.episode_index,
             self.steps,
@@ -756,8 +781,6 @@ class VectorCoopVLN:
             self.dist,
             reset,
         )
-        hand_out = self.xp.hand_out
-        return {name: hand_out(v, shape, state) for (name, shape, state), v in zip(self._info_layout, values)}
 
     # ---------------------------------------------------------------- helpers
     def episode(self, env: int = 0):
