@@ -3,9 +3,13 @@
 All dynamics live in :class:`coopvln_env.core.VectorCoopVLN`; this adapter only converts between
 PettingZoo's per-agent dicts and the core's arrays, removes finished agents (unless
 ``absorbing=True``) and records trajectories in the R2R submission format. A step is the core's
-step (its action check, ``_transition`` and ``_observe``) without the batched packaging that the
-per-agent dicts would only unpack again: it reads the flat info arrays (``_info_values``) as host
-lists once. tests/test_parallel_env_fast_path.py holds it equal to the core at E = 1 and E = 4.
+step without the batched packaging that the per-agent dicts would only unpack again: the common
+action form is checked with plain comparisons (``_plain_actions``; any other form takes the
+core's checker), the core's ``_transition`` runs as in ``VectorCoopVLN.step``, the flat info
+arrays (``_info_values``) are read as host lists once, and each agent's observation is built from
+rows of the core's tables (``_agent_observations``) instead of a batched gather split per agent;
+``reset`` likewise (``_restart``). tests/test_parallel_env_fast_path.py holds it equal to the
+core's ``step`` and ``reset`` at E = 1 and E = 4, bit for bit.
 """
 
 from __future__ import annotations
@@ -74,7 +78,6 @@ class CoopVLNParallelEnv(ParallelEnv):
         self.possible_agents = list(self.core.agents)
         self.agents: list[str] = []
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
-        self._obs_at = {a: (0, i) for a, i in self._index.items()}  # an agent's row of a (1, N, ...) array
         self.oracle = ParallelOracle(self)
         self._finished_flags: dict[str, tuple[bool, bool]] = {}
         self._traj: dict[str, list[list]] = {}
@@ -132,26 +135,23 @@ class CoopVLNParallelEnv(ParallelEnv):
             options["episode_indices"] = [self._instr_index[iid]]
         elif "episode_index" in options:
             options["episode_indices"] = [exact_int(options.pop("episode_index"), "episode_index")]
-        obs, info = self.core.reset(seed=seed, options=options)
+        # The core's reset without its batched packaging, as step (see there).
+        c = self.core
+        values = c._info_values(*c._restart(seed, options))
         self.agents = list(self.possible_agents)
         self._finished_flags = {}
-        cols = [info[k].reshape(-1).tolist() for k in self._info_keys]
-        nodes, views = cols[0], info["view_index"].reshape(-1).tolist()
+        cols = [values[j].tolist() for j in self._info_columns]
+        nodes, views = cols[0], c.view.tolist()
         self._traj = {a: [self._record(nodes[i], views[i])] for i, a in enumerate(self.agents)}
         self._sends = {a: [] for a in self.agents}
         self._last_node = nodes
-        return self._split_obs(obs), self._split_info(cols, self.agents)
+        observations = dict(zip(self.agents, c._agent_observations(range(len(self.agents)))))
+        return observations, self._split_info(cols, self.agents)
 
     def _record(self, node: int, view: int) -> list:
         """A trajectory entry: the viewpoint id, heading and elevation of an agent at ``node`` facing ``view``."""
         h, e = self.core.heading_of(view)
         return [self._names[node], h, e]
-
-    def _split_obs(self, obs: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-        """The (1, N, ...) observations as one dict per agent of ``self.agents``: views of this
-        step's arrays, which are fresh (the core does not reuse them here), so they stay valid."""
-        items, at = obs.items(), self._obs_at
-        return {a: {k: v[at[a]] for k, v in items} for a in self.agents}
 
     def _split_info(self, cols: list[list], agents: list[str]) -> dict[str, dict]:
         """Per-agent info dicts from ``cols``, the host lists of :attr:`_info_keys` over the N agents."""
@@ -218,7 +218,7 @@ class CoopVLNParallelEnv(ParallelEnv):
                 terminations[a] = truncations[a] = False
             else:
                 terminations[a], truncations[a] = self._finished_flags.get(a, (False, False))
-        observations = self._split_obs(c._observe())
+        observations = dict(zip(live, c._agent_observations([self._index[a] for a in live])))
         infos = self._split_info(cols, live)
         self.agents = [a for a in live if not (terminations[a] or truncations[a])]
         return observations, rewards, terminations, truncations, infos

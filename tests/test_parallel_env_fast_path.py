@@ -71,6 +71,7 @@ def _assert_same_observations(pobs: dict, cobs: dict, where: str, index: dict, o
         assert (list(o) == list(cobs)) if ordered else (sorted(o) == sorted(cobs)), f"{where} {a}: keys"
         for key, value in cobs.items():
             mine, theirs = o[key], value[0, index[a]]
+            assert type(mine) is np.ndarray, f"{where} {a} {key}: a {type(mine).__name__}"
             assert mine.dtype == theirs.dtype and mine.shape == theirs.shape, f"{where} {a} {key}"
             assert mine.tobytes() == theirs.tobytes(), f"{where} {a} {key}: {mine} != {theirs}"  # bit for bit
 
@@ -338,3 +339,31 @@ def test_the_common_form_takes_the_plain_check(tiny_world, with_message) -> None
     tokens.reset(seed=0)
     ids = np.zeros(2, np.int64)
     assert tokens._plain_actions({a: {"move": 0, "send": 1, "message": ids} for a in tokens.agents}) is None
+
+
+def test_observations_over_a_memory_mapped_table_are_plain_read_only_arrays(tiny_world, tmp_path) -> None:
+    """Rows of a memory-mapped feature table reach the caller as plain read-only ndarrays (not
+    np.memmap rows), equal to the rows of the same world loaded into memory."""
+    from coopvln_env.features.npy import write_npy_features
+    from coopvln_env.worlds import load_world
+    from tests.helpers import tiny_procedural_config
+
+    path = write_npy_features(tiny_world.features, tmp_path / "feats.npy")
+    mapped = load_world(procedural_config=tiny_procedural_config(), features=path)
+    envs = [CoopVLNParallelEnv(w, split="train", msg_dim=MSG_DIM) for w in (tiny_world, mapped)]
+    traces = []
+    for env in envs:
+        env.reset(seed=4)
+        rng, trace = np.random.default_rng(4), []
+        message = np.ones(MSG_DIM, np.float32)
+        while env.agents:
+            moves = rng.integers(0, env.core.STOP + 1, len(env.possible_agents)).tolist()
+            obs, *_ = env.step(
+                {a: {"move": moves[i], "send": 1, "message": message} for i, a in enumerate(env.agents)}
+            )
+            for o in obs.values():
+                for k, v in o.items():
+                    assert type(v) is np.ndarray, f"{k}: {type(v).__name__}"
+            trace.append({a: {k: v.tobytes() for k, v in o.items()} for a, o in obs.items()})
+        traces.append(trace)
+    assert traces[0] == traces[1]

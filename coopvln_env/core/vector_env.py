@@ -12,7 +12,7 @@ documented in docs/architecture.md.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -192,6 +192,7 @@ class VectorCoopVLN:
         self.max_candidates = k = cfg.max_candidates
         self.STOP = k
         self._feature_table: np.ndarray | None = None  # built on first use: indices mode never needs it
+        self._row_table_view: np.ndarray | None = None  # its ndarray view (see _row_table)
         self.feature_dim = d = world.features.dim
         self.pad_row = len(world.features) * NUM_VIEWS
         missing = np.flatnonzero(t.feature_row < 0)
@@ -365,6 +366,14 @@ class VectorCoopVLN:
         )
 
     @property
+    def _row_table(self) -> np.ndarray:
+        """The feature table as a plain ndarray view (numpy core), whose rows the ParallelEnv hands
+        out: a row of a memory-mapped table would be an ``np.memmap`` itself."""
+        if self._row_table_view is None:
+            self._row_table_view = np.asarray(self._step_features)
+        return self._row_table_view
+
+    @property
     def _step_features(self):
         """The feature table the step gathers from, in the step's array library."""
         return self.feature_table
@@ -406,6 +415,14 @@ class VectorCoopVLN:
 
     def reset(self, seed: int | None = None, options: Mapping | None = None):
         """Start every env on a new episode; returns ``(observations, infos)``."""
+        reset_infos = self._restart(seed, options)
+        return self._observe(), self._infos(*reset_infos)
+
+    def _restart(self, seed: int | None, options: Mapping | None) -> tuple:
+        """:meth:`reset` without its outputs: starts every env, and returns the step infos of a
+        reset (nothing transmitted, blocked or illegal; every env reset) for :meth:`_infos` or
+        :meth:`_info_values`. The ParallelEnv resets through here, as it steps through
+        :meth:`_transition`."""
         seed, options = check_seed(seed), check_options(options)
         if seed is not None:
             self.np_random, self._seed = seeding.np_random(seed)
@@ -415,7 +432,7 @@ class VectorCoopVLN:
             # Gymnasium callers pass free-form options (PettingZoo's own tests do); say which we ignore.
             warnings.warn(
                 f"ignoring unknown reset option(s) {sorted(options)}; known: ['episode_indices']",
-                stacklevel=2,
+                stacklevel=3,  # the caller of reset
             )
         if idx is None:
             idx = self._draw_episodes(self.num_envs)
@@ -427,7 +444,7 @@ class VectorCoopVLN:
         self.inbox_ids = self._silent_ids
         xp, b = self.xp, self.num_envs * self.num_agents
         none = xp.zeros(b, xp.bool)  # fresh: the infos are handed out
-        return self._observe(), self._infos(none, none, none, xp.ones(self.num_envs, xp.bool))
+        return none, none, none, xp.ones(self.num_envs, xp.bool)
 
     def reset_at(self, env_indices, episode_indices=None) -> dict:
         """Start new episodes in the envs ``env_indices`` only (VMAS's ``reset_at``); the others go on.
@@ -709,6 +726,68 @@ class VectorCoopVLN:
                 self._fill_sum(obs, "panorama_rows", base[..., None], lut.view_offsets)
             self._fill_tiled(obs, "panorama_angles", lut.pano_angles, heading_bin)
         return obs
+
+    def _agent_observations(self, agents: Sequence[int]) -> list[dict]:
+        """The observation of each agent of ``agents`` at E = 1, numpy core only: what
+        :meth:`_observe` gathers for it, as the rows of the step tables themselves.
+
+        The ParallelEnv's step reads its per-agent dicts from here: at one episode a gather and the
+        per-agent split of its (1, N, ...) result cost a call each per key, a row of a table costs
+        one index. Rows of the tables are read-only views (the numpy tables are uploaded read-only,
+        and so is the feature table), so they may be shared between steps; what is computed (rows
+        of indices mode, a panorama, tiled angles, a fancy gather) is fresh. Same keys in the same
+        order, same values, dtypes and shapes as ``_observe``'s rows
+        (tests/test_parallel_env_fast_path.py holds them equal bit for bit).
+        """
+        lut, cfg, n = self.lut, self.config, self.num_agents
+        node, view, steps = self.node.tolist(), self.view.tolist(), self.steps.tolist()
+        used = self.used.tolist() if self._budget > 0 else [0] * n
+        active, acting = self.active.tolist(), self.acting.tolist()
+        talk = self._may_talk(self.active)
+        may_send = (talk if self._budget < 0 else talk & (self.used < self._budget)).tolist()
+        episode = int(self.episode_index[0])
+        features, indices = cfg.obs_mode == "features", cfg.obs_mode != "features"
+        table, block = self._row_table, self._cand_block
+        reps = self.angle_feat_size // lut.cand_angles.shape[-1]
+        per_agent_text = self._agent_instructions is not None
+        out = []
+        for i in agents:
+            g, v = node[i], view[i]
+            base, heading_bin = int(lut.feature_row[g]), v % NUM_HEADINGS
+            obs: dict = {}
+            if features:
+                obs["view"] = table[base + v]
+                obs["candidates"] = block[g] if block is not None else table[lut.cand_rows[g]]
+            else:
+                obs["view_row"] = np.array([base + v], dtype=np.int64)
+                obs["candidate_rows"] = lut.cand_rows[g]
+            angles = lut.cand_angles[g * NUM_HEADINGS + heading_bin]
+            obs["candidate_angles"] = angles if reps == 1 else np.tile(angles, (1, reps))
+            obs["move_mask"] = lut.move_mask[g] if acting[i] else lut.inactive_mask
+            obs["send_mask"] = lut.send_rows[int(may_send[i])]
+            row = episode * n + i if per_agent_text else episode
+            obs["instruction"] = lut.tokens[row]
+            obs["instruction_mask"] = lut.token_mask[row]
+            if self._tokens:
+                obs["message_ids"] = self.inbox_ids[0, i]
+            else:
+                obs["message"] = self.inbox[0, i]
+            obs["message_from"] = self.inbox_from[0, i]
+            if self._direct and not self._tokens:
+                obs["messages"] = self.inbox_rows[0, i]
+            obs["budget_left"] = lut.budget_left[used[i]]
+            obs["step_fraction"] = lut.step_fraction[steps[i]]
+            if self._talk_rounds:
+                obs["talk_round"] = lut.talk_flag[int(active[i] and not acting[i])]
+            if cfg.include_panorama:
+                if indices:
+                    obs["panorama_rows"] = base + lut.view_offsets
+                else:
+                    obs["panorama"] = table[base + lut.view_offsets]
+                pano = lut.pano_angles[heading_bin]
+                obs["panorama_angles"] = pano if reps == 1 else np.tile(pano, (1, reps))
+            out.append(obs)
+        return out
 
     # The three fills write into the numpy core's reused arrays when there are some, and otherwise
     # build fresh arrays over xp (the ParallelEnv's numpy core, and always the torch core). Their

@@ -55,8 +55,11 @@ class NumpyArrays:
     # --------------------------------------------------------- array API operations
     @staticmethod
     def upload(table: np.ndarray) -> np.ndarray:
-        """A numpy look-up table as this library's array (numpy: the table itself)."""
-        return table
+        """A numpy look-up table as this library's array (numpy: a read-only view of the table,
+        so that rows of it can be handed out as observations without a copy)."""
+        view = table.view()
+        view.flags.writeable = False
+        return view
 
     @staticmethod
     def asarray(a: Any, dtype: np.dtype) -> np.ndarray:
