@@ -68,6 +68,7 @@ from coopvln_env.integrations.batched import (
     make_core,
     reset_episodes,
 )
+from coopvln_env.integrations.flat import token_id_mask
 
 
 class SlotStep(NamedTuple):
@@ -169,10 +170,9 @@ class CoopVLNVectorEnv(VectorEnv):
         """(b, A) bool action masks of the core's observations of b slots."""
         mask = action_mask_numpy(obs).reshape(b, -1)
         if self.tokens:  # per token: every id while a send is possible, else id 0 only
-            v, t = self.layout.vocab_size, self.layout.message_tokens
-            ids = np.ones((b, t, v), bool)
-            ids[:, :, 1:] = obs["send_mask"].reshape(b, 2)[:, 1, None, None] == 1
-            mask = np.concatenate([mask, ids.reshape(b, t * v)], axis=1)
+            can_send = obs["send_mask"].reshape(b, 2)[:, 1] == 1
+            ids = token_id_mask(can_send, self.layout.vocab_size, self.layout.message_tokens)
+            mask = np.concatenate([mask, ids], axis=1)
         return mask
 
     def _core_action(self, actions) -> dict[str, np.ndarray]:
