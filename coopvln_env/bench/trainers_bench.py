@@ -34,6 +34,7 @@ import warnings
 
 import numpy as np
 
+from coopvln_env.bench.env_bench import DEVICE_BATCH
 from coopvln_env.errors import ConfigError
 
 logger = logging.getLogger(__name__)
@@ -311,10 +312,6 @@ def _row(trainer: str, e: int, batched: float, single: float, copies: int, n: in
     }
 
 
-DEVICE_BATCH = {"cpu": 1024, "cuda": 65536}
-"""The E of the device row per device type (the GPU target is at E = 65,536)."""
-
-
 def run_trainers_bench(
     trainers: tuple[str, ...] | None = None,
     batches: tuple[int, ...] = BATCHES,
@@ -331,7 +328,8 @@ def run_trainers_bench(
         quick: short windows (a smoke test; the numbers are noisy).
         device: add the ``torchrl-device`` row: the batched TorchRL env over the torch core on
             this device (``cuda``, ``cpu``), when TorchRL is installed and TorchRL is benched.
-        device_batch: its E (default: :data:`DEVICE_BATCH` of the device type).
+        device_batch: its E (default: ``env_bench.DEVICE_BATCH`` of the device type, as for
+            ``bench env --device``).
         **options: env options (world flags, EnvConfig fields), the same for both paths.
     """
     options = {"budget": 3, **options}

@@ -192,7 +192,6 @@ class VectorCoopVLN:
         self.max_candidates = k = cfg.max_candidates
         self.STOP = k
         self._feature_table: np.ndarray | None = None  # built on first use: indices mode never needs it
-        self._row_table_view: np.ndarray | None = None  # its ndarray view (see _row_table)
         self.feature_dim = d = world.features.dim
         self.pad_row = len(world.features) * NUM_VIEWS
         missing = np.flatnonzero(t.feature_row < 0)
@@ -234,9 +233,11 @@ class VectorCoopVLN:
 
     @property
     def feature_table(self) -> np.ndarray:
-        """The read-only (R*36 + 1, D) table of ``config.feature_dtype`` that rows index (the world's own)."""
+        """The read-only (R*36 + 1, D) table of ``config.feature_dtype`` that rows index (the world's
+        own), as a plain ndarray: a row of a memory-mapped table would be an ``np.memmap`` itself,
+        and the ParallelEnv hands rows of it out (:meth:`_agent_observations`)."""
         if self._feature_table is None:
-            self._feature_table = flat_feature_table(self.world, self.config.feature_dtype)
+            self._feature_table = np.asarray(flat_feature_table(self.world, self.config.feature_dtype))
         return self._feature_table
 
     # ----------------------------------------------------------------- spaces
@@ -364,14 +365,6 @@ class VectorCoopVLN:
         return candidate_blocks(
             self.world, np.dtype(self.config.feature_dtype), self.max_candidates, self.lut.cand_rows
         )
-
-    @property
-    def _row_table(self) -> np.ndarray:
-        """The feature table as a plain ndarray view (numpy core), whose rows the ParallelEnv hands
-        out: a row of a memory-mapped table would be an ``np.memmap`` itself."""
-        if self._row_table_view is None:
-            self._row_table_view = np.asarray(self._step_features)
-        return self._row_table_view
 
     @property
     def _step_features(self):
@@ -746,8 +739,8 @@ class VectorCoopVLN:
         talk = self._may_talk(self.active)
         may_send = (talk if self._budget < 0 else talk & (self.used < self._budget)).tolist()
         episode = int(self.episode_index[0])
-        features, indices = cfg.obs_mode == "features", cfg.obs_mode != "features"
-        table, block = self._row_table, self._cand_block
+        features = cfg.obs_mode == "features"
+        table, block = self._step_features, self._cand_block
         reps = self.angle_feat_size // lut.cand_angles.shape[-1]
         per_agent_text = self._agent_instructions is not None
         out = []
@@ -780,10 +773,10 @@ class VectorCoopVLN:
             if self._talk_rounds:
                 obs["talk_round"] = lut.talk_flag[int(active[i] and not acting[i])]
             if cfg.include_panorama:
-                if indices:
-                    obs["panorama_rows"] = base + lut.view_offsets
-                else:
+                if features:
                     obs["panorama"] = table[base + lut.view_offsets]
+                else:
+                    obs["panorama_rows"] = base + lut.view_offsets
                 pano = lut.pano_angles[heading_bin]
                 obs["panorama_angles"] = pano if reps == 1 else np.tile(pano, (1, reps))
             out.append(obs)
